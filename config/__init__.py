@@ -1,0 +1,1 @@
+"""Settings (pydantic), the default TOML and the systemd unit."""

@@ -1,0 +1,1 @@
+"""The acquisition daemon: pipeline, peak detection, plots, MCAP logging, CSV export, CLI, systemd glue."""

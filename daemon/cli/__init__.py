@@ -1,0 +1,79 @@
+"""The `stemflex` command line: one subcommand per module of this package.
+
+Each command module defines ``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> int``.
+Modules are imported only when their command is parsed, so ``stemflex solve`` does not pay for
+python-can or mcap.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+import types
+from collections.abc import Sequence
+
+from stemflex.daemon.version import software_version
+
+# command name -> module of this package that implements it, in the order `--help` lists them
+COMMANDS: dict[str, str] = {
+    "solve": "solve",
+    "curve": "curve",
+    "simulate": "simulate",
+    "validate": "validate",
+    "acquire": "acquire",
+    "info": "info",
+    "emulate": "emulate",
+    "run": "run",
+    "plot": "plot",
+    "tare": "tare",
+    "status": "status",
+    "replay": "replay",
+    "export": "export",
+    "figure": "figure",
+    "recover": "recover",
+}
+
+
+class CommandError(Exception):
+    """A user-facing error: printed as one line, exit status 2, no traceback."""
+
+
+def _command_module(name: str) -> types.ModuleType:
+    return importlib.import_module(f"{__name__}.{COMMANDS[name]}")
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="stemflex", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"stemflex {software_version()}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMANDS:
+        if only is not None and name != only:
+            sub.add_parser(name)  # listed, arguments parsed once chosen
+            continue
+        module = _command_module(name)
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    chosen = next((a for a in argv if not a.startswith("-")), None)
+    only = chosen if chosen in COMMANDS and not {"-h", "--help"} & set(argv[: argv.index(chosen)]) else None
+    parser = build_parser(only)
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        return int(_command_module(args.command).run(args) or 0)
+    except CommandError as exc:
+        print(f"stemflex {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
