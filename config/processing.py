@@ -1,0 +1,109 @@
+"""Settings of the processing core: plot defaults, peak detection, solver choice, quality thresholds.
+
+Units: mm, N, seconds. The top-level Settings holds these four sections as ``plots``, ``peaks``,
+``solver`` and ``quality`` (so ``--set plots.length_mm=190`` and ``--set solver.model=hifi`` work);
+``ProcessingSettings`` bundles them for code and tests that need only the processing part.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+from stemflex.config.base import StrictModel
+
+
+class PlotSettings(StrictModel):
+    """Defaults for a plot's geometry (a plot start or the plan can override them) and its automatic end."""
+
+    length_mm: float = Field(180.0, gt=0, description="stem length l, mm")
+    height_mm: float = Field(165.0, gt=0, description="force bar height h above the stem bases, mm")
+    spacing_mm: float = Field(24.9, gt=0, description="stem spacing s along the row, mm")
+    beams: int | None = Field(None, ge=1, description="stems in the row t; None: count the peaks")
+    idle_end_s: float = Field(
+        3.0, ge=0, description="end a plot after the bar stood still this long (s); 0 disables"
+    )
+    idle_travel_mm: float = Field(2.0, gt=0, description="travel below this counts as standing still, mm")
+    min_travel_mm: float = Field(
+        10.0, ge=0, description="the idle end applies only after the bar has moved this far in the plot, mm"
+    )
+
+    @model_validator(mode="after")
+    def _height_below_length(self) -> PlotSettings:
+        if self.height_mm >= self.length_mm:
+            raise ValueError(f"height_mm ({self.height_mm}) must be below length_mm ({self.length_mm})")
+        return self
+
+
+class PeakSettings(StrictModel):
+    """How stem peaks are found in Fx against bar travel (scipy.signal.find_peaks)."""
+
+    min_distance_fraction: float = Field(
+        0.5, gt=0, le=1, description="minimum distance between two stem peaks, as a fraction of s"
+    )
+    prominence_noise_factor: float = Field(
+        8.0, gt=0, description="a peak must stand out by this many noise levels (noise: MAD of the residual)"
+    )
+    prominence_fraction: float = Field(
+        0.15, ge=0, lt=1, description="and by this fraction of the plot's largest force"
+    )
+    flank_fraction: float = Field(
+        0.15,
+        gt=0,
+        le=0.5,
+        description="peak value from a quadratic fit of the rising flank over this fraction of s",
+    )
+    refine: Literal["flank_fit", "max"] = Field(
+        "flank_fit", description="flank_fit: fitted flank at the drop (no noise bias); max: largest sample"
+    )
+    noise_window_mm: float = Field(
+        3.0, gt=0, description="running-median window of the high-pass used for the noise estimate, mm"
+    )
+
+
+class SolverSettings(StrictModel):
+    """Which model turns the mean peak into EI (stemflex.solver.models)."""
+
+    model: str = Field("prbm", description="solver model: prbm or hifi")
+    force_direction: Literal["beam_i", "beam_next", "mean"] = Field(
+        "beam_i", description="direction of the stem-to-stem contact force (paper Table 3)"
+    )
+    height_factor: float = Field(
+        1.0, gt=0, description="factor on h (the paper's Fig. 9 correction is 1.0085)"
+    )
+
+
+class QualitySettings(StrictModel):
+    """Thresholds of the per-plot quality flags (flags never change a result, they qualify it)."""
+
+    min_peaks: int = Field(2, ge=1, description="fewer stem peaks than this (or fewer than u): too_few_peaks")
+    peak_spread_max: float = Field(
+        0.10, ge=0, description="relative standard deviation of the m peaks above this: peak_spread_high"
+    )
+    pattern_tolerance: float = Field(
+        0.10, ge=0, description="a peak after the m-th above mean*(1+tol): peak_pattern_mismatch"
+    )
+    spacing_tolerance: float = Field(
+        0.20, ge=0, description="|estimated/configured spacing - 1| above this: spacing_mismatch"
+    )
+    noise_max_fraction: float = Field(
+        0.05, ge=0, description="noise level above this fraction of the Fx peak: noise_high"
+    )
+    dropout_s: float = Field(
+        0.25, gt=0, description="no force sample for longer than this inside a plot: dropout (s)"
+    )
+    backward_tolerance_mm: float = Field(
+        2.0, ge=0, description="bar travel going back more than this: encoder_backwards (mm)"
+    )
+    saturation_n: float | None = Field(
+        None, gt=0, description="|force| at or above this: sensor_saturation (N); None: chain checks only"
+    )
+
+
+class ProcessingSettings(StrictModel):
+    """The four processing sections together."""
+
+    plots: PlotSettings = PlotSettings()
+    peaks: PeakSettings = PeakSettings()
+    solver: SolverSettings = SolverSettings()
+    quality: QualitySettings = QualitySettings()

@@ -1,0 +1,155 @@
+"""Control events: the operator's (and the plot plan's) inputs to the pipeline.
+
+They are recorded to the MCAP `/control` topic before the pipeline sees them, so a replay gets the
+same plot boundaries without the plan or the socket. `plot next` is resolved by the service into an
+explicit `plot_end` (reason "next") followed by a `plot_start` before recording.
+Times are the host clocks in integer nanoseconds (monotonic and wall) when the event happened.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+KINDS = ("plot_start", "plot_end", "tare")
+END_REASONS = ("command", "idle", "next", "interrupted", "source_lost")
+# per-plot overrides of the plot defaults; units mm, beams is a stem count
+OVERRIDE_KEYS = ("length_mm", "height_mm", "spacing_mm", "beams")
+
+
+class ControlEventError(ValueError):
+    """A control event (JSON or constructor arguments) that is not valid."""
+
+
+def _check_overrides(overrides: Mapping[str, Any]) -> dict[str, float | int]:
+    out: dict[str, float | int] = {}
+    for key, value in overrides.items():
+        if key not in OVERRIDE_KEYS:
+            raise ControlEventError(f"unknown plot override {key!r} (known: {', '.join(OVERRIDE_KEYS)})")
+        if value is None:
+            continue
+        if key == "beams":
+            if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value):
+                raise ControlEventError(f"beams must be a whole number of stems, got {value!r}")
+            if int(value) < 1:
+                raise ControlEventError(f"beams must be >= 1, got {value!r}")
+            out[key] = int(value)
+        else:
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ControlEventError(f"{key} must be a number in mm, got {value!r}")
+            if not math.isfinite(value) or value <= 0:
+                raise ControlEventError(f"{key} must be a positive finite length in mm, got {value!r}")
+            out[key] = float(value)
+    return out
+
+
+@dataclass(frozen=True)
+class ControlEvent:
+    """One control input. ``overrides``/``extra`` only for plot_start, ``reason`` only for plot_end.
+
+    ``extra``: the plot plan's other columns (strings), carried unchanged to the plots.csv row.
+    """
+
+    kind: str
+    t_mono_ns: int
+    t_wall_ns: int
+    plot_id: str = ""
+    overrides: Mapping[str, float | int] = field(default_factory=dict)
+    extra: Mapping[str, str] = field(default_factory=dict)
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ControlEventError(f"unknown control event kind {self.kind!r} (known: {', '.join(KINDS)})")
+        for name in ("t_mono_ns", "t_wall_ns"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ControlEventError(f"{name} must be an integer (ns), got {value!r}")
+        if self.kind == "plot_start":
+            if not isinstance(self.plot_id, str) or not self.plot_id.strip():
+                raise ControlEventError("plot_start needs a non-empty plot_id")
+            if any(c in self.plot_id for c in "\r\n"):
+                raise ControlEventError("plot_id must be one line")
+            object.__setattr__(self, "overrides", _check_overrides(self.overrides))
+            object.__setattr__(self, "extra", {str(k): str(v) for k, v in self.extra.items()})
+        else:
+            if self.overrides or self.extra:
+                raise ControlEventError(f"{self.kind} takes no overrides or extra columns")
+        if self.kind == "plot_end":
+            reason = self.reason or "command"
+            if reason not in END_REASONS:
+                known = ", ".join(END_REASONS)
+                raise ControlEventError(f"unknown plot_end reason {reason!r} (known: {known})")
+            object.__setattr__(self, "reason", reason)
+        elif self.reason:
+            raise ControlEventError(f"{self.kind} takes no reason")
+
+    # -- constructors -------------------------------------------------------------------------
+    @classmethod
+    def plot_start(
+        cls,
+        plot_id: str,
+        t_mono_ns: int,
+        t_wall_ns: int,
+        overrides: Mapping[str, float | int] | None = None,
+        extra: Mapping[str, str] | None = None,
+    ) -> ControlEvent:
+        return cls("plot_start", t_mono_ns, t_wall_ns, plot_id, dict(overrides or {}), dict(extra or {}))
+
+    @classmethod
+    def plot_end(cls, t_mono_ns: int, t_wall_ns: int, reason: str = "command") -> ControlEvent:
+        return cls("plot_end", t_mono_ns, t_wall_ns, reason=reason)
+
+    @classmethod
+    def tare(cls, t_mono_ns: int, t_wall_ns: int) -> ControlEvent:
+        return cls("tare", t_mono_ns, t_wall_ns)
+
+    # -- JSON ---------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"kind": self.kind, "t_mono_ns": self.t_mono_ns, "t_wall_ns": self.t_wall_ns}
+        if self.kind == "plot_start":
+            out["plot_id"] = self.plot_id
+            out["overrides"] = dict(self.overrides)
+            out["extra"] = dict(self.extra)
+        if self.kind == "plot_end":
+            out["reason"] = self.reason
+        return out
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ControlEvent:
+        if not isinstance(data, Mapping):
+            raise ControlEventError(f"control event must be a JSON object, got {type(data).__name__}")
+        known = {"kind", "t_mono_ns", "t_wall_ns", "plot_id", "overrides", "extra", "reason"}
+        unknown = set(data) - known
+        if unknown:
+            raise ControlEventError(f"unknown control event keys: {', '.join(sorted(unknown))}")
+        for key in ("kind", "t_mono_ns", "t_wall_ns"):
+            if key not in data:
+                raise ControlEventError(f"control event lacks {key!r}")
+        overrides = data.get("overrides") or {}
+        extra = data.get("extra") or {}
+        if not isinstance(overrides, Mapping) or not isinstance(extra, Mapping):
+            raise ControlEventError("overrides and extra must be JSON objects")
+        return cls(
+            kind=data["kind"],
+            t_mono_ns=data["t_mono_ns"],
+            t_wall_ns=data["t_wall_ns"],
+            plot_id=data.get("plot_id", "") or "",
+            overrides=dict(overrides),
+            extra=dict(extra),
+            reason=data.get("reason", "") or "",
+        )
+
+    @classmethod
+    def from_json(cls, text: str | bytes) -> ControlEvent:
+        try:
+            data = json.loads(text)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ControlEventError(f"control event is not JSON: {exc}") from exc
+        return cls.from_dict(data)
