@@ -1,0 +1,65 @@
+"""Validity flags attached to every solver result (a uint32 bitmask), with stable snake_case names.
+
+The names appear in CSV files, JSON output and other parts' flags: never rename one, only add.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class Flag(enum.IntFlag):
+    """Why a solved configuration is doubtful. The result is still computed."""
+
+    NONE = 0
+    #: the first stem's PRBM angle Theta exceeds 50 deg, the paper's accuracy limit (Sec. 4.3)
+    DEFLECTION_OVER_50_DEG = 1 << 0
+    #: h/l above 0.9: EI is very sensitive to errors in h and l (Sec. 4.4)
+    HEIGHT_RATIO_OVER_0_9 = 1 << 1
+    #: a contacting stem's load ratio n is outside the fitted range of the PRBM coefficients
+    N_OUTSIDE_FIT = 1 << 2
+    #: the first stem at its maximum deflection does not reach the second stem (x_1 <= s)
+    NO_CONTACT = 1 << 3
+    #: the gamma / n fixed-point iteration hit its iteration cap without converging
+    NOT_CONVERGED = 1 << 4
+
+
+FLAG_NAMES: dict[Flag, str] = {
+    Flag.DEFLECTION_OVER_50_DEG: "deflection_over_50deg",
+    Flag.HEIGHT_RATIO_OVER_0_9: "height_ratio_over_0.9",
+    Flag.N_OUTSIDE_FIT: "n_outside_fit",
+    Flag.NO_CONTACT: "no_contact",
+    Flag.NOT_CONVERGED: "not_converged",
+}
+_BY_NAME = {name: flag for flag, name in FLAG_NAMES.items()}
+
+
+def flag_names(mask: int) -> list[str]:
+    """The names of the flags set in `mask`, in bit order."""
+    mask = int(mask)
+    return [name for flag, name in FLAG_NAMES.items() if mask & flag]
+
+
+def flags_from_names(names: list[str] | str) -> Flag:
+    """Inverse of `flag_names`; also accepts the ';'-joined CSV form. Unknown names raise ValueError."""
+    if isinstance(names, str):
+        names = [n for n in names.split(";") if n]
+    out = Flag.NONE
+    for name in names:
+        try:
+            out |= _BY_NAME[name]
+        except KeyError:
+            raise ValueError(f"unknown flag name {name!r}; known: {sorted(_BY_NAME)}") from None
+    return out
+
+
+def flags_text(mask: int) -> str:
+    """The CSV form: flag names joined with ';' ('' when none is set)."""
+    return ";".join(flag_names(mask))
+
+
+def empty_flags(n: int) -> NDArray[np.uint32]:
+    return np.zeros(n, dtype=np.uint32)
