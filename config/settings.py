@@ -1,0 +1,290 @@
+"""The daemon's top-level settings: one TOML file, environment overrides, command-line overrides.
+
+Precedence (highest first): command-line options (``load_settings(overrides=...)``), environment
+variables ``STEMFLEX_<SECTION>__<KEY>`` (nested with ``__``; a list or table as JSON), the TOML file
+(default ``/etc/stemflex/stemflex.toml``), the defaults below. Every unknown key, at any depth, is an
+error that names the key and where it came from (the file or the environment variable): a typo in
+a field setting must never be silently ignored.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tomllib
+from contextvars import ContextVar
+from pathlib import Path
+from typing import Any
+
+from pydantic import Field, ValidationError, field_validator
+from pydantic.fields import FieldInfo
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+from stemflex.config.base import StrictModel
+from stemflex.config.processing import (
+    PeakSettings,
+    PlotSettings,
+    ProcessingSettings,
+    QualitySettings,
+    SolverSettings,
+)
+from stemflex.config.recording import RecordingSettings
+from stemflex.config.sources import CalibrationSettings, SourceSettings, profile_settings
+
+DEFAULT_CONFIG_PATH = Path("/etc/stemflex/stemflex.toml")
+DEFAULT_DATA_DIR = Path("/var/lib/stemflex")
+DEFAULT_RUNTIME_DIR = Path("/run/stemflex")
+SOCKET_NAME = "control.sock"
+ENV_PREFIX = "STEMFLEX_"
+DEFAULT_PROFILE = ("socem", "/dev/ttyACM0")
+
+
+def default_socket_path(environ: dict[str, str] | None = None) -> Path:
+    """``$RUNTIME_DIRECTORY/control.sock`` under systemd (its first entry), else under /run/stemflex."""
+    env = os.environ if environ is None else environ
+    runtime = env.get("RUNTIME_DIRECTORY", "").split(":")[0]
+    return (Path(runtime) if runtime else DEFAULT_RUNTIME_DIR) / SOCKET_NAME
+
+
+class ControlSettings(StrictModel):
+    """The control socket the CLI (`stemflex plot/tare/status`) talks to."""
+
+    socket_path: Path = Field(default_factory=default_socket_path)
+    socket_mode: int = Field(0o660, ge=0, le=0o777, description="permission bits of the socket file")
+    tcp_enabled: bool = False
+    tcp_host: str = "127.0.0.1"
+    tcp_port: int = Field(7471, ge=1, le=65535)
+
+    @field_validator("socket_mode")
+    @classmethod
+    def _owner_or_group_only(cls, mode: int) -> int:
+        if mode & 0o007:
+            raise ValueError(f"socket_mode {mode:#o} gives access to every user: use 0600 or 0660")
+        return mode
+
+
+class ServiceSettings(StrictModel):
+    """The live loop: health (watchdog), status cadence, stop behaviour. Times in seconds."""
+
+    stale_after_s: float = Field(
+        5.0,
+        gt=0,
+        description="no frame for this long (and no device reopening) = unhealthy: no watchdog ping",
+    )
+    status_interval_s: float = Field(1.0, gt=0, description="how often STATUS= and the rates are refreshed")
+    stop_timeout_s: float = Field(5.0, gt=0, description="longest time an orderly stop may take")
+    recover_on_start: bool = Field(
+        True, description="repair footerless MCAP files in the data folder at start"
+    )
+    min_disk_free_warning_bytes: int = Field(
+        1_000_000_000, ge=0, description="status warns (but keeps recording) below this much free space"
+    )
+
+
+_file_data: ContextVar[dict[str, Any] | None] = ContextVar("stemflex_settings_file_data", default=None)
+
+
+class _TomlDataSource(PydanticBaseSettingsSource):
+    """The already parsed TOML file (parsed in ``load_settings`` so errors can name the file)."""
+
+    def get_field_value(self, field: FieldInfo, field_name: str) -> tuple[Any, str, bool]:
+        return (_file_data.get() or {}).get(field_name), field_name, False
+
+    def __call__(self) -> dict[str, Any]:
+        return dict(_file_data.get() or {})
+
+
+class Settings(BaseSettings):
+    """Everything `stemflex run` needs; ``model_dump(mode="json")`` is what the log and MCAP metadata keep."""
+
+    model_config = SettingsConfigDict(
+        env_prefix=ENV_PREFIX, env_nested_delimiter="__", extra="forbid", frozen=True, case_sensitive=False
+    )
+
+    data_dir: Path = Field(DEFAULT_DATA_DIR, description="MCAP files and plots.csv")
+    sources: list[SourceSettings] = Field(default_factory=lambda: profile_settings(*DEFAULT_PROFILE))
+    calibration: CalibrationSettings = Field(default_factory=CalibrationSettings)
+    recording: RecordingSettings = Field(default_factory=RecordingSettings)
+    plots: PlotSettings = Field(default_factory=PlotSettings)
+    peaks: PeakSettings = Field(default_factory=PeakSettings)
+    solver: SolverSettings = Field(default_factory=SolverSettings)
+    quality: QualitySettings = Field(default_factory=QualitySettings)
+    control: ControlSettings = Field(default_factory=ControlSettings)
+    service: ServiceSettings = Field(default_factory=ServiceSettings)
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        return init_settings, env_settings, _TomlDataSource(settings_cls)
+
+    @property
+    def processing(self) -> ProcessingSettings:
+        """The four processing sections bundled, as the pipeline takes them."""
+        return ProcessingSettings(
+            plots=self.plots, peaks=self.peaks, solver=self.solver, quality=self.quality
+        )
+
+    def to_json(self) -> str:
+        """The effective settings as one JSON document (sorted keys: stable for diffs and metadata)."""
+        return json.dumps(self.model_dump(mode="json"), sort_keys=True)
+
+
+class SettingsError(ValueError):
+    """Settings that cannot be used; the message names each bad key and its file or variable."""
+
+    def __init__(self, problems: list[str]) -> None:
+        self.problems = problems
+        super().__init__("; ".join(problems))
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """Parse a settings file; SettingsError (naming the file) when missing, unreadable or not TOML."""
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise SettingsError([f"{path}: settings file not found"]) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SettingsError([f"{path}: cannot read settings file: {exc}"]) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SettingsError([f"{path}: not valid TOML: {exc}"]) from None
+
+
+def load_settings(
+    path: Path | str | None = None,
+    overrides: dict[str, Any] | None = None,
+    *,
+    required: bool | None = None,
+) -> tuple[Settings, Path | None]:
+    """Load the effective settings; returns them and the file actually read (None: defaults only).
+
+    ``path=None`` means the default file, which may be absent (defaults then); an explicit path must
+    exist unless ``required=False``. ``overrides`` (nested dict) come from the command line.
+    """
+    file = Path(path) if path is not None else DEFAULT_CONFIG_PATH
+    must_exist = (path is not None) if required is None else required
+    data: dict[str, Any] = {}
+    used: Path | None = None
+    if must_exist or file.exists():
+        data = read_toml(file)
+        used = file
+    token = _file_data.set(data)
+    try:
+        settings = Settings(**(overrides or {}))
+    except ValidationError as exc:
+        raise SettingsError(_describe(exc, data, used, overrides or {})) from None
+    finally:
+        _file_data.reset(token)
+    return settings, used
+
+
+def _describe(
+    exc: ValidationError, data: dict[str, Any], file: Path | None, overrides: dict[str, Any]
+) -> list[str]:
+    problems = []
+    for err in exc.errors():
+        dotted = _dotted(err["loc"])
+        origin = _origin(err["loc"], data, file, overrides)
+        if err["type"] == "extra_forbidden":
+            problems.append(f"{origin}: unknown key '{dotted}'")
+        else:
+            problems.append(f"{origin}: {dotted}: {err['msg']}")
+    return problems
+
+
+_UNION_TAGS = frozenset({"serial", "can"})  # the kinds of SourceSettings, which pydantic puts in a location
+
+
+def _dotted(loc: tuple[int | str, ...]) -> str:
+    """``sources[0].baud`` for pydantic's ``('sources', 0, 'serial', 'baud')``."""
+    out = ""
+    previous: int | str | None = None
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif isinstance(previous, int) and part in _UNION_TAGS:
+            pass
+        else:
+            out += f".{part}" if out else str(part)
+        previous = part
+    return out
+
+
+def _origin(
+    loc: tuple[int | str, ...], data: dict[str, Any], file: Path | None, overrides: dict[str, Any]
+) -> str:
+    """Where the offending value came from: command line, an environment variable, or the file."""
+    if _lookup(overrides, loc):
+        return "command line"
+    env_name = ENV_PREFIX + "__".join(str(p) for p in loc if not isinstance(p, int)).upper()
+    for name in os.environ:
+        upper = name.upper()
+        if upper.startswith(ENV_PREFIX) and (env_name.startswith(upper) or upper.startswith(env_name)):
+            top = upper[len(ENV_PREFIX) :].split("__")[0].lower()
+            if loc and str(loc[0]) == top and not _lookup(data, loc):
+                return f"environment variable {name}"
+    if file is not None:
+        return str(file)
+    return "defaults"
+
+
+def _lookup(tree: Any, loc: tuple[int | str, ...]) -> bool:
+    """True when ``loc`` (pydantic's error location) names a value present in ``tree``.
+
+    Parts that are not in the tree are skipped while the tree node is a table: pydantic puts the tag
+    of a discriminated union (e.g. the source kind) into the location, the file does not have it.
+    """
+    node = tree
+    found_any = False
+    for part in loc:
+        if isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node):
+            node = node[part]
+            found_any = True
+        elif isinstance(node, dict) and str(part) in node:
+            node = node[str(part)]
+            found_any = True
+        elif isinstance(node, dict) and found_any:
+            continue
+        else:
+            return False
+    return found_any
+
+
+def cli_overrides(
+    *,
+    data_dir: Path | str | None = None,
+    socket_path: Path | str | None = None,
+    profile: str | None = None,
+    port: str | None = None,
+) -> dict[str, Any]:
+    """The nested override dict of `stemflex run`'s options (None = not given)."""
+    out: dict[str, Any] = {}
+    if data_dir is not None:
+        out["data_dir"] = Path(data_dir)
+    if socket_path is not None:
+        out["control"] = {"socket_path": Path(socket_path)}
+    if profile is not None or port is not None:
+        if profile is None or port is None:
+            raise SettingsError(["command line: --profile and --port go together"])
+        try:
+            out["sources"] = profile_settings(profile, port)
+        except (KeyError, ValueError) as exc:
+            raise SettingsError([f"command line: --profile {profile}: {exc}"]) from None
+    return out
+
+
+__all__ = [
+    "DEFAULT_CONFIG_PATH",
+    "ControlSettings",
+    "ServiceSettings",
+    "Settings",
+    "SettingsError",
+    "cli_overrides",
+    "default_socket_path",
+    "load_settings",
+]
