@@ -1,15 +1,139 @@
-"""`stemflex info` (not implemented yet)."""
+"""`stemflex info FILE.mcap [--json]`: what a log holds, read tolerantly (damage is reported)."""
+
+from __future__ import annotations
 
 import argparse
+import json
+import sys
+from collections import Counter
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
 
+from stemflex.daemon import mcap_topics as topics
 from stemflex.daemon.cli import CommandError
+from stemflex.daemon.mcap_reader import McapScan
 
-HELP = "(not implemented yet)"
+HELP = "summarize an MCAP log: topics, samples, rejections, gaps, time span, damage"
+
+SAMPLE_TOPICS = {"/samples/force": "force", "/samples/position": "position"}
+REJECTION_TOPIC = "/rejection"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument("file", type=Path, help="MCAP log")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _samples_in(message: dict[str, Any]) -> int:
+    """A samples message holds one sample, or a batch (list-valued fields)."""
+    for key in ("t_s", "value", "values"):
+        if isinstance(message.get(key), list):
+            return len(message[key])
+    return 1
+
+
+def _iso(wall_ns: int | None) -> str | None:
+    if wall_ns is None:
+        return None
+    stamp = datetime.fromtimestamp(wall_ns / 1e9, UTC).isoformat(timespec="milliseconds")
+    return stamp.replace("+00:00", "Z")
+
+
+def summarize(path: Path) -> dict[str, Any]:
+    """The facts `stemflex info` prints, as a JSON-able dict."""
+    if not path.is_file():
+        raise CommandError(f"no such file: {path}")
+    scan = McapScan(path)
+    counts: Counter[str] = Counter()
+    samples: Counter[str] = Counter({"force": 0, "position": 0})
+    rejected: Counter[str] = Counter()
+    gaps: list[dict[str, Any]] = []
+    sources: dict[str, int] = {}
+    first_wall: int | None = None
+    last_wall: int | None = None
+    for msg in scan.messages():
+        topic = msg.channel.topic
+        counts[topic] += 1
+        if topic.startswith(topics.RAW_TOPIC_PREFIX):
+            sources[topic] = sources.get(topic, 0) + 1
+            wall = msg.publish_time_ns
+            first_wall = wall if first_wall is None else min(first_wall, wall)
+            last_wall = wall if last_wall is None else max(last_wall, wall)
+        elif topic in SAMPLE_TOPICS:
+            try:
+                samples[SAMPLE_TOPICS[topic]] += _samples_in(json.loads(msg.data))
+            except ValueError:
+                rejected["undecodable sample message"] += 1
+        elif topic == REJECTION_TOPIC:
+            try:
+                rejected[str(json.loads(msg.data).get("reason", "unknown"))] += 1
+            except (ValueError, AttributeError):
+                rejected["undecodable rejection message"] += 1
+        elif topic == topics.GAP.name:
+            try:
+                gaps.append(json.loads(msg.data))
+            except ValueError:
+                rejected["undecodable gap message"] += 1
+    report = scan.report
+    clock = scan.metadata.get(topics.METADATA_CLOCK, {})
+    offset = int(clock["wall_minus_mono_ns"]) if "wall_minus_mono_ns" in clock else None
+    if first_wall is None and offset is not None and report.start_ns is not None:
+        first_wall, last_wall = report.start_ns + offset, (report.end_ns or report.start_ns) + offset
+    software = scan.metadata.get(topics.METADATA_SOFTWARE, {})
+    return {
+        "file": str(path),
+        "bytes": report.file_bytes,
+        "complete": report.complete,
+        "damage": [d.describe() for d in report.damage],
+        "unknown_channel_messages": report.unknown_channel,
+        "messages": report.messages,
+        "chunks": report.chunks,
+        "topics": dict(sorted(counts.items())),
+        "samples": dict(samples),
+        "rejected": dict(sorted(rejected.items())),
+        "gaps": gaps,
+        "start_time": _iso(first_wall),
+        "end_time": _iso(last_wall),
+        "start_ns": report.start_ns,
+        "end_ns": report.end_ns,
+        "duration_s": (report.end_ns - report.start_ns) / 1e9 if report.start_ns is not None else 0.0,
+        "software": software,
+        "metadata": sorted(scan.metadata),
+    }
+
+
+def format_text(info: dict[str, Any]) -> str:
+    state = "complete" if info["complete"] else "NO FOOTER (writer did not finish; `stemflex recover` it)"
+    lines = [
+        f"file:      {info['file']} ({info['bytes']} bytes, {info['chunks']} chunks, {state})",
+        f"time:      {info['start_time']} .. {info['end_time']} ({info['duration_s']:.3f} s)",
+        f"software:  {info['software'].get('version', '?')} on {info['software'].get('host', '?')}",
+        f"messages:  {info['messages']}",
+    ]
+    width = max((len(t) for t in info["topics"]), default=0)
+    lines += [f"  {t:<{width}}  {n:>9}" for t, n in info["topics"].items()]
+    lines.append("samples:   " + ", ".join(f"{k} {v}" for k, v in info["samples"].items()))
+    if info["rejected"]:
+        lines.append("rejected:  " + ", ".join(f"{k} {v}" for k, v in info["rejected"].items()))
+    else:
+        lines.append("rejected:  none")
+    lines.append(f"gaps:      {len(info['gaps'])}")
+    for gap in info["gaps"]:
+        lines.append("  " + " ".join(f"{k}={v}" for k, v in gap.items()))
+    for d in info["damage"]:
+        lines.append(f"DAMAGE:    {d}")
+    if info["unknown_channel_messages"]:
+        n = info["unknown_channel_messages"]
+        lines.append(f"DAMAGE:    {n} messages on channels whose definition was lost")
+    return "\n".join(lines)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise CommandError("not implemented yet")
+    info = summarize(args.file)
+    if args.json:
+        json.dump(info, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(format_text(info))
+    return 0

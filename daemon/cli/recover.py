@@ -1,15 +1,45 @@
-"""`stemflex recover` (not implemented yet)."""
+"""`stemflex recover FILE.mcap [-o OUT.mcap]`: rewrite a cut-off or damaged log into a valid one."""
+
+from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from stemflex.daemon.cli import CommandError
+from stemflex.daemon.mcap_recover import is_complete, recover, repair_in_place
 
-HELP = "(not implemented yet)"
+HELP = "repair an MCAP log whose writer died or whose chunks are damaged"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument("file", type=Path, help="the damaged MCAP log")
+    parser.add_argument(
+        "-o", "--output", type=Path, help="write the repaired log here (default: repair the file in place)"
+    )
+    keep = parser.add_mutually_exclusive_group()
+    keep.add_argument(
+        "--keep-damaged", dest="keep", action="store_true", default=None,
+        help="in place: always keep the original as FILE.damaged (default: only if damaged inside)",
+    )
+    keep.add_argument("--discard-damaged", dest="keep", action="store_false", help="never keep the original")
+    parser.add_argument("--force", action="store_true", help="rewrite even a file that is complete")
 
 
 def run(args: argparse.Namespace) -> int:
-    raise CommandError("not implemented yet")
+    src: Path = args.file
+    if not src.is_file():
+        raise CommandError(f"no such file: {src}")
+    if args.output is not None and args.output.resolve() == src.resolve():
+        args.output = None
+    if is_complete(src) and not args.force and args.output is None:
+        print(f"{src}: complete (has its footer); nothing to do (--force rewrites it anyway)")
+        return 0
+    try:
+        if args.output is not None:
+            report = recover(src, args.output)
+        else:
+            report = repair_in_place(src, keep_damaged=args.keep)
+    except OSError as exc:
+        raise CommandError(f"cannot recover {src}: {exc}") from exc
+    print(report.summary())
+    return 0

@@ -1,0 +1,413 @@
+"""Tolerant, fast reading of stemflex MCAP logs: complete, cut short, or damaged.
+
+One linear pass over the file's records (no footer or index needed, as the MCAP spec allows):
+every complete chunk is read; a torn record at the end (writer killed, power cut) ends the pass; a
+chunk whose data does not decompress or fails its CRC is skipped and reported with what its
+header and message indexes say was lost; a record whose framing is broken is skipped by resyncing
+on the next chunk that checks out (CRC). What was lost is in :class:`ReadReport`, never silent.
+
+``read_inputs`` gives the pipeline's inputs in the order the live pipeline saw them (file order,
+which is log-time order up to the jitter between source threads): that order is what makes a
+replay reproduce the live results exactly.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import mmap
+import struct
+import zlib
+from collections.abc import Callable, Collection, Iterator
+from dataclasses import dataclass, field
+from io import BytesIO
+from pathlib import Path
+from typing import Any
+
+from mcap.data_stream import ReadDataStream
+from mcap.records import Channel, Metadata, Schema
+from stemflex.daemon import mcap_topics as topics
+from stemflex.daemon.control_events import ControlEvent, ControlEventError
+from stemflex.drivers.records import RawRecord
+
+MAGIC = b"\x89MCAP0\r\n"
+_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
+_OP_MESSAGE_INDEX, _OP_METADATA, _OP_DATA_END = 7, 0x0C, 0x0F
+_KNOWN_OPS = frozenset(range(1, 0x10))
+_REC = struct.Struct("<BQ")
+_MSG = struct.Struct("<HIQQ")
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
+_U64 = struct.Struct("<Q")
+_MAX_COMPRESSION_NAME = 16
+
+
+@dataclass
+class Damage:
+    """One damaged stretch of a file and what was lost there."""
+
+    offset: int  # byte offset in the file
+    kind: str  # "truncated", "bad_chunk", "bad_record", "bad_magic"
+    detail: str
+    lost_bytes: int = 0
+    lost_messages: int | None = None  # from the chunk's message indexes, when they survived
+    lost_start_ns: int | None = None  # log-time span of the lost chunk, when its header survived
+    lost_end_ns: int | None = None
+
+    def describe(self) -> str:
+        parts = [f"{self.kind} at byte {self.offset}: {self.detail}", f"{self.lost_bytes} bytes skipped"]
+        if self.lost_messages is not None:
+            parts.append(f"{self.lost_messages} messages lost")
+        if self.lost_start_ns is not None and self.lost_end_ns is not None:
+            parts.append(f"log time {self.lost_start_ns}..{self.lost_end_ns} ns")
+        return ", ".join(parts)
+
+
+@dataclass
+class ReadReport:
+    """What a linear pass read and what it could not."""
+
+    path: Path
+    file_bytes: int = 0
+    messages: int = 0  # messages delivered (after topic filtering: all that were read)
+    chunks: int = 0
+    complete: bool = False  # the footer was reached
+    damage: list[Damage] = field(default_factory=list)
+    unknown_channel: int = 0  # messages whose channel record was lost with a damaged chunk
+    rejected_inputs: dict[str, int] = field(default_factory=dict)  # undecodable recorded inputs
+    start_ns: int | None = None
+    end_ns: int | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.complete and not self.damage and not self.unknown_channel
+
+    def summary(self) -> str:
+        state = "complete" if self.complete else "no footer (writer did not finish)"
+        lines = [f"{self.path}: {self.messages} messages in {self.chunks} chunks, {state}"]
+        lines += [f"  damage: {d.describe()}" for d in self.damage]
+        if self.unknown_channel:
+            lines.append(f"  {self.unknown_channel} messages on channels whose definition was lost")
+        lines += [f"  rejected input: {n} x {reason}" for reason, n in sorted(self.rejected_inputs.items())]
+        return "\n".join(lines)
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelInfo:
+    id: int
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    schema: bytes
+    metadata: dict[str, str]
+
+
+@dataclass(frozen=True, slots=True)
+class RecordedMessage:
+    channel: ChannelInfo
+    log_time_ns: int
+    publish_time_ns: int
+    data: bytes
+
+    @property
+    def topic(self) -> str:
+        return self.channel.topic
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if compression == "":
+        return data
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress(data)
+    raise ValueError(f"unknown compression {compression!r}")
+
+
+class McapScan:
+    """A linear pass over one file. Iterate ``messages()``; ``report``, ``channels``, ``metadata``
+    fill as it goes (complete after the iteration ends)."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self.report = ReadReport(self.path)
+        self.channels: dict[int, ChannelInfo] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self._schemas: dict[int, Schema] = {}
+
+    # -- public
+    def messages(
+        self, topics: Collection[str] | None = None, *, decode_chunks: bool = True
+    ) -> Iterator[RecordedMessage]:
+        """Every readable message in file order; ``topics``: names or shell patterns (``/raw/*``).
+        With ``decode_chunks=False`` only the records outside chunks (metadata) are read."""
+        wanted = _topic_filter(topics)
+        with open(self.path, "rb") as fh:
+            size = self.report.file_bytes = _file_size(fh)
+            if size == 0:
+                self.report.damage.append(Damage(0, "truncated", "empty file"))
+                return
+            with mmap.mmap(fh.fileno(), size, access=mmap.ACCESS_READ) as buf:
+                yield from self._pass(buf, size, wanted, decode_chunks)
+
+    # -- the pass
+    def _pass(
+        self, buf: mmap.mmap, size: int, wanted: Callable[[str], bool], decode_chunks: bool
+    ) -> Iterator[RecordedMessage]:
+        if size < len(MAGIC) or buf[: len(MAGIC)] != MAGIC:
+            self.report.damage.append(Damage(0, "bad_magic", "not an MCAP file", size))
+            return
+        selected: dict[int, bool] = {}
+        pos = len(MAGIC)
+        pending_lost: Damage | None = None  # a bad chunk whose message indexes follow
+        while pos < size:
+            if pos + 9 > size:
+                self._damage(Damage(pos, "truncated", "file ends inside a record header", size - pos))
+                return
+            op, length = _REC.unpack_from(buf, pos)
+            body_start, body_end = pos + 9, pos + 9 + length
+            if op not in _KNOWN_OPS or (op == _OP_CHUNK and length < _CHUNK_HEAD.size):
+                nxt = _resync(buf, pos + 1, size)
+                reason = f"unknown record opcode 0x{op:02x}"
+                self._damage(Damage(pos, "bad_record", reason, (nxt if nxt is not None else size) - pos))
+                if nxt is None:
+                    return
+                pos = nxt
+                continue
+            if body_end > size:
+                d = Damage(pos, "truncated", f"record 0x{op:02x} of {length} bytes cut off", size - pos)
+                if op == _OP_CHUNK and size - body_start >= _CHUNK_HEAD.size:
+                    d.lost_start_ns, d.lost_end_ns = _CHUNK_HEAD.unpack_from(buf, body_start)[:2]
+                self._damage(d)
+                return
+            if op == _OP_CHUNK:
+                pending_lost = None
+                if decode_chunks:
+                    try:
+                        records = _chunk_records(buf, body_start, body_end)
+                    except Exception as exc:  # corrupted chunk: skip it, keep going
+                        d = Damage(pos, "bad_chunk", str(exc) or type(exc).__name__, 9 + length)
+                        start, end = _CHUNK_HEAD.unpack_from(buf, body_start)[:2]
+                        if start <= end:
+                            d.lost_start_ns, d.lost_end_ns = start, end
+                        self._damage(d)
+                        pending_lost = d
+                    else:
+                        self.report.chunks += 1
+                        yield from self._chunk_messages(records, wanted, selected)
+                else:
+                    self.report.chunks += 1
+            elif op == _OP_MESSAGE_INDEX:
+                if pending_lost is not None and length >= 6:
+                    (nbytes,) = struct.unpack_from("<I", buf, body_start + 2)
+                    pending_lost.lost_messages = (pending_lost.lost_messages or 0) + nbytes // 16
+            else:
+                pending_lost = None
+                try:
+                    msg = self._other_record(op, buf, body_start, body_end, wanted, selected, decode_chunks)
+                except Exception as exc:
+                    self._damage(Damage(pos, "bad_record", f"record 0x{op:02x}: {exc}", 9 + length))
+                    msg = None
+                if msg is not None:
+                    yield msg
+                if op == _OP_FOOTER:
+                    self.report.complete = True
+                    return
+                if op == _OP_DATA_END:  # the summary follows: nothing more for a linear pass
+                    self.report.complete = _has_footer(buf, size)
+                    return
+            pos = body_end
+
+    def _damage(self, damage: Damage) -> None:
+        self.report.damage.append(damage)
+
+    def _chunk_messages(
+        self, records: bytes, wanted: Callable[[str], bool], selected: dict[int, bool]
+    ) -> Iterator[RecordedMessage]:
+        p, n = 0, len(records)
+        rec_unpack, msg_unpack = _REC.unpack_from, _MSG.unpack_from
+        channels = self.channels
+        report = self.report
+        while p + 9 <= n:
+            op, length = rec_unpack(records, p)
+            end = p + 9 + length
+            if op == _OP_MESSAGE:
+                ch, _seq, log_time, publish_time = msg_unpack(records, p + 9)
+                keep = selected.get(ch)
+                if keep is None:
+                    info = channels.get(ch)
+                    if info is None:
+                        report.unknown_channel += 1
+                        p = end
+                        continue
+                    keep = selected[ch] = wanted(info.topic)
+                if keep:
+                    report.messages += 1
+                    if report.start_ns is None or log_time < report.start_ns:
+                        report.start_ns = log_time
+                    if report.end_ns is None or log_time > report.end_ns:
+                        report.end_ns = log_time
+                    yield RecordedMessage(channels[ch], log_time, publish_time, records[p + 31 : end])
+            elif op == _OP_SCHEMA:
+                schema = Schema.read(ReadDataStream(BytesIO(records[p + 9 : end])))
+                self._schemas[schema.id] = schema
+            elif op == _OP_CHANNEL:
+                self._add_channel(Channel.read(ReadDataStream(BytesIO(records[p + 9 : end]))))
+            p = end
+
+    def _add_channel(self, channel: Channel) -> None:
+        schema = self._schemas.get(channel.schema_id)
+        self.channels[channel.id] = ChannelInfo(
+            channel.id,
+            channel.topic,
+            channel.message_encoding,
+            schema.name if schema else "",
+            schema.encoding if schema else "",
+            schema.data if schema else b"",
+            dict(channel.metadata),
+        )
+
+    def _other_record(
+        self,
+        op: int,
+        buf: mmap.mmap,
+        start: int,
+        end: int,
+        wanted: Callable[[str], bool],
+        selected: dict[int, bool],
+        decode: bool,
+    ) -> RecordedMessage | None:
+        if op == _OP_METADATA:
+            md = Metadata.read(ReadDataStream(BytesIO(buf[start:end])))
+            self.metadata[md.name] = dict(md.metadata)
+        elif op == _OP_SCHEMA:
+            schema = Schema.read(ReadDataStream(BytesIO(buf[start:end])))
+            self._schemas[schema.id] = schema
+        elif op == _OP_CHANNEL:
+            self._add_channel(Channel.read(ReadDataStream(BytesIO(buf[start:end]))))
+        elif op == _OP_MESSAGE and decode:  # unchunked files
+            records = buf[start - 9 : end]
+            return next(self._chunk_messages(records, wanted, selected), None)
+        return None
+
+
+def _file_size(fh: Any) -> int:
+    fh.seek(0, 2)
+    size = fh.tell()
+    fh.seek(0)
+    return size
+
+
+def _has_footer(buf: mmap.mmap, size: int) -> bool:
+    return size >= 8 + 9 + 20 and buf[size - 8 : size] == MAGIC
+
+
+def _chunk_records(buf: mmap.mmap, start: int, end: int) -> bytes:
+    """The chunk's uncompressed records; raises on bad compression, size or CRC."""
+    _s, _e, usize, crc, clen = _CHUNK_HEAD.unpack_from(buf, start)
+    if clen > _MAX_COMPRESSION_NAME:
+        raise ValueError(f"compression name of {clen} bytes")
+    p = start + _CHUNK_HEAD.size
+    compression = bytes(buf[p : p + clen]).decode()
+    p += clen
+    (dlen,) = _U64.unpack_from(buf, p)
+    p += 8
+    if p + dlen != end:
+        raise ValueError(f"chunk data length {dlen} does not fit the record")
+    data = _decompress(compression, buf[p : p + dlen], usize)
+    if len(data) != usize:
+        raise ValueError(f"chunk holds {len(data)} bytes, header says {usize}")
+    if crc and zlib.crc32(data) != crc:
+        raise ValueError("chunk CRC mismatch")
+    return data
+
+
+def _resync(buf: mmap.mmap, pos: int, size: int) -> int | None:
+    """The offset of the next chunk after broken framing that decodes and passes its CRC."""
+    while True:
+        pos = buf.find(b"\x06", pos, size)
+        if pos < 0 or pos + 9 + _CHUNK_HEAD.size > size:
+            return None
+        (length,) = _U64.unpack_from(buf, pos + 1)
+        if _CHUNK_HEAD.size <= length <= size - pos - 9:
+            start, end, _u, crc, clen = _CHUNK_HEAD.unpack_from(buf, pos + 9)
+            if start <= end and crc and clen <= _MAX_COMPRESSION_NAME:
+                try:
+                    _chunk_records(buf, pos + 9, pos + 9 + length)
+                    return pos
+                except Exception:
+                    pass
+        pos += 1
+
+
+def _topic_filter(wanted: Collection[str] | None) -> Callable[[str], bool]:
+    if wanted is None:
+        return lambda _topic: True
+    exact = {t for t in wanted if not any(c in t for c in "*?[")}
+    patterns = [t for t in wanted if t not in exact]
+    return lambda topic: topic in exact or any(fnmatch.fnmatchcase(topic, p) for p in patterns)
+
+
+# ----- convenience API
+def iter_messages(
+    path: Path | str, topics: Collection[str] | None = None, report: list[ReadReport] | None = None
+) -> Iterator[RecordedMessage]:
+    """Messages of one file in file order, read up to (and past, where possible) any damage.
+    Pass a list as ``report`` to get the :class:`ReadReport` appended when the iteration ends."""
+    scan = McapScan(path)
+    yield from scan.messages(topics)
+    if report is not None:
+        report.append(scan.report)
+
+
+def read_metadata(path: Path | str) -> dict[str, dict[str, str]]:
+    """The file's metadata records by name (the last one wins); reads no chunk."""
+    scan = McapScan(path)
+    for _ in scan.messages(decode_chunks=False):
+        pass
+    return scan.metadata
+
+
+def read_settings_json(path: Path | str) -> dict[str, Any] | None:
+    """The recorded effective settings (metadata ``settings``), None if the file has none."""
+    import json
+
+    record = read_metadata(path).get(topics.METADATA_SETTINGS)
+    if not record or "json" not in record:
+        return None
+    return json.loads(record["json"])
+
+
+# An input of the pipeline: ("raw", log_time_ns, source_name, RawRecord),
+# ("control", log_time_ns, "", ControlEvent) or ("gap", log_time_ns, source_name, dict)
+Input = tuple[str, int, str, Any]
+
+
+def decode_inputs(scan: McapScan) -> Iterator[Input]:
+    """The pipeline inputs of a scan, decoded; undecodable ones are counted in the report."""
+    rejected = scan.report.rejected_inputs
+    for msg in scan.messages(["/raw/*", topics.CONTROL.name, topics.GAP.name]):
+        topic = msg.channel.topic
+        try:
+            if topic.startswith(topics.RAW_TOPIC_PREFIX):
+                source = topic[len(topics.RAW_TOPIC_PREFIX) :]
+                yield ("raw", msg.log_time_ns, source, RawRecord.decode(msg.data))
+            elif topic == topics.CONTROL.name:
+                yield ("control", msg.log_time_ns, "", ControlEvent.from_json(msg.data))
+            else:
+                gap = topics.decode_json(msg.data)
+                yield ("gap", msg.log_time_ns, str(gap.get("source", "")), gap)
+        except (ValueError, ControlEventError) as exc:
+            key = f"{topic}: {type(exc).__name__}"
+            rejected[key] = rejected.get(key, 0) + 1
+
+
+def read_inputs(path: Path | str, report: list[ReadReport] | None = None) -> Iterator[Input]:
+    """The recorded pipeline inputs of one file, decoded, in the order the live pipeline saw them."""
+    scan = McapScan(path)
+    yield from decode_inputs(scan)
+    if report is not None:
+        report.append(scan.report)

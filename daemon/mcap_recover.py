@@ -1,0 +1,169 @@
+"""Repair of MCAP logs whose writer died (no footer) or whose chunks were damaged.
+
+The tolerant linear pass of ``mcap_reader`` reads every message it can; they are written, with
+their channels, schemas, times and every metadata record, into a new, complete file. In place, the
+new file is written beside the old one and renamed over it only once it is complete and fsynced,
+so a crash during recovery loses nothing. The damaged original is kept as ``<name>.damaged`` when
+damage was found inside the file (a missing footer or a torn last chunk leaves nothing that any
+tool could read from the original, so then it is not kept).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+from stemflex.daemon import mcap_topics as topics
+from stemflex.daemon.mcap_reader import MAGIC, ChannelInfo, Damage, McapScan
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RecoveryReport:
+    """What a recovery saved (messages, log-time span in ns) and what it could not."""
+
+    source: Path
+    output: Path
+    messages: int = 0
+    start_ns: int | None = None
+    end_ns: int | None = None
+    had_footer: bool = False
+    damage: list[Damage] = field(default_factory=list)
+    unknown_channel: int = 0
+    kept_damaged: Path | None = None
+
+    @property
+    def damaged_inside(self) -> bool:
+        """Damage before the end (a bad chunk or record): the original may be worth keeping. A torn
+        tail is not: nothing can decode a cut-off chunk."""
+        return any(d.kind != "truncated" for d in self.damage) or bool(self.unknown_channel)
+
+    @property
+    def span_s(self) -> float:
+        if self.start_ns is None or self.end_ns is None:
+            return 0.0
+        return (self.end_ns - self.start_ns) / 1e9
+
+    def summary(self) -> str:
+        lines = [
+            f"{self.source} -> {self.output}: {self.messages} messages saved, "
+            f"{self.span_s:.3f} s of log time"
+            + (f" ({self.start_ns}..{self.end_ns} ns)" if self.start_ns is not None else "")
+        ]
+        if not self.had_footer:
+            lines.append("  the file had no footer (its writer did not finish)")
+        lines += [f"  lost: {d.describe()}" for d in self.damage]
+        if self.unknown_channel:
+            lines.append(f"  lost: {self.unknown_channel} messages on channels whose definition was lost")
+        if self.kept_damaged:
+            lines.append(f"  the damaged original is kept as {self.kept_damaged}")
+        return "\n".join(lines)
+
+
+def is_complete(path: Path | str) -> bool:
+    """True when the file ends in a footer and the closing magic (its writer finished)."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size < 2 * len(MAGIC) + 9 + 20:
+            return False
+        with open(path, "rb") as fh:
+            fh.seek(size - len(MAGIC) - 29)
+            tail = fh.read()
+    except OSError:
+        return False
+    return tail[-len(MAGIC) :] == MAGIC and tail[0] == 0x02
+
+
+def unfinished_files(data_dir: Path | str, pattern: str = "*.mcap") -> list[Path]:
+    """MCAP files in ``data_dir`` left without a footer (what the service repairs at start)."""
+    return sorted(p for p in Path(data_dir).glob(pattern) if p.is_file() and not is_complete(p))
+
+
+def recover(path: Path | str, out: Path | str) -> RecoveryReport:
+    """Write every readable message and metadata record of ``path`` into a complete file ``out``."""
+    src, dst = Path(path), Path(out)
+    if src.resolve() == dst.resolve():
+        raise ValueError("recover into another file; use repair_in_place for the same path")
+    scan = McapScan(src)
+    report = RecoveryReport(src, dst)
+    schema_ids: dict[tuple[str, str, bytes], int] = {}
+    channel_ids: dict[int, int] = {}
+    with open(dst, "wb") as fh:
+        writer = Writer(fh, compression=CompressionType.ZSTD)
+        writer.start(profile=topics.PROFILE, library="stemflex recover")
+        written_metadata: dict[str, dict[str, str]] = {}
+
+        def sync_metadata() -> None:
+            for name, values in scan.metadata.items():
+                if written_metadata.get(name) != values:
+                    writer.add_metadata(name, values)
+                    written_metadata[name] = dict(values)
+
+        def channel_of(info: ChannelInfo) -> int:
+            schema_id = 0
+            if info.schema_encoding:
+                key = (info.schema_name, info.schema_encoding, info.schema)
+                schema_id = schema_ids.get(key) or writer.register_schema(*key)
+                schema_ids[key] = schema_id
+            cid = writer.register_channel(info.topic, info.message_encoding, schema_id, info.metadata)
+            channel_ids[info.id] = cid
+            return cid
+
+        for msg in scan.messages():
+            if len(written_metadata) != len(scan.metadata):
+                sync_metadata()
+            cid = channel_ids.get(msg.channel.id)
+            if cid is None:
+                cid = channel_of(msg.channel)
+            writer.add_message(cid, msg.log_time_ns, msg.data, msg.publish_time_ns)
+        sync_metadata()
+        writer.finish()
+        fh.flush()
+        os.fsync(fh.fileno())
+    r = scan.report
+    report.messages, report.start_ns, report.end_ns = r.messages, r.start_ns, r.end_ns
+    report.had_footer, report.damage, report.unknown_channel = r.complete, r.damage, r.unknown_channel
+    return report
+
+
+def repair_in_place(path: Path | str, keep_damaged: bool | None = None) -> RecoveryReport:
+    """Recover ``path`` into itself via a temporary file and an atomic rename.
+
+    ``keep_damaged``: keep the original as ``<name>.damaged``; None (default): keep it only when
+    the damage is inside the file (see ``RecoveryReport.damaged_inside``).
+    """
+    src = Path(path)
+    tmp = src.with_name(src.name + ".recovering")
+    try:
+        report = recover(src, tmp)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    keep = report.damaged_inside if keep_damaged is None else keep_damaged
+    if keep:
+        damaged = src.with_name(src.name + ".damaged")
+        os.replace(src, damaged)
+        report.kept_damaged = damaged
+    os.replace(tmp, src)
+    _fsync_dir(src.parent)
+    report.output = src
+    log.info("recovered %s", report.summary())
+    return report
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
