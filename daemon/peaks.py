@@ -1,0 +1,121 @@
+"""Stem peaks in a plot's force trace: noise level, detection, and the peak value of each stem.
+
+Pure numpy/scipy on arrays in sample (time) order. Units: forces N, travel mm.
+
+A stem's peak is the force just before it slips under the bar: the trace rises along a smooth flank,
+then drops sharply. The largest noisy sample near the top is biased upwards by the noise, so the peak
+value is taken from a quadratic least-squares fit of the rising flank (the ``flank_fraction * s`` of
+travel before the drop), evaluated half a sample past the last pre-drop sample (the drop happens
+somewhere between two samples). Within that short window the samples are taken as equally spaced in
+time, which keeps the fit free of the encoder's and the device clock's quantization.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import find_peaks
+from stemflex.config.processing import PeakSettings
+
+_MAD_TO_SIGMA = 1.482602218505602  # 1 / Phi^-1(3/4): MAD of a normal variable -> its sigma
+_SECOND_DIFF_GAIN = np.sqrt(6.0)  # std of x[i-1] - 2 x[i] + x[i+1] for white noise of std 1
+
+
+@dataclass(frozen=True)
+class StemPeaks:
+    """The peaks found in one trace. Arrays have one entry per peak, in travel order."""
+
+    index: np.ndarray  # index of the last sample before each drop
+    x_mm: np.ndarray  # bar travel at each peak
+    t_s: np.ndarray  # host time of each peak sample
+    fx_n: np.ndarray  # peak value (flank fit or the sample maximum, see PeakSettings.refine)
+    fx_sample_n: np.ndarray  # the raw sample value at index
+    noise_n: float  # noise level of the trace (sigma estimate)
+    prominence_n: float  # the prominence threshold used
+    min_distance_mm: float  # the minimum peak distance used
+
+    def __len__(self) -> int:
+        return int(self.index.size)
+
+
+def estimate_noise(fx_n: np.ndarray) -> float:
+    """Noise sigma of a trace: MAD of its second differences (a high-pass that cancels slopes).
+
+    The stem drops are few and become outliers that the median ignores; NaN for fewer than 3 samples.
+    """
+    fx = np.asarray(fx_n, dtype=float)
+    if fx.size < 3:
+        return float("nan")
+    d2 = fx[:-2] - 2.0 * fx[1:-1] + fx[2:]
+    mad = float(np.median(np.abs(d2 - np.median(d2))))
+    return mad * _MAD_TO_SIGMA / _SECOND_DIFF_GAIN
+
+
+def _thin_by_travel(candidates: np.ndarray, x_mm: np.ndarray, fx_n: np.ndarray, min_mm: float) -> np.ndarray:
+    """Keep the highest peaks, dropping any lower one within ``min_mm`` of travel of a kept one."""
+    order = candidates[np.argsort(-fx_n[candidates], kind="stable")]
+    kept: list[int] = []
+    for i in order:
+        if all(abs(x_mm[i] - x_mm[j]) >= min_mm for j in kept):
+            kept.append(int(i))
+    return np.array(sorted(kept), dtype=np.intp)
+
+
+def _last_before_drop(fx_n: np.ndarray, x_mm: np.ndarray, i: int, reach_mm: float) -> int:
+    """The sample just before the steepest fall at or after candidate ``i`` (within ``reach_mm``).
+
+    The candidate is the largest sample; with noise it can sit a few samples before the drop, never
+    after it (the drop is far larger than the noise).
+    """
+    hi = i
+    while hi + 1 < fx_n.size and abs(x_mm[hi + 1] - x_mm[i]) <= reach_mm:
+        hi += 1
+    hi = min(hi + 1, fx_n.size - 1)
+    if hi <= i:
+        return i
+    falls = fx_n[i:hi] - fx_n[i + 1 : hi + 1]
+    return i + int(np.argmax(falls))
+
+
+def _flank_value(fx_n: np.ndarray, x_mm: np.ndarray, j: int, window_mm: float) -> float:
+    """Quadratic fit of the flank samples ending at j (travel within window_mm), at j + 0.5."""
+    start = j
+    while start > 0 and x_mm[j] - x_mm[start - 1] <= window_mm:
+        start -= 1
+    n = j - start + 1
+    if n < 3:
+        return float(fx_n[j])
+    k = np.arange(-n + 1, 1, dtype=float)  # sample offsets relative to j
+    degree = 2 if n >= 6 else 1
+    coef = np.polyfit(k, fx_n[start : j + 1], degree)
+    return float(np.polyval(coef, 0.5))
+
+
+def find_stem_peaks(
+    x_mm: np.ndarray, fx_n: np.ndarray, t_s: np.ndarray, spacing_mm: float, settings: PeakSettings
+) -> StemPeaks:
+    """Every stem peak of one plot's trace (samples in time order, x interpolated at force times)."""
+    x = np.asarray(x_mm, dtype=float)
+    fx = np.asarray(fx_n, dtype=float)
+    t = np.asarray(t_s, dtype=float)
+    noise = estimate_noise(fx)
+    min_mm = settings.min_distance_fraction * spacing_mm
+    empty = np.empty(0)
+    if fx.size < 3 or not np.isfinite(noise):
+        return StemPeaks(np.empty(0, np.intp), empty, empty, empty, empty, noise, float("nan"), min_mm)
+    top = float(np.max(fx))
+    prominence = max(settings.prominence_noise_factor * noise, settings.prominence_fraction * top)
+    if prominence <= 0:  # a flat, noiseless trace has no stems
+        prominence = np.finfo(float).tiny
+    candidates, _ = find_peaks(fx, prominence=prominence)
+    candidates = _thin_by_travel(candidates, x, fx, min_mm)
+    reach_mm = 0.1 * spacing_mm
+    window_mm = settings.flank_fraction * spacing_mm
+    index = np.array([_last_before_drop(fx, x, int(i), reach_mm) for i in candidates], dtype=np.intp)
+    index = np.unique(index)
+    if settings.refine == "flank_fit":
+        values = np.array([_flank_value(fx, x, int(j), window_mm) for j in index], dtype=float)
+    else:
+        values = fx[index].astype(float)
+    return StemPeaks(index, x[index], t[index], values, fx[index].astype(float), noise, prominence, min_mm)

@@ -1,0 +1,190 @@
+"""plots.csv: one row per finished plot, appended and fsynced as the plot ends.
+
+- Never half a row: each row is one ``os.write`` of the whole encoded line on an ``O_APPEND`` file,
+  then ``fsync``; a torn last line (power cut mid-write) is cut off when the file is opened again.
+- Never a plot twice: a plot's key is (plot_id, start_time); rows whose key is already in the file
+  are refused (counted, logged), so a restart or a repeated replay into the same file adds nothing.
+- The plot plan's own columns follow the standard ones; a row bringing a column the header lacks
+  widens the file once, atomically (rewrite to a temporary file, fsync, rename, fsync the folder).
+- Numbers have a fixed format per column (floats with fixed decimals, NaN as empty), so live and
+  replayed rows compare as text.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import math
+import os
+from collections.abc import Iterable, Mapping
+from datetime import UTC, datetime
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+COLUMNS = (
+    "plot_id",
+    "start_time",
+    "end_time",
+    "length_mm",
+    "height_mm",
+    "spacing_mm",
+    "spacing_estimated_mm",
+    "beams",
+    "u",
+    "m",
+    "fx_peaks_n",
+    "fx_peak_n",
+    "f_peak_n",
+    "ei_n_mm2",
+    "model",
+    "flags",
+    "mcap_file",
+)
+# decimals per float column: lengths 0.01 mm, forces 0.1 mN, EI 0.1 N*mm^2 (far below the noise)
+DECIMALS = {
+    "length_mm": 2,
+    "height_mm": 2,
+    "spacing_mm": 2,
+    "spacing_estimated_mm": 2,
+    "fx_peaks_n": 4,
+    "fx_peak_n": 4,
+    "f_peak_n": 4,
+    "ei_n_mm2": 1,
+}
+
+
+def format_float(value: float | None, decimals: int) -> str:
+    """Fixed decimals; NaN, inf and None as the empty string."""
+    if value is None or not math.isfinite(value):
+        return ""
+    text = f"{value:.{decimals}f}"
+    return "0." + "0" * decimals if text.startswith("-") and float(text) == 0 else text
+
+
+def format_int(value: int | None) -> str:
+    return "" if value is None else str(int(value))
+
+
+def iso_utc(wall_ns: int) -> str:
+    """ISO 8601 UTC with milliseconds, e.g. 2026-06-01T09:30:00.125Z (integer arithmetic: exact)."""
+    seconds, ns = divmod(int(wall_ns), 1_000_000_000)
+    stamp = datetime.fromtimestamp(seconds, tz=UTC).strftime("%Y-%m-%dT%H:%M:%S")
+    return f"{stamp}.{ns // 1_000_000:03d}Z"
+
+
+def plot_key(row: Mapping[str, str]) -> tuple[str, str]:
+    """The stable identity of a plot in the file: (plot_id, start_time)."""
+    return (row.get("plot_id", ""), row.get("start_time", ""))
+
+
+def _encode(values: Iterable[str]) -> bytes:
+    """One CSV line (quoted where needed, so a plan value with a comma or newline stays one field)."""
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow(list(values))
+    return buf.getvalue().encode("utf-8")
+
+
+class PlotsCsv:
+    """An append-only plots.csv. ``append(row)`` returns False for a plot already in the file."""
+
+    def __init__(self, path: str | os.PathLike[str], extra_columns: Iterable[str] = ()) -> None:
+        self.path = Path(path)
+        self.duplicates = 0
+        self.torn_bytes = 0
+        self._keys: set[tuple[str, str]] = set()
+        self.columns: list[str] = list(COLUMNS)
+        self._open_existing()
+        missing = [c for c in extra_columns if c not in self.columns]
+        if missing:
+            self._widen(missing)
+
+    # -- opening -------------------------------------------------------------------------------
+    def _open_existing(self) -> None:
+        if not self.path.exists() or self.path.stat().st_size == 0:
+            self._write_whole(self.columns, [])
+            return
+        data = self.path.read_bytes()
+        end = data.rfind(b"\n") + 1
+        if end < len(data):  # a torn last row (the write did not complete): cut it off
+            self.torn_bytes = len(data) - end
+            log.warning("%s: cutting off %d bytes of a torn last row", self.path, self.torn_bytes)
+            with open(self.path, "r+b") as f:
+                f.truncate(end)
+                f.flush()
+                os.fsync(f.fileno())
+            data = data[:end]
+        rows = list(csv.reader(io.StringIO(data.decode("utf-8"))))
+        if not rows:
+            self._write_whole(self.columns, [])
+            return
+        header = rows[0]
+        if header[: len(COLUMNS)] != list(COLUMNS):
+            raise ValueError(f"{self.path} is not a stemflex plots.csv (header {header[:3]}...)")
+        self.columns = header
+        for r in rows[1:]:
+            self._keys.add((r[0], r[1]) if len(r) > 1 else (r[0] if r else "", ""))
+
+    def _existing_rows(self) -> list[list[str]]:
+        with open(self.path, encoding="utf-8", newline="") as f:
+            return list(csv.reader(f))[1:]
+
+    def _write_whole(self, columns: list[str], rows: list[list[str]]) -> None:
+        """Write a complete file atomically: temporary file, fsync, rename, fsync the folder."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with open(tmp, "wb") as f:
+            f.write(_encode(columns))
+            for r in rows:
+                f.write(_encode(r + [""] * (len(columns) - len(r))))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.path)
+        dir_fd = os.open(self.path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+        self.columns = list(columns)
+
+    def _widen(self, new_columns: list[str]) -> None:
+        log.info("%s: adding columns %s", self.path, ", ".join(new_columns))
+        self._write_whole(self.columns + new_columns, self._existing_rows())
+
+    # -- appending ----------------------------------------------------------------------------
+    def __contains__(self, row: Mapping[str, str]) -> bool:
+        return plot_key(row) in self._keys
+
+    def append(self, row: Mapping[str, str]) -> bool:
+        """Append one row (column -> text) and fsync; False (and nothing written) if already there."""
+        key = plot_key(row)
+        if key in self._keys:
+            self.duplicates += 1
+            log.warning("%s: plot %s started %s is already in the file; not added again", self.path, *key)
+            return False
+        missing = [c for c in row if c not in self.columns]
+        if missing:
+            self._widen(missing)
+        line = _encode([str(row.get(c, "")) for c in self.columns])
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
+        try:
+            written = os.write(fd, line)
+            if written != len(line):  # a short write: undo it so no half row stays
+                os.ftruncate(fd, os.fstat(fd).st_size - written)
+                raise OSError(f"short write to {self.path}: {written} of {len(line)} bytes")
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        self._keys.add(key)
+        return True
+
+    def keys(self) -> set[tuple[str, str]]:
+        return set(self._keys)
+
+
+def read_rows(path: str | os.PathLike[str]) -> list[dict[str, str]]:
+    """All complete rows of a plots.csv as dicts (a torn last line is ignored)."""
+    data = Path(path).read_bytes()
+    data = data[: data.rfind(b"\n") + 1]
+    return list(csv.DictReader(io.StringIO(data.decode("utf-8"))))
