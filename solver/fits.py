@@ -26,10 +26,11 @@ _GAMMA_BREAK_LOW = -1.8316
 
 def _poly(n: NDArray[np.float64], coeffs: tuple[float, ...]) -> NDArray[np.float64]:
     """Horner evaluation of c0 + c1 n + c2 n^2 + ... (coefficients in increasing powers)."""
-    out = np.full_like(n, coeffs[-1])
-    for c in reversed(coeffs[:-1]):
-        out = out * n + c
-    return out
+    out = n * coeffs[-1] + coeffs[-2]
+    for c in reversed(coeffs[:-2]):
+        out *= n
+        out += c
+    return np.asarray(out)
 
 
 _GAMMA_HIGH = (0.841655, -0.0067807, 0.000438)  # 0.5 < n <= 10
@@ -44,29 +45,47 @@ _C_HIGH = (1.238845, 0.009113, -0.001929, 0.000191, -0.000007)  # -0.5 < n <= 10
 _C_LOW = (1.238945, 0.012035, 0.00454)  # -1.5 <= n <= -0.5
 
 
+def _piecewise(
+    n: ArrayLike, top: tuple[float, ...], lower: tuple[tuple[float, tuple[float, ...]], ...]
+) -> NDArray[np.float64]:
+    """Evaluate `top`, then each (bound, coeffs) of `lower` (descending bounds) where n <= bound.
+
+    A lower piece is only evaluated when some n reaches it (one min() instead of a full pass), which
+    keeps the common solver case, n >= 0, at one or two polynomials."""
+    arr = np.asarray(n, dtype=float)
+    out = _poly(arr, top)
+    if arr.size == 0:
+        return out
+    lowest = arr.min()
+    for bound, coeffs in lower:
+        if not lowest > bound:  # also when NaN is present
+            out = np.where(arr <= bound, _poly(arr, coeffs), out)
+    return out
+
+
 def gamma(n: ArrayLike) -> NDArray[np.float64]:
     """Characteristic radius factor gamma(n) (paper Eq. A6)."""
-    n = np.asarray(n, dtype=float)
-    return np.where(
-        n > _GAMMA_BREAK_HIGH,
-        _poly(n, _GAMMA_HIGH),
-        np.where(n > _GAMMA_BREAK_LOW, _poly(n, _GAMMA_MID), _poly(n, _GAMMA_LOW)),
-    )
+    return _piecewise(n, _GAMMA_HIGH, ((_GAMMA_BREAK_HIGH, _GAMMA_MID), (_GAMMA_BREAK_LOW, _GAMMA_LOW)))
 
 
 def k_theta(n: ArrayLike) -> NDArray[np.float64]:
     """Stiffness coefficient K_Theta(n) (paper Eq. A9, the three pieces of facts.md §1)."""
-    n = np.asarray(n, dtype=float)
-    return np.where(n > -1.0, _poly(n, _K_HIGH), np.where(n > -2.5, _poly(n, _K_MID), _poly(n, _K_LOW)))
+    return _piecewise(n, _K_HIGH, ((-1.0, _K_MID), (-2.5, _K_LOW)))
 
 
 def c_theta(n: ArrayLike) -> NDArray[np.float64]:
     """Parametric angle coefficient c_theta(n): theta_o = c_theta * Theta (paper Eq. A3)."""
-    n = np.asarray(n, dtype=float)
-    return np.where(n > -0.5, _poly(n, _C_HIGH), _poly(n, _C_LOW))
+    return _piecewise(n, _C_HIGH, ((-0.5, _C_LOW),))
 
 
 def n_in_fit_range(n: ArrayLike) -> NDArray[np.bool_]:
     """True where all three fits are used inside their fitted range (-1.5 <= n <= 10)."""
     n = np.asarray(n, dtype=float)
     return (n >= N_FIT_MIN_C_THETA) & (n <= N_FIT_MAX)
+
+
+def c_theta_slope(n: ArrayLike) -> NDArray[np.float64]:
+    """d c_theta / dn, for Newton steps on n = tan(c_theta(n) Theta)."""
+    high = tuple(k * c for k, c in enumerate(_C_HIGH))[1:]
+    low = tuple(k * c for k, c in enumerate(_C_LOW))[1:]
+    return _piecewise(n, high, ((-0.5, low),))

@@ -31,7 +31,7 @@ from stemflex.solver.result import SolveResult
 FloatArray = NDArray[np.float64]
 
 FORCE_DIRECTIONS: tuple[str, ...] = ("beam_i", "beam_next", "mean")
-GAMMA_TOL = 1e-13  # convergence of gamma and n between two iterations (absolute; n relative to 1 + n)
+GAMMA_TOL = 1e-12  # convergence of gamma and n between two iterations (absolute; n relative to 1 + n)
 MAX_ITER = 200
 MAX_STEMS = 5000  # a chain longer than this is reported as an error (spacing far too small)
 DEFLECTION_LIMIT_RAD = math.radians(50.0)
@@ -65,34 +65,66 @@ def _iterate_first_stem(
 ) -> StemState:
     """Fig. 4: start at n = 0, gamma = 0.8517; Theta from gamma, theta_o = c(n) Theta, n = tan theta_o,
     gamma = gamma(n); repeat until gamma and n stop changing. `theta_of(gamma, length, target)` is
-    Eq. 2 (target = bar height) or its x-form (target = tip x). Only unconverged rows are iterated."""
+    Eq. 2 (target = bar height) or its x-form (target = tip x).
+
+    Finished rows are dropped from the working set once enough of them have accumulated (dropping
+    costs a gather per array; a finished row iterated once more stays at its fixed point)."""
     size = length.shape[0]
-    gam = np.full(size, fits.GAMMA_START)
-    n = np.zeros(size)
-    converged = np.zeros(size, dtype=bool)
+    gam_out = np.full(size, fits.GAMMA_START)
+    n_out = np.zeros(size)
+    conv_out = np.zeros(size, dtype=bool)
+    fail_out = np.zeros(size, dtype=np.int8)
+    act = np.arange(size)
+    ln, tg = length, target
+    g, nn = gam_out.copy(), n_out.copy()
+    conv = np.zeros(size, dtype=bool)
     fail = np.zeros(size, dtype=np.int8)
-    active = np.arange(size)
-    for _ in range(MAX_ITER):
-        if active.size == 0:
-            break
-        g, nn = gam[active], n[active]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            th = theta_of(g, length[active], target[active])
-            tho = fits.c_theta(nn) * th
-            n_new = np.tan(tho)
-        g_new = fits.gamma(n_new)
-        bad_pivot = ~(th <= _HALF_PI)  # bar at or below the pivot (also catches NaN)
-        bad_angle = ~bad_pivot & ~(tho < _THETA_O_MAX)
-        done = (np.abs(g_new - g) <= GAMMA_TOL) & (np.abs(n_new - nn) <= GAMMA_TOL * (1.0 + np.abs(n_new)))
-        gam[active], n[active] = g_new, n_new
-        converged[active[done]] = True
-        fail[active[bad_pivot]] = _FAIL_BELOW_PIVOT
-        fail[active[bad_angle]] = _FAIL_END_ANGLE
-        active = active[~(done | bad_pivot | bad_angle)]
+    for it in range(MAX_ITER + 1):
+        last = it == MAX_ITER
+        if not last:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                th = theta_of(g, ln, tg)
+                tho = fits.c_theta(nn) * th
+                n_new = np.tan(tho)
+            g_new = fits.gamma(n_new)
+            bad_pivot = ~(th <= _HALF_PI)  # bar at or below the pivot (also catches NaN)
+            bad_angle = ~bad_pivot & ~(tho < _THETA_O_MAX)
+            with np.errstate(invalid="ignore"):
+                done = (np.abs(g_new - g) <= GAMMA_TOL) & (
+                    np.abs(n_new - nn) <= GAMMA_TOL * (1.0 + np.abs(n_new))
+                )
+            fresh = fail == 0
+            fail[fresh & bad_pivot] = _FAIL_BELOW_PIVOT
+            fail[fresh & bad_angle] = _FAIL_END_ANGLE
+            conv |= done & (fail == 0)
+            g, nn = g_new, n_new
+        finished = conv | (fail != 0)
+        count = int(finished.sum())
+        if last or count == act.size or count > 0.3 * act.size:
+            take = np.ones(act.size, dtype=bool) if last else finished
+            rows = act[take]
+            gam_out[rows], n_out[rows], conv_out[rows], fail_out[rows] = (
+                g[take],
+                nn[take],
+                conv[take],
+                fail[take],
+            )
+            keep = ~take
+            if not keep.any():
+                break
+            act, ln, tg, g, nn, conv, fail = (
+                act[keep],
+                ln[keep],
+                tg[keep],
+                g[keep],
+                nn[keep],
+                conv[keep],
+                fail[keep],
+            )
     with np.errstate(invalid="ignore"):
-        theta = theta_of(gam, length, target)
-        theta_o = fits.c_theta(n) * theta
-    return StemState(theta, theta_o, n, gam, converged & (fail == 0), fail)
+        theta = theta_of(gam_out, length, target)
+        theta_o = fits.c_theta(n_out) * theta
+    return StemState(theta, theta_o, n_out, gam_out, conv_out, fail_out)
 
 
 def _theta_from_height(g: FloatArray, length: FloatArray, height: FloatArray) -> FloatArray:
@@ -106,39 +138,63 @@ def _theta_from_tip_x(g: FloatArray, length: FloatArray, tip_x: FloatArray) -> F
 
 
 def _iterate_follower(theta: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
-    """Stem i > 1 with Theta_i fixed by Eq. 6: iterate n = tan(c_theta(n) Theta_i) from n = 0."""
-    n = np.zeros_like(theta)
+    """Stem i > 1 with Theta_i fixed by Eq. 6: solve n = tan(c_theta(n) Theta_i) by Newton's method
+    from n = tan(c_theta(0) Theta_i). c_theta is continuous for n > -0.5, so the root is unique and
+    Newton reaches the fixed point of the paper's iteration in 3-4 steps instead of 7-10. All rows are
+    stepped until all have converged (a converged row stays put)."""
+    n = np.tan(fits.c_theta(np.zeros_like(theta)) * theta)
     converged = np.zeros(theta.shape, dtype=bool)
-    active = np.arange(theta.shape[0])
     for _ in range(MAX_ITER):
-        if active.size == 0:
+        t = np.tan(fits.c_theta(n) * theta)
+        slope = 1.0 - (1.0 + t * t) * fits.c_theta_slope(n) * theta
+        n_new = n - (n - t) / slope
+        converged |= np.abs(n_new - n) <= GAMMA_TOL * (1.0 + np.abs(n_new))
+        n = n_new
+        if converged.all():
             break
-        nn = n[active]
-        n_new = np.tan(fits.c_theta(nn) * theta[active])
-        done = np.abs(n_new - nn) <= GAMMA_TOL * (1.0 + np.abs(n_new))
-        n[active] = n_new
-        converged[active[done]] = True
-        active = active[~done]
     return n, fits.c_theta(n) * theta, converged
+
+
+@dataclass
+class StemColumn:
+    """One stem position i of the chain for the rows that reach it (compact arrays, all of one length).
+
+    `rows` index the batch; `in_prev` index the previous column's arrays (the same rows)."""
+
+    rows: NDArray[np.intp]
+    in_prev: NDArray[np.intp]
+    theta: FloatArray
+    theta_o: FloatArray
+    n: FloatArray
+    gamma: FloatArray
+    x: FloatArray  # tip x from the stem's own base
+    tip_h: FloatArray  # gamma l sin(beta): tip height above the pivot
+    d: FloatArray  # x - s
+    phi: FloatArray  # direction of F_{i,i-1} from the vertical
+    arm_in: FloatArray  # moment arm of F_{i,i-1} about this stem's pivot
+    arm_back: FloatArray  # moment arm of the reaction of F_{i,i-1} about the previous stem's pivot
+    force_over_k: FloatArray | None = None  # |F_{i,i-1}| / K, 1/mm
 
 
 @dataclass(frozen=True)
 class Geometry:
-    """Everything at the first stem's maximum deflection that does not depend on EI: per-stem arrays
-    (rows, S) NaN-padded, and the forces divided by K (1/mm)."""
+    """Everything at the first stem's maximum deflection that does not depend on EI."""
 
+    columns: list[StemColumn]  # column 0: stem 1 (force from the bar), for rows with fail == 0
     u: NDArray[np.int64]
-    theta: FloatArray
-    theta_o: FloatArray
-    gamma: FloatArray
-    n: FloatArray
-    x: FloatArray
-    d: FloatArray
-    phi: FloatArray
-    force_over_k: FloatArray  # |F_{i,i-1}| / K, column 0 = F_peak / K
     converged: NDArray[np.bool_]
+    n_outside_fit: NDArray[np.bool_]
     fail: NDArray[np.int8]
     too_long: NDArray[np.bool_]
+
+    def first(self, name: str) -> FloatArray:
+        """Stem 1's quantity `name` for every batch row (NaN where stem 1 failed)."""
+        col = self.columns[0]
+        if col.rows.size == self.u.shape[0]:
+            return getattr(col, name)
+        out = np.full(self.u.shape[0], np.nan)
+        out[col.rows] = getattr(col, name)
+        return out
 
 
 def chain_geometry(
@@ -152,80 +208,74 @@ def chain_geometry(
 
     `beams_cap` is t, or MAX_STEMS + 1 when unknown. `first` is stem 1's converged state.
     """
-    rows = length.shape[0]
-    cols_theta = [first.theta]
-    cols_theta_o = [first.theta_o]
-    cols_n = [first.n]
-    cols_gamma = [first.gamma]
-    x1 = first.gamma * length * np.sin(first.theta)
-    h1 = first.gamma * length * np.cos(first.theta)  # gamma l sin(beta): tip height above the pivot
-    cols_x, cols_h, cols_d = [x1], [h1], [x1 - spacing]
+    size = length.shape[0]
+    rows = np.nonzero(first.fail == 0)[0]
+    ln = length[rows]
+    th, tho, g = first.theta[rows], first.theta_o[rows], first.gamma[rows]
+    x, tip_h = g * ln * np.sin(th), g * ln * np.cos(th)
+    phi = _HALF_PI - tho  # the bar pushes perpendicular to stem 1's end
+    col = StemColumn(
+        rows, rows, th, tho, first.n[rows], g, x, tip_h, x - spacing[rows], phi,
+        np.cos(phi) * x + np.sin(phi) * tip_h, np.zeros(rows.size),
+    )  # fmt: skip
+    columns = [col]
     converged = first.converged.copy()
-    u = np.ones(rows, dtype=np.int64)
-    u[first.fail != 0] = 0
-    too_long = np.zeros(rows, dtype=bool)
-    in_chain = first.fail == 0
-    j = 1  # number of stems so far
+    outside = np.zeros(size, dtype=bool)
+    outside[rows] = ~fits.n_in_fit_range(col.n)
+    u = np.zeros(size, dtype=np.int64)
+    u[rows] = 1
+    too_long = np.zeros(size, dtype=bool)
     while True:
-        with np.errstate(invalid="ignore"):
-            cont = in_chain & (cols_d[-1] > 0.0) & (beams_cap > j)
+        prev = columns[-1]
+        cont = (prev.d > 0.0) & (beams_cap[prev.rows] > len(columns))
         if not cont.any():
             break
-        if j >= MAX_STEMS:
-            too_long |= cont
+        if len(columns) >= MAX_STEMS:
+            too_long[prev.rows[cont]] = True
             break
-        idx = np.nonzero(cont)[0]
-        th = np.arctan2(cols_d[-1][idx], cols_h[-1][idx])  # Eq. 6
-        n_i, tho_i, conv_i = _iterate_follower(th)
-        g_i = fits.gamma(n_i)
-        x_i = g_i * length[idx] * np.sin(th)
-        h_i = g_i * length[idx] * np.cos(th)
-        for cols, vals in (
-            (cols_theta, th),
-            (cols_theta_o, tho_i),
-            (cols_n, n_i),
-            (cols_gamma, g_i),
-            (cols_x, x_i),
-            (cols_h, h_i),
-            (cols_d, x_i - spacing[idx]),
-        ):
-            col = np.full(rows, np.nan)
-            col[idx] = vals
-            cols.append(col)
-        converged[idx] &= conv_i
-        u[idx] = j + 1
-        in_chain = cont
-        j += 1
-
-    theta, theta_o, n = np.column_stack(cols_theta), np.column_stack(cols_theta_o), np.column_stack(cols_n)
-    gamma, x, hh, d = (np.column_stack(c) for c in (cols_gamma, cols_x, cols_h, cols_d))
-    # directions of F_{i,i-1} from the vertical: column 0 the bar (perpendicular to stem 1's end)
-    phi = np.full_like(theta, np.nan)
-    phi[:, 0] = _HALF_PI - theta_o[:, 0]
-    if theta.shape[1] > 1:
-        prev, this = theta_o[:, :-1], theta_o[:, 1:]
+        in_prev = np.nonzero(cont)[0]
+        rows = prev.rows[in_prev]
+        d_prev, h_prev, tho_prev = prev.d[in_prev], prev.tip_h[in_prev], prev.theta_o[in_prev]
+        th = np.arctan2(d_prev, h_prev)  # Eq. 6: stem i's link passes through stem i-1's tip
+        n_i, tho, conv = _iterate_follower(th)
+        g = fits.gamma(n_i)
+        ln = length[rows]
+        x, tip_h = g * ln * np.sin(th), g * ln * np.cos(th)
         if force_direction == "beam_i":
-            phi[:, 1:] = _HALF_PI - prev
+            phi = _HALF_PI - tho_prev
         elif force_direction == "beam_next":
-            phi[:, 1:] = _HALF_PI - this
+            phi = _HALF_PI - tho
         else:
-            phi[:, 1:] = _HALF_PI - 0.5 * (prev + this)
-    # moment arms about stem i's pivot: of F_{i,i-1} (applied at stem i-1's tip / the bar) ...
-    arm_in = np.empty_like(theta)
-    arm_in[:, 0] = np.cos(phi[:, 0]) * x[:, 0] + np.sin(phi[:, 0]) * hh[:, 0]
-    arm_in[:, 1:] = np.cos(phi[:, 1:]) * d[:, :-1] + np.sin(phi[:, 1:]) * hh[:, :-1]
-    # ... and of the reaction of F_{i+1,i} at stem i's own tip
-    arm_out = np.cos(phi[:, 1:]) * x[:, :-1] + np.sin(phi[:, 1:]) * hh[:, :-1]
-    f = np.full_like(theta, np.nan)
-    stems = theta.shape[1]
-    ahead = np.zeros(rows)
-    for col in range(stems - 1, -1, -1):
-        present = u > col
-        if col < stems - 1:
-            has_next = u > col + 1
-            ahead = np.where(has_next, f[:, col + 1] * np.where(has_next, arm_out[:, col], 0.0), 0.0)
-        f[:, col] = np.where(present, (theta[:, col] + ahead) / arm_in[:, col], np.nan)
-    return Geometry(u, theta, theta_o, gamma, n, x, d, phi, f, converged, first.fail, too_long)
+            phi = _HALF_PI - 0.5 * (tho_prev + tho)
+        cos_phi, sin_phi = np.cos(phi), np.sin(phi)
+        columns.append(
+            StemColumn(
+                rows,
+                in_prev,
+                th,
+                tho,
+                n_i,
+                g,
+                x,
+                tip_h,
+                x - spacing[rows],
+                phi,
+                cos_phi * d_prev + sin_phi * h_prev,  # Eqs. 11/14 denominators
+                cos_phi * prev.x[in_prev] + sin_phi * h_prev,  # Eqs. 14/15 numerators
+            )
+        )
+        converged[rows] &= conv
+        outside[rows] |= ~fits.n_in_fit_range(n_i)
+        u[rows] = len(columns)
+    # back up the chain: the last stem has only F_{i,i-1} (Eq. 11), the others also carry F_{i+1,i}
+    ahead = None
+    for col in reversed(columns):
+        torque = col.theta.copy()
+        if ahead is not None:
+            torque[ahead.in_prev] += ahead.force_over_k * ahead.arm_back
+        col.force_over_k = torque / col.arm_in
+        ahead = col
+    return Geometry(columns, u, converged, outside, first.fail, too_long)
 
 
 def _as_float(name: str, value: ArrayLike) -> FloatArray:
@@ -235,13 +285,12 @@ def _as_float(name: str, value: ArrayLike) -> FloatArray:
         raise ValueError(f"{name} must be a number or an array of numbers, got {value!r}") from None
 
 
-def _first_errors(checks: list[tuple[NDArray[np.bool_], Callable[[int], str]]], size: int) -> list[str]:
-    """Per row, the message of the first failed check ('' when all pass)."""
-    out = [""] * size
+def _first_errors(checks: list[tuple[NDArray[np.bool_], Callable[[int], str]]]) -> dict[int, str]:
+    """Row -> the message of its first failed check, for the rows that fail one."""
+    out: dict[int, str] = {}
     for bad, message in checks:
         for i in np.nonzero(bad)[0]:
-            if not out[i]:
-                out[i] = message(int(i))
+            out.setdefault(int(i), message(int(i)))
     return out
 
 
@@ -337,17 +386,18 @@ def solve(
                     ),
                 ),
             ],
-            size,
         )
-    ok = np.array([not m for m in msgs], dtype=bool)
-    _raise_first(msgs, errors)
+    ok = np.ones(size, dtype=bool)
+    ok[list(msgs)] = False
+    _raise_first(msgs, size, errors)
     beams_int = np.where(t_unknown | ~ok, 0, np.nan_to_num(t_raw)).astype(np.int64)
 
     idx = np.nonzero(ok)[0]
     first = _iterate_first_stem(length[idx], h_eff[idx], _theta_from_height)
     cap = np.where(beams_int[idx] > 0, beams_int[idx], MAX_STEMS + 1)
     geo = chain_geometry(length[idx], spacing[idx], cap, first, force_direction)
-    for k, i in enumerate(idx):
+    for k in np.nonzero((geo.fail != 0) | geo.too_long)[0]:
+        i = int(idx[k])
         if geo.fail[k] == _FAIL_BELOW_PIVOT:
             msgs[i] = (
                 f"height_mm={v(h_eff[i])} is at or below the PRBM pivot (1 - gamma) * length_mm "
@@ -358,19 +408,18 @@ def solve(
                 f"height_mm={v(h_eff[i])} is too low for length_mm={v(length[i])}: the stem end would "
                 "turn past 90 deg (deflection outside the PRBM)"
             )
-        elif geo.too_long[k]:
+        else:
             msgs[i] = f"spacing_mm={v(spacing[i])} is too small: more than {MAX_STEMS} stems in contact"
-    _raise_first(msgs, errors)
+    _raise_first(msgs, size, errors)
     return _assemble(
         length, height, spacing, hf, h_eff, beams_int, load_name, load, idx, geo, msgs, force_direction
     )
 
 
-def _raise_first(msgs: list[str], errors: str) -> None:
-    if errors == "raise":
-        for i, m in enumerate(msgs):
-            if m:
-                raise ValueError(f"row {i}: {m}" if len(msgs) > 1 else m)
+def _raise_first(msgs: dict[int, str], size: int, errors: str) -> None:
+    if errors == "raise" and msgs:
+        i = min(msgs)
+        raise ValueError(f"row {i}: {msgs[i]}" if size > 1 else msgs[i])
 
 
 def _assemble(
@@ -384,55 +433,74 @@ def _assemble(
     load: FloatArray,
     idx: NDArray[np.intp],
     geo: Geometry,
-    msgs: list[str],
+    msgs: dict[int, str],
     force_direction: str,
 ) -> SolveResult:
     size = length.shape[0]
-    good = np.array([not msgs[i] for i in idx], dtype=bool)
+    good = np.ones(idx.size, dtype=bool)  # over the solved subset
+    if msgs:
+        good[np.isin(idx, np.fromiter(msgs, dtype=np.intp))] = False
     stems = max(1, int(geo.u[good].max()) if good.any() else 1)
 
-    def per_stem(a: FloatArray) -> FloatArray:
-        out = np.full((size, stems), np.nan)
-        out[idx[good]] = a[good, :stems]
-        return out
-
-    def per_row(a: FloatArray, fill: float = np.nan) -> FloatArray:
-        out = np.full(size, fill, dtype=np.result_type(a, type(fill)))
-        out[idx[good]] = a[good]
-        return out
-
-    f1 = geo.force_over_k[:, 0]
-    sin_phi10 = np.sin(geo.phi[:, 0])
-    l_i = length[idx]
-    g1, kt1 = geo.gamma[:, 0], fits.k_theta(geo.n[:, 0])
+    f1, phi1 = geo.first("force_over_k"), geo.first("phi")
+    g1, n1 = geo.first("gamma"), geo.first("n")
+    sin_phi10 = np.sin(phi1)
+    l_sub = length[idx]
+    kt1 = fits.k_theta(np.nan_to_num(n1))
     x = load[idx]
     with np.errstate(invalid="ignore", divide="ignore"):
         if load_name == "ei_nmm2":
-            k = g1 * kt1 * x / l_i
+            k = g1 * kt1 * x / l_sub
         elif load_name == "f_peak_n":
             k = x / f1
         else:
             k = x / sin_phi10 / f1
         f_peak = k * f1
         fx_peak = f_peak * sin_phi10
-        ei = k * l_i / (g1 * kt1)
+        ei = k * l_sub / (g1 * kt1)
 
-    flags = np.zeros(len(idx), dtype=np.uint32)
+    flags = np.zeros(idx.size, dtype=np.uint32)
     with np.errstate(invalid="ignore"):
-        n_present = ~np.isnan(geo.n)
         conditions = {
-            Flag.DEFLECTION_OVER_50_DEG: geo.theta[:, 0] > DEFLECTION_LIMIT_RAD,
-            Flag.HEIGHT_RATIO_OVER_0_9: h_eff[idx] / l_i > HEIGHT_RATIO_LIMIT,
-            Flag.N_OUTSIDE_FIT: (n_present & ~fits.n_in_fit_range(np.nan_to_num(geo.n))).any(axis=1),
-            Flag.NO_CONTACT: ~(geo.d[:, 0] > 0),
+            Flag.DEFLECTION_OVER_50_DEG: geo.first("theta") > DEFLECTION_LIMIT_RAD,
+            Flag.HEIGHT_RATIO_OVER_0_9: h_eff[idx] / l_sub > HEIGHT_RATIO_LIMIT,
+            Flag.N_OUTSIDE_FIT: geo.n_outside_fit,
+            Flag.NO_CONTACT: ~(geo.first("d") > 0),
             Flag.NOT_CONVERGED: ~geo.converged,
         }
-        for flag, condition in conditions.items():
-            flags[condition] |= np.uint32(flag)
+    for flag, condition in conditions.items():
+        flags |= condition.astype(np.uint32) * np.uint32(flag)
+    identity = not msgs and idx.size == size  # every row solved: no scatter needed
 
-    u = per_row(geo.u, 0).astype(np.int64)
+    def per_row(a: NDArray, fill: float = np.nan) -> NDArray:
+        if identity:
+            return a
+        out = np.full(size, fill, dtype=a.dtype)
+        out[idx[good]] = a[good]
+        return out
+
+    # stored stem-major (S, N) so each column is one contiguous write; returned as (N, S) views
+    per_stem = {
+        name: np.full((stems, size), np.nan)
+        for name in ("theta", "theta_o", "gamma", "n", "x", "d", "phi", "force_over_k")
+    }
+    for j, col in enumerate(geo.columns[:stems]):
+        if identity:
+            target, keep = col.rows, slice(None)
+        else:
+            keep = good[col.rows]
+            target = idx[col.rows[keep]]
+        for name, out in per_stem.items():
+            out[j, target] = getattr(col, name)[keep]
+    per_stem["force_over_k"] *= per_row(k)
+    per_stem = {name: a.T for name, a in per_stem.items()}
+
+    u = per_row(geo.u, 0)
     m = np.where((beams_int > 0) & (u > 0), beams_int + 1 - u, -1).astype(np.int64)
-    width = max([1, *(len(msg) for msg in msgs)])
+    width = max([1, *(len(msg) for msg in msgs.values())])
+    error = np.zeros(size, dtype=f"<U{width}")
+    for i, msg in msgs.items():
+        error[i] = msg
     return SolveResult(
         length_mm=length,
         height_mm=height,
@@ -446,14 +514,14 @@ def _assemble(
         f_peak_n=per_row(f_peak),
         fx_peak_n=per_row(fx_peak),
         ei_nmm2=per_row(ei),
-        flags=per_row(flags, 0).astype(np.uint32),
-        error=np.array(msgs, dtype=f"<U{width}"),
-        theta_rad=per_stem(geo.theta),
-        theta_o_rad=per_stem(geo.theta_o),
-        gamma=per_stem(geo.gamma),
-        n=per_stem(geo.n),
-        x_mm=per_stem(geo.x),
-        d_mm=per_stem(geo.d),
-        phi_rad=per_stem(geo.phi),
-        contact_force_n=per_stem(geo.force_over_k * k[:, None]),
+        flags=per_row(flags, 0),
+        error=error,
+        theta_rad=per_stem["theta"],
+        theta_o_rad=per_stem["theta_o"],
+        gamma=per_stem["gamma"],
+        n=per_stem["n"],
+        x_mm=per_stem["x"],
+        d_mm=per_stem["d"],
+        phi_rad=per_stem["phi"],
+        contact_force_n=per_stem["force_over_k"],
     )
