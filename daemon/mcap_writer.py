@@ -2,7 +2,8 @@
 
 Crash safety: a background thread closes the open chunk and fsyncs the file at least every
 ``flush_interval_s`` (it runs at half that period), so a power cut loses at most that much; a file
-left without a footer is repaired by ``mcap_recover``. Rotation by size and age; each file is
+left without a footer is repaired by ``mcap_recover``. Rotation by size and age, decided before a
+message is written (an idle recording rotates with its next message); each file is
 self-describing (header, schemas, channels and every metadata record repeated). A disk that runs
 low (free space under ``min_free_bytes``) or any write error stops writing cleanly: the file is
 finished, ``healthy`` turns False, ``stop_reason`` says why, and no exception reaches the caller;
@@ -72,6 +73,7 @@ class LogWriter:
         self._channels: dict[str, int] = {}  # topic -> channel id in the current file
         self._file_opened_mono = 0.0
         self._pending_bytes = 0  # uncompressed bytes added since the last flush
+        self._file_bytes = 0  # bytes in the file at the last flush or chunk close
         self._dirty = False  # something written since the last fsync
         self._sequence = 0
         self.messages = 0  # messages written over all files
@@ -141,6 +143,11 @@ class LogWriter:
             if self._writer is None:
                 self.dropped += 1
                 return
+            if self._due_for_rotation():
+                self._rotate()
+                if self._writer is None:
+                    self.dropped += 1
+                    return
             channel = self._channels.get(source_name)
             try:
                 if channel is None:
@@ -163,6 +170,11 @@ class LogWriter:
             if self._writer is None:
                 self.dropped += 1
                 return
+            if self._due_for_rotation():
+                self._rotate()
+                if self._writer is None:
+                    self.dropped += 1
+                    return
             try:
                 channel = self._channels.get(topic.name)
                 if channel is None:
@@ -214,10 +226,21 @@ class LogWriter:
         self.messages += 1
         self._dirty = True
         self._pending_bytes += nbytes + _MESSAGE_OVERHEAD
-        if self._pending_bytes >= self.settings.chunk_bytes:
-            # the mcap writer has closed (or is about to close) the chunk: check size and age
+        if self._pending_bytes >= self.settings.chunk_bytes:  # the mcap writer closed the chunk
             self._pending_bytes = 0
-            self._maybe_rotate()
+            self._file_bytes = self._fh.tell()
+
+    def _due_for_rotation(self) -> bool:
+        """Checked *before* each message, so a message and whatever the pipeline makes of it land in
+        the same file (that keeps plots.csv's ``mcap_file`` reproducible by replay)."""
+        return (
+            self._file_bytes + self._pending_bytes >= self.settings.rotate_bytes
+            or time.monotonic() - self._file_opened_mono >= self.settings.rotate_s
+        )
+
+    def _rotate(self) -> None:
+        self._finish_file()
+        self._open_file()
 
     def _raw_channel(self, source_name: str) -> int:
         assert self._writer is not None
@@ -292,6 +315,7 @@ class LogWriter:
         self._sequence += 1
         self._file_opened_mono = time.monotonic()
         self._pending_bytes = 0
+        self._file_bytes = fh.tell()
         log.info("recording to %s", path)
 
     def _finish_file(self) -> None:
@@ -318,18 +342,6 @@ class LogWriter:
         log.error("MCAP recording stopped: %s", reason)
         self._finish_file()
 
-    def _maybe_rotate(self) -> None:
-        if self._writer is None:
-            return
-        too_old = time.monotonic() - self._file_opened_mono >= self.settings.rotate_s
-        try:
-            too_big = self._fh.tell() + self._pending_bytes >= self.settings.rotate_bytes
-        except OSError:
-            too_big = False
-        if too_old or too_big:
-            self._finish_file()
-            self._open_file()
-
     def _flush_locked(self) -> int | None:
         """Close the chunk, push it to the OS; return a dup of the fd to fsync outside the lock."""
         with self._lock:
@@ -341,7 +353,6 @@ class LogWriter:
                 self._fail(reason)
                 return None
             if not self._dirty:
-                self._maybe_rotate()
                 return None
             try:
                 self._writer.flush()
@@ -351,7 +362,7 @@ class LogWriter:
                 return None
             self._dirty = False
             self._pending_bytes = 0
-            self._maybe_rotate()
+            self._file_bytes = self._fh.tell()
             return fd
 
     def _fsync_dup(self, fd: int) -> None:
