@@ -48,7 +48,7 @@ class PeakSettings(StrictModel):
         0.15, ge=0, lt=1, description="and by this fraction of the plot's largest force"
     )
     flank_fraction: float = Field(
-        0.15,
+        0.25,
         gt=0,
         le=0.5,
         description="peak value from a quadratic fit of the rising flank over this fraction of s",

@@ -30,7 +30,7 @@ class StemPeaks:
     x_mm: np.ndarray  # bar travel at each peak
     t_s: np.ndarray  # host time of each peak sample
     fx_n: np.ndarray  # peak value (flank fit or the sample maximum, see PeakSettings.refine)
-    fx_sample_n: np.ndarray  # the raw sample value at index
+    fx_sample_n: np.ndarray  # the largest sample of each peak (what refine="max" reports)
     noise_n: float  # noise level of the trace (sigma estimate)
     prominence_n: float  # the prominence threshold used
     min_distance_mm: float  # the minimum peak distance used
@@ -113,9 +113,9 @@ def find_stem_peaks(
     reach_mm = 0.1 * spacing_mm
     window_mm = settings.flank_fraction * spacing_mm
     index = np.array([_last_before_drop(fx, x, int(i), reach_mm) for i in candidates], dtype=np.intp)
-    index = np.unique(index)
+    sample_max = fx[candidates].astype(float)
     if settings.refine == "flank_fit":
         values = np.array([_flank_value(fx, x, int(j), window_mm) for j in index], dtype=float)
     else:
-        values = fx[index].astype(float)
-    return StemPeaks(index, x[index], t[index], values, fx[index].astype(float), noise, prominence, min_mm)
+        values = sample_max
+    return StemPeaks(index, x[index], t[index], values, sample_max, noise, prominence, min_mm)
