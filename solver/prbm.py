@@ -525,3 +525,24 @@ def _assemble(
         phi_rad=per_stem["phi"],
         contact_force_n=per_stem["force_over_k"],
     )
+
+
+def bar_force_at_tip_x(
+    length_mm: FloatArray,
+    tip_x_mm: FloatArray,
+    spacing_mm: FloatArray,
+    beams: NDArray[np.int64],
+    ei_nmm2: FloatArray,
+    force_direction: str = "beam_i",
+) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.int64]]:
+    """The row with its first stem's tip pushed to x = tip_x_mm (from that stem's base) by a bar at the
+    tip: (F, Fx, virtual bar height, u) per element. Used to sweep the force curve (Sec. 2): the same
+    equations as `solve`, with Eq. 2 replaced by x_1 = gamma l sin(Theta_1). Inputs are assumed valid
+    1-D arrays of equal length (beams >= 1); no flags, no error text."""
+    first = _iterate_first_stem(length_mm, tip_x_mm, _theta_from_tip_x)
+    geo = chain_geometry(length_mm, spacing_mm, beams, first, force_direction)
+    g1, n1, th1 = geo.first("gamma"), geo.first("n"), geo.first("theta")
+    k = g1 * fits.k_theta(n1) * ei_nmm2 / length_mm
+    force = k * geo.first("force_over_k")
+    height = (1.0 - g1) * length_mm + g1 * length_mm * np.cos(th1)
+    return force, force * np.sin(geo.first("phi")), height, geo.u
