@@ -19,11 +19,18 @@ class RecordKind(enum.IntEnum):
 
 
 class CanFlags(enum.IntFlag):
+    """Record flags. The first four describe CAN frames; the LINE_* ones describe serial lines."""
+
     NONE = 0
     EXTENDED_ID = 1
     REMOTE = 2
     ERROR_FRAME = 4
     FD = 8
+    LINE_PARTIAL = 16  # the line's start or end was not seen (first line after open, cut by timeout/loss)
+    LINE_OVERLONG = 32  # the line exceeded the source's maximum length and was cut into pieces
+
+
+RecordFlags = CanFlags  # the same flags under a name that fits serial records too
 
 
 # kind, host_mono_ns, host_wall_ns, can_id, dlc, flags, data length

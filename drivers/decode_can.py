@@ -1,0 +1,128 @@
+"""Decoding of CAN frames into readings, by a configured layout or a DBC file (cantools)."""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+from stemflex.config.sources import CanSignalSettings, CanSourceSettings, FieldSettings
+from stemflex.drivers.reading import Reading
+from stemflex.drivers.records import CanFlags, RawRecord, RecordKind, Rejection
+
+
+@dataclass(frozen=True, slots=True)
+class _Signal:
+    role: str
+    start: int
+    end: int
+    fmt: struct.Struct | None  # floats; ints use int.from_bytes
+    byteorder: str
+    signed: bool
+    field: FieldSettings
+
+
+def _compile(sig: CanSignalSettings) -> _Signal:
+    fmt = None
+    if sig.type == "float":
+        fmt = struct.Struct(("<" if sig.byte_order == "little" else ">") + ("f" if sig.length == 4 else "d"))
+    end = sig.start_byte + sig.length
+    return _Signal(sig.role, sig.start_byte, end, fmt, sig.byte_order, sig.signed, sig)
+
+
+def _check(value: float, f: FieldSettings) -> float | Rejection:
+    if not math.isfinite(value):
+        return Rejection("not_finite", f.role)
+    if (f.min is not None and value < f.min) or (f.max is not None and value > f.max):
+        return Rejection("out_of_range", f"{f.role} {value:g}")
+    return value
+
+
+def _common(record: RawRecord) -> Rejection | None:
+    if record.kind != RecordKind.CAN_FRAME:
+        return Rejection("wrong_kind", f"kind {int(record.kind)} at a CAN decoder")
+    if record.flags & CanFlags.ERROR_FRAME:
+        return Rejection("error_frame", f"id {record.can_id:#x} data {record.data.hex()}")
+    if record.flags & CanFlags.REMOTE:
+        return Rejection("remote_frame", f"id {record.can_id:#x}")
+    return None
+
+
+class CanDecoder:
+    """Decodes the frames of one CAN source by its configured frame layout. Never raises."""
+
+    def __init__(self, settings: CanSourceSettings) -> None:
+        self._frames: dict[tuple[int, bool], tuple[int | None, int, list[_Signal]]] = {}
+        for fr in settings.frames:
+            sigs = [_compile(s) for s in fr.signals.values() if s.role != "ignore"]
+            need = max((s.end for s in sigs), default=0)
+            self._frames[(fr.arbitration_id, fr.extended_id)] = (fr.dlc, need, sigs)
+        self._dbc = DbcDecoder(settings) if settings.dbc is not None else None
+
+    def decode(self, record: RawRecord) -> Reading | Rejection:
+        bad = _common(record)
+        if bad is not None:
+            return bad
+        key = (record.can_id, bool(record.flags & CanFlags.EXTENDED_ID))
+        frame = self._frames.get(key)
+        if frame is None:
+            if self._dbc is not None:
+                return self._dbc.decode(record)
+            return Rejection("unknown_id", f"{record.can_id:#x}")
+        dlc, need, sigs = frame
+        data = record.data
+        if (dlc is not None and len(data) != dlc) or len(data) < need:
+            return Rejection("wrong_dlc", f"id {record.can_id:#x}: {len(data)} bytes")
+        values: dict[str, float] = {}
+        for s in sigs:
+            chunk = data[s.start : s.end]
+            if s.fmt is not None:
+                raw = s.fmt.unpack(chunk)[0]
+            else:
+                raw = int.from_bytes(chunk, s.byteorder, signed=s.signed)  # type: ignore[arg-type]
+            f = s.field
+            v = _check((raw * f.scale + f.offset) * f.factor, f)
+            if isinstance(v, Rejection):
+                return v
+            values[s.role] = v
+        return Reading(values.get("force"), values.get("position"), values.get("device_time"))
+
+
+class DbcDecoder:
+    """Frames described by a DBC file; needs cantools (the ``dbc`` extra)."""
+
+    def __init__(self, settings: CanSourceSettings) -> None:
+        assert settings.dbc is not None
+        try:
+            import cantools
+        except ImportError as exc:  # pragma: no cover - the extra is part of the test install
+            raise RuntimeError("a dbc file needs cantools: pip install 'stemflex[dbc]'") from exc
+        self._db = cantools.database.load_file(str(settings.dbc.file))
+        self._signals = {k: v for k, v in settings.dbc.signals.items() if v.role != "ignore"}
+        self._ids = {m.frame_id for m in self._db.messages}
+
+    def decode(self, record: RawRecord) -> Reading | Rejection:
+        bad = _common(record)
+        if bad is not None:
+            return bad
+        if record.can_id not in self._ids:
+            return Rejection("unknown_id", f"{record.can_id:#x}")
+        try:
+            decoded = self._db.decode_message(record.can_id, record.data, decode_choices=False)
+        except Exception as exc:  # cantools raises several types on short or bad data
+            return Rejection("wrong_dlc" if "too short" in str(exc).lower() else "dbc_decode", str(exc)[:80])
+        values: dict[str, float] = {}
+        for name, f in self._signals.items():
+            if name not in decoded:
+                continue
+            try:
+                raw = float(decoded[name])  # type: ignore[arg-type]
+            except (TypeError, ValueError):
+                return Rejection("number_format", name)
+            v = _check((raw * f.scale + f.offset) * f.factor, f)
+            if isinstance(v, Rejection):
+                return v
+            values[f.role] = v
+        if not values:
+            return Rejection("unknown_id", f"{record.can_id:#x}: no configured signal")
+        return Reading(values.get("force"), values.get("position"), values.get("device_time"))
