@@ -1,15 +1,235 @@
-"""`stemflex replay` (not implemented yet)."""
+"""`stemflex replay FILE.mcap [FILE ...]`: reprocess recorded sessions through the live pipeline."""
+
+from __future__ import annotations
 
 import argparse
+import csv
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import IO, TYPE_CHECKING
 
 from stemflex.daemon.cli import CommandError
 
-HELP = "(not implemented yet)"
+if TYPE_CHECKING:
+    from stemflex.daemon.replay import SettingsChange
+
+HELP = "reprocess MCAP logs through the same pipeline as live (recorded settings, or changed ones)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument("files", nargs="+", type=Path, metavar="FILE", help="MCAP logs (rotated files chain)")
+    parser.add_argument("--config", type=Path, help="TOML settings merged over the recorded ones")
+    parser.add_argument(
+        "--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+        help="change one setting, dotted key (plots.length_mm=190, solver.model=hifi); repeatable",
+    )
+    parser.add_argument("-o", "--output", type=Path, help="plots.csv to write (default: standard output)")
+    parser.add_argument("--jobs", "-j", type=int, default=1, help="recordings replayed in parallel")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+    parser.add_argument("--summary-json", type=Path, help="also write the summary as JSON to this file")
+    parser.add_argument(
+        "--realtime", action="store_true",
+        help="replay paced by the recorded timestamps into a live service (as if the devices were there)",
+    )
+    parser.add_argument("--rate", type=float, default=1.0, help="with --realtime: speed factor (2 = twice)")
+    parser.add_argument("--data-dir", type=Path, help="with --realtime: the service's data folder")
+    parser.add_argument("--socket", type=Path, help="with --realtime: the service's control socket")
+    parser.add_argument(
+        "--no-control", action="store_true", help="with --realtime: do not replay the recorded plot commands"
+    )
+
+
+class ProgressBar:
+    """One self-rewriting line on stderr: percent of bytes, MB/s; silent when not a terminal."""
+
+    def __init__(self, total_bytes: int, stream: IO[str] | None = None, enabled: bool | None = None) -> None:
+        self.stream = stream or sys.stderr
+        self.enabled = self.stream.isatty() if enabled is None else enabled
+        self.total = max(total_bytes, 1)
+        self.done = 0
+        self.started = time.perf_counter()
+        self._last_draw = 0.0
+
+    def __call__(self, nbytes: int) -> None:
+        self.done += nbytes
+        now = time.perf_counter()
+        if self.enabled and (now - self._last_draw >= 0.1 or self.done >= self.total):
+            self._last_draw = now
+            self._draw(now)
+
+    def _draw(self, now: float) -> None:
+        frac = min(self.done / self.total, 1.0)
+        width = 30
+        bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
+        rate = self.done / max(now - self.started, 1e-9) / 1e6
+        self.stream.write(f"\rreplay [{bar}] {frac * 100:5.1f}% {rate:6.1f} MB/s")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            self._draw(time.perf_counter())
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _write_stdout_csv(rows: list[dict[str, str]]) -> None:
+    from stemflex.daemon.plots_csv import COLUMNS
+
+    columns = list(COLUMNS)
+    for row in rows:
+        columns += [k for k in row if k not in columns]
+    writer = csv.writer(sys.stdout, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([row.get(c, "") for c in columns])
+
+
+def _summary(results: list, seconds: float) -> dict:
+    files = []
+    flags: dict[str, int] = {}
+    for r in results:
+        for row in r.rows:
+            for flag in filter(None, row.get("flags", "").split(";")):
+                flags[flag] = flags.get(flag, 0) + 1
+        files.append(
+            {
+                "files": [str(p) for p in r.files],
+                "plots": len(r.rows),
+                "raw_records": r.records,
+                "inputs": r.inputs,
+                "seconds": round(r.seconds, 3),
+                "damaged": r.damaged,
+                "reports": [rep.summary() for rep in r.reports if not rep.ok],
+                "rejected": r.pipeline.get("rejected", {}),
+                "error": r.error,
+            }
+        )
+    records = sum(r.records for r in results)
+    return {
+        "recordings": len(results),
+        "plots": sum(len(r.rows) for r in results),
+        "raw_records": records,
+        "seconds": round(seconds, 3),
+        "records_per_s": round(records / seconds) if seconds > 0 else None,
+        "flags": dict(sorted(flags.items())),
+        "failed": sum(1 for r in results if r.error),
+        "damaged": sum(1 for r in results if r.damaged),
+        "per_recording": files,
+    }
+
+
+def _print_summary(summary: dict) -> None:
+    err = sys.stderr
+    for rec in summary["per_recording"]:
+        name = ", ".join(Path(f).name for f in rec["files"])
+        state = "FAILED: " + rec["error"] if rec["error"] else ("damaged" if rec["damaged"] else "ok")
+        counts = f"{rec['plots']} plots, {rec['raw_records']} raw records, {rec['seconds']:.2f} s"
+        print(f"{name}: {counts}, {state}", file=err)
+        for text in rec["reports"]:
+            print("  " + text.replace("\n", "\n  "), file=err)
+        if rec["rejected"]:
+            rejected = ", ".join(f"{k} {v}" for k, v in rec["rejected"].items())
+            print(f"  rejected records: {rejected}", file=err)
+    rate = summary["records_per_s"]
+    print(
+        f"replayed {summary['recordings']} recordings: {summary['plots']} plots, "
+        f"{summary['raw_records']} raw records in {summary['seconds']:.2f} s ({rate} records/s); "
+        f"flags: {', '.join(f'{k} {v}' for k, v in summary['flags'].items()) or 'none'}",
+        file=err,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-    raise CommandError("not implemented yet")
+    from stemflex.daemon.replay import (
+        ReplaySettingsError,
+        SettingsChange,
+        group_recordings,
+        replay_many,
+        write_rows_csv,
+    )
+
+    for f in args.files:
+        if not f.is_file():
+            raise CommandError(f"no such file: {f}")
+    if args.config is not None and not args.config.is_file():
+        raise CommandError(f"no such settings file: {args.config}")
+    if args.jobs < 1:
+        raise CommandError("--jobs must be at least 1")
+    change = SettingsChange(args.config, tuple(args.sets))
+    if args.realtime:
+        return _realtime(args, change)
+    recordings = group_recordings(args.files)
+    total = sum(f.stat().st_size for f in args.files)
+    progress = ProgressBar(total, enabled=False if args.no_progress else None)
+    started = time.perf_counter()
+    try:
+        results = replay_many(recordings, change, args.jobs, progress)
+    except ReplaySettingsError as exc:
+        raise CommandError(str(exc)) from None
+    finally:
+        progress.close()
+    seconds = time.perf_counter() - started
+    rows = [row for r in results for row in r.rows]
+    if args.output is not None:
+        write_rows_csv(rows, args.output)
+    else:
+        _write_stdout_csv(rows)
+    summary = _summary(results, seconds)
+    _print_summary(summary)
+    if args.summary_json is not None:
+        args.summary_json.write_text(json.dumps(summary, indent=2) + "\n")
+    return 1 if summary["failed"] else 0
+
+
+def _realtime(args: argparse.Namespace, change: SettingsChange) -> int:
+    """Run the live service with the recorded sources played back at their recorded pace."""
+    from stemflex.daemon.replay import ReplaySettingsError, replay_settings
+    from stemflex.daemon.replay_source import replay_sources
+
+    if len(args.files) != 1:
+        raise CommandError("--realtime plays one file")
+    if args.rate <= 0:
+        raise CommandError("--rate must be positive")
+    from stemflex.daemon.mcap_reader import read_settings_json
+
+    path = args.files[0]
+    sets = list(change.sets)
+    if args.data_dir is not None:
+        sets.append(f'data_dir="{args.data_dir}"')
+    if args.socket is not None:
+        sets.append(f'control.socket_path="{args.socket}"')
+    try:
+        settings = replay_settings(read_settings_json(path), type(change)(change.config, tuple(sets)))
+    except ReplaySettingsError as exc:
+        raise CommandError(str(exc)) from None
+    from stemflex.daemon.replay_source import ControlPlayer
+    from stemflex.daemon.service import Service
+
+    holder: dict[str, Service] = {}
+    ended: set[str] = set()
+
+    def on_end(name: str) -> None:
+        ended.add(name)
+        if ended >= {s.name for s in sources} and "service" in holder:
+            holder["service"].stop("end of the recording")
+
+    sources = replay_sources(path, rate=args.rate, on_end=on_end)
+    service = holder["service"] = Service(settings, sources=sources)
+    player = None if args.no_control else ControlPlayer(path, settings.control.socket_path, sources[0].clock)
+    print(
+        f"playing {path.name} ({', '.join(s.name for s in sources)}) at {args.rate}x into the service; "
+        f"data in {settings.data_dir}, control socket {settings.control.socket_path}",
+        file=sys.stderr,
+    )
+    if player is not None:
+        threading.Timer(0.5, player.start).start()  # once the control socket listens
+    try:
+        return service.run()
+    finally:
+        if player is not None:
+            player.stop()
+            if player.errors:
+                print(f"control events not accepted: {'; '.join(player.errors[:5])}", file=sys.stderr)

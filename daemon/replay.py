@@ -1,0 +1,338 @@
+"""Reprocessing of recorded sessions: the recorded inputs through the same Pipeline as live.
+
+A recording (one MCAP file, or the chain of files a rotating writer made) is replayed with the
+settings it recorded (metadata ``settings``), optionally changed by a TOML file (merged over them)
+and ``--set key=value`` items (dotted keys), so that the unchanged replay reproduces the live
+plots.csv rows exactly and a changed one reprocesses the session. Damaged files are read up to
+(and past, where possible) the damage, which the result reports. Recordings run in parallel in a
+process pool; progress goes to a callback (bytes read).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+import tomllib
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource
+from stemflex.config.settings import Settings, read_toml
+from stemflex.daemon import mcap_topics as topics
+from stemflex.daemon.mcap_reader import McapScan, ReadReport, decode_inputs, read_metadata
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[int], None]  # bytes read since the last call
+
+
+class ReplaySettingsError(ValueError):
+    """Settings for a replay that cannot be used (bad --set item, unknown key, invalid value)."""
+
+
+class RecordedSettings(Settings):
+    """Settings built only from the given values: no environment variables, no settings file, so a
+    replay uses what was recorded and nothing of the machine it runs on."""
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        return (init_settings,)
+
+
+# ----- settings: recorded, then a TOML file, then --set items
+def parse_value(text: str) -> Any:
+    """A --set value as TOML (numbers, true/false, "strings", [arrays]); a bare word stays a string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_sets(items: Iterable[str]) -> list[tuple[list[str], Any]]:
+    """``plots.length_mm=190`` -> (["plots", "length_mm"], 190.0)."""
+    out = []
+    for item in items:
+        key, sep, value = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or not all(parts):
+            raise ReplaySettingsError(f"--set {item!r}: expected section.key=value, e.g. plots.length_mm=190")
+        out.append((parts, parse_value(value.strip())))
+    return out
+
+
+def _set_path(tree: Any, parts: list[str], value: Any, item: str) -> None:
+    node = tree
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ReplaySettingsError(f"--set {item}: {part!r} is not an index of a list of {len(node)}")
+            if last:
+                node[int(part)] = value
+            else:
+                node = node[int(part)]
+        elif isinstance(node, dict):
+            if last:
+                node[part] = value
+            else:
+                node = node.setdefault(part, {})
+        else:
+            raise ReplaySettingsError(f"--set {item}: {'.'.join(parts[:i])} is a value, not a section")
+
+
+def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` merged into a copy of ``base``: tables merge key by key, anything else replaces."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+@dataclass(frozen=True)
+class SettingsChange:
+    """How a replay changes the recorded settings (picklable: goes to the worker processes)."""
+
+    config: Path | None = None
+    sets: tuple[str, ...] = ()
+
+    @property
+    def changed(self) -> bool:
+        return self.config is not None or bool(self.sets)
+
+
+def replay_settings(recorded: dict[str, Any] | None, change: SettingsChange = SettingsChange()) -> Settings:
+    """The recorded settings (defaults if the log has none), the TOML file merged over them, then
+    the --set items; validated like the daemon's (unknown keys are errors)."""
+    tree = json.loads(json.dumps(recorded)) if recorded is not None else {}
+    if change.config is not None:
+        try:
+            tree = merge(tree, read_toml(change.config))
+        except ValueError as exc:
+            raise ReplaySettingsError(str(exc)) from exc
+    for (parts, value), item in zip(parse_sets(change.sets), change.sets, strict=True):
+        _set_path(tree, parts, value, item)
+    try:
+        return RecordedSettings(**tree)
+    except ValidationError as exc:
+        problems = []
+        for err in exc.errors():
+            key = ".".join(str(p) for p in err["loc"])
+            what = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
+            problems.append(f"{key}: {what}")
+        raise ReplaySettingsError("settings for the replay: " + "; ".join(problems)) from None
+
+
+# ----- recordings: files chained by a rotating writer
+def group_recordings(paths: Sequence[Path]) -> list[list[Path]]:
+    """Files that continue one another (``clock.previous_file`` of the next names the previous)
+    replay as one recording, so a plot that spans a rotation is one plot; others stand alone."""
+    paths = [Path(p) for p in paths]
+    previous: dict[Path, Path] = {}
+    for p in paths:
+        prev = read_metadata(p).get(topics.METADATA_CLOCK, {}).get("previous_file", "")
+        candidate = p.with_name(prev) if prev else None
+        if candidate is not None and candidate in paths and candidate != p:
+            previous[p] = candidate
+    following = {prev: p for p, prev in previous.items()}
+    groups: list[list[Path]] = []
+    for p in paths:
+        if p in previous:
+            continue  # it is reached from the file before it
+        chain = [p]
+        while chain[-1] in following and following[chain[-1]] not in chain:
+            chain.append(following[chain[-1]])
+        groups.append(chain)
+    return groups
+
+
+# ----- one recording
+@dataclass
+class ReplaySink:
+    """The replay's PipelineSink: counts outputs, keeps the plots.csv rows; ``mcap_file`` is the
+    name of the file being read (what the live sink wrote: the file current at the plot's end)."""
+
+    mcap_file: str = ""
+    rows: list[dict[str, str]] = field(default_factory=list)
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def emit(self, topic: Any, message: dict[str, Any], log_time_ns: int) -> None:
+        self.counts[topic.name] = self.counts.get(topic.name, 0) + 1
+
+    def plot_finished(self, row: dict[str, str]) -> None:
+        if not row.get("mcap_file"):
+            row = {**row, "mcap_file": self.mcap_file}
+        self.rows.append(row)
+
+
+@dataclass
+class ReplayResult:
+    """What one recording gave: rows, counts, reports of every file, time taken."""
+
+    files: list[Path]
+    rows: list[dict[str, str]] = field(default_factory=list)
+    records: int = 0
+    inputs: int = 0
+    bytes: int = 0
+    reports: list[ReadReport] = field(default_factory=list)
+    outputs: dict[str, int] = field(default_factory=dict)
+    pipeline: dict[str, Any] = field(default_factory=dict)
+    seconds: float = 0.0
+    error: str = ""
+
+    @property
+    def damaged(self) -> bool:
+        return any(not r.complete or r.damage or r.unknown_channel for r in self.reports)
+
+
+def replay_recording(
+    files: Sequence[Path], change: SettingsChange = SettingsChange(), progress: Progress | None = None
+) -> ReplayResult:
+    """Feed the recorded inputs of ``files`` (one recording, in order) through a new Pipeline."""
+    from stemflex.daemon.mcap_reader import read_settings_json
+    from stemflex.daemon.pipeline import Pipeline
+
+    started = time.perf_counter()
+    result = ReplayResult([Path(f) for f in files])
+    recorded = read_settings_json(result.files[0])
+    if recorded is None:
+        log.warning("%s has no recorded settings: replaying with the defaults", result.files[0])
+    settings = replay_settings(recorded, change)
+    sink = ReplaySink()
+    pipeline = Pipeline(settings, sink)
+    on_raw, on_control, on_gap = pipeline.on_raw, pipeline.on_control, pipeline.on_gap
+    last_t = 0
+    records = inputs = 0
+    for path in result.files:
+        sink.mcap_file = path.name
+        scan = McapScan(path)
+        reported = 0
+        for kind, t, source, payload in decode_inputs(scan):
+            inputs += 1
+            if kind == "raw":
+                records += 1
+                on_raw(source, payload)
+            elif kind == "control":
+                on_control(payload)
+            else:
+                on_gap(payload)
+            last_t = t
+            if progress is not None and not inputs & 0x3FFF:
+                progress(scan.position - reported)
+                reported = scan.position
+        if progress is not None:
+            progress(scan.report.file_bytes - reported)
+        result.reports.append(scan.report)
+        result.bytes += scan.report.file_bytes
+    pipeline.finish(last_t)
+    result.rows, result.outputs = sink.rows, sink.counts
+    result.records, result.inputs = records, inputs
+    result.pipeline = pipeline.status()
+    result.seconds = time.perf_counter() - started
+    return result
+
+
+# ----- many recordings, in parallel
+_worker_queue: Any = None
+
+
+def _init_worker(progress_queue: Any) -> None:
+    global _worker_queue
+    _worker_queue = progress_queue
+
+
+def _job(files: list[Path], change: SettingsChange) -> ReplayResult:
+    def report(nbytes: int) -> None:
+        if _worker_queue is not None and nbytes:
+            _worker_queue.put(nbytes)
+
+    try:
+        return replay_recording(files, change, report)
+    except ReplaySettingsError:
+        raise
+    except Exception as exc:  # one broken recording must not stop the others
+        log.exception("replaying %s failed", files[0])
+        return ReplayResult(list(files), error=f"{type(exc).__name__}: {exc}")
+
+
+def replay_many(
+    recordings: Sequence[Sequence[Path]],
+    change: SettingsChange = SettingsChange(),
+    jobs: int = 1,
+    progress: Progress | None = None,
+) -> list[ReplayResult]:
+    """Replay each recording (``jobs`` > 1: in a process pool); results in the given order."""
+    recordings = [list(r) for r in recordings]
+    if jobs <= 1 or len(recordings) <= 1:
+        out = []
+        for files in recordings:
+            try:
+                out.append(replay_recording(files, change, progress))
+            except ReplaySettingsError:
+                raise
+            except Exception as exc:
+                log.exception("replaying %s failed", files[0])
+                out.append(ReplayResult(files, error=f"{type(exc).__name__}: {exc}"))
+        return out
+    import multiprocessing
+    import queue as queue_mod
+
+    ctx = multiprocessing.get_context("spawn")
+    progress_queue = ctx.Queue()
+    results: dict[int, ReplayResult] = {}
+    workers = min(jobs, len(recordings))
+    with ProcessPoolExecutor(workers, ctx, initializer=_init_worker, initargs=(progress_queue,)) as pool:
+        futures = {pool.submit(_job, files, change): i for i, files in enumerate(recordings)}
+        pending = set(futures)
+        while pending:
+            try:
+                nbytes = progress_queue.get(timeout=0.1)
+                if progress is not None:
+                    progress(nbytes)
+            except queue_mod.Empty:
+                pass
+            done = {f for f in pending if f.done()}
+            for f in done:
+                results[futures[f]] = f.result()
+            pending -= done
+    while progress is not None:  # what the workers reported last
+        try:
+            progress(progress_queue.get_nowait())
+        except queue_mod.Empty:
+            break
+    return [results[i] for i in range(len(recordings))]
+
+
+def write_rows_csv(rows: Sequence[dict[str, str]], path: Path) -> None:
+    """A new plots.csv with ``rows`` (same format as the live one), written atomically."""
+    from stemflex.daemon.plots_csv import PlotsCsv
+
+    tmp = path.with_name(path.name + ".replay-tmp")
+    tmp.unlink(missing_ok=True)
+    extra: list[str] = []
+    for row in rows:
+        extra += [k for k in row if k not in extra]
+    csv_file = PlotsCsv(tmp, extra_columns=[c for c in extra if c not in _standard_columns()])
+    for row in rows:
+        csv_file.append(row)
+    tmp.replace(path)
+
+
+def _standard_columns() -> tuple[str, ...]:
+    from stemflex.daemon.plots_csv import COLUMNS
+
+    return COLUMNS

@@ -1,0 +1,183 @@
+"""A recorded session played back as if its devices were there: one ``Source`` per recorded source.
+
+Records come out at their recorded pace (``rate`` > 1 plays faster), re-stamped with the host's
+clocks at the moment they are handed on, exactly as a live source stamps what it reads, so a
+running service records and processes them like live data. All sources of one file share a
+:class:`ReplayClock`, so their records keep their recorded interleaving. The recorded control
+events (plot start/end, tare) can be played to the service's control socket at their recorded
+times by :class:`ControlPlayer`, so a demo gets the same plots.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import replace
+from pathlib import Path
+
+from stemflex.daemon import mcap_topics as topics
+from stemflex.daemon.control_events import ControlEvent, ControlEventError
+from stemflex.daemon.mcap_reader import McapScan
+from stemflex.drivers.records import RawRecord
+from stemflex.drivers.source import Source, SourceLost
+
+log = logging.getLogger(__name__)
+
+
+class ReplayClock:
+    """Recorded monotonic ns -> the monotonic second at which to hand the record on."""
+
+    def __init__(self, first_mono_ns: int, rate: float = 1.0) -> None:
+        if rate <= 0:
+            raise ValueError(f"rate must be positive, got {rate}")
+        self.first_mono_ns = first_mono_ns
+        self.rate = rate
+        self._start: float | None = None
+        self._lock = threading.Lock()
+
+    def start(self) -> None:
+        with self._lock:
+            if self._start is None:
+                self._start = time.monotonic()
+
+    def due_s(self, recorded_mono_ns: int) -> float:
+        self.start()
+        assert self._start is not None
+        return self._start + (recorded_mono_ns - self.first_mono_ns) / 1e9 / self.rate
+
+
+class ReplaySource(Source):
+    """The raw records of one recorded source, paced by their recorded host monotonic times.
+
+    At the end of the recording the source stays open and silent (``on_end`` is called once).
+    ``send`` accepts and drops commands (the recording cannot answer them).
+    """
+
+    def __init__(
+        self,
+        path: Path | str,
+        source_name: str,
+        clock: ReplayClock,
+        *,
+        restamp: bool = True,
+        on_end: Callable[[str], None] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.name = source_name
+        self.clock = clock
+        self.restamp = restamp
+        self.on_end = on_end
+        self.sent: list[bytes] = []
+        self.played = 0
+        self.ended = False
+        self._records: Iterator[RawRecord] | None = None
+        self._next: RawRecord | None = None
+
+    def open(self) -> None:
+        if not self.path.is_file():
+            raise SourceLost(f"recording {self.path} not found")
+        self._records = self._iter()
+        self._next = None
+        self.clock.start()
+
+    def _iter(self) -> Iterator[RawRecord]:
+        for msg in McapScan(self.path).messages([topics.raw_topic(self.name)]):
+            try:
+                yield RawRecord.decode(msg.data)
+            except ValueError as exc:
+                log.warning("%s: skipping an undecodable raw record of %s: %s", self.path, self.name, exc)
+
+    def close(self) -> None:
+        self._records = None
+
+    def recv(self, timeout_s: float) -> RawRecord | None:
+        if self._records is None:
+            raise SourceLost(f"replay source {self.name} is not open")
+        if self._next is None:
+            self._next = next(self._records, None)
+            if self._next is None:
+                if not self.ended:
+                    self.ended = True
+                    log.info("recording of %s ended after %d records", self.name, self.played)
+                    if self.on_end is not None:
+                        self.on_end(self.name)
+                time.sleep(timeout_s)
+                return None
+        wait = self.clock.due_s(self._next.host_mono_ns) - time.monotonic()
+        if wait > timeout_s:
+            time.sleep(max(timeout_s, 0.0))
+            return None
+        if wait > 0:
+            time.sleep(wait)
+        record, self._next = self._next, None
+        self.played += 1
+        if self.restamp:
+            record = replace(record, host_mono_ns=time.monotonic_ns(), host_wall_ns=time.time_ns())
+        return record
+
+    def send(self, data: bytes) -> None:
+        self.sent.append(bytes(data))
+
+
+def recorded_sources(path: Path | str) -> tuple[list[str], int | None]:
+    """The source names of a file's raw topics (in order of appearance) and the first raw log time."""
+    names: list[str] = []
+    first: int | None = None
+    scan = McapScan(path)
+    for msg in scan.messages(["/raw/*"]):
+        first = msg.log_time_ns if first is None else min(first, msg.log_time_ns)
+        name = topics.source_of(msg.channel.topic)
+        if name is not None and name not in names:
+            names.append(name)
+        raw_channels = sum(1 for c in scan.channels.values() if c.topic.startswith(topics.RAW_TOPIC_PREFIX))
+        if scan.report.messages > 1000 and raw_channels == len(names):
+            break
+    return names, first
+
+
+def replay_sources(
+    path: Path | str, rate: float = 1.0, on_end: Callable[[str], None] | None = None
+) -> list[ReplaySource]:
+    """One paced ``ReplaySource`` per source recorded in ``path``, sharing one clock."""
+    names, first = recorded_sources(path)
+    if not names or first is None:
+        raise ValueError(f"{path} holds no raw records")
+    clock = ReplayClock(first, rate)
+    return [ReplaySource(path, name, clock, on_end=on_end) for name in names]
+
+
+class ControlPlayer(threading.Thread):
+    """Plays a file's recorded control events to a service's control socket at their recorded time."""
+
+    def __init__(self, path: Path | str, socket_path: Path | str, clock: ReplayClock) -> None:
+        super().__init__(name="control-player", daemon=True)
+        self.path, self.socket_path, self.clock = Path(path), str(socket_path), clock
+        self.sent = 0
+        self.errors: list[str] = []
+        self._stop = threading.Event()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self) -> None:
+        from stemflex.daemon.control_socket import ControlError, request
+
+        for msg in McapScan(self.path).messages([topics.CONTROL.name]):
+            try:
+                event = ControlEvent.from_json(msg.data)
+            except ControlEventError as exc:
+                self.errors.append(str(exc))
+                continue
+            wait = self.clock.due_s(event.t_mono_ns) - time.monotonic()
+            if wait > 0 and self._stop.wait(wait):
+                return
+            fields: dict[str, object] = {}
+            if event.kind == "plot_start":
+                fields = {"plot_id": event.plot_id, "overrides": dict(event.overrides)}
+            try:
+                request(self.socket_path, event.kind, **fields)
+                self.sent += 1
+            except (ControlError, OSError) as exc:
+                self.errors.append(f"{event.kind}: {exc}")
