@@ -43,7 +43,8 @@ def test_socem_values_tare_and_garbage_through_a_pty():
         settings = socem_settings(path)
         with make_source(settings) as src:
             records = _collect(src, 1.2)
-        time.sleep(0.05)
+            emu.muted = True  # the device stops printing; take what is in flight before closing
+            records += _collect(src, 0.1)
     finally:
         emu.stop()
     assert emu.commands[:2] == ["s", "x"]  # the source started and stopped the device
@@ -126,6 +127,8 @@ def test_sequence_of_plots_with_pauses_and_host_calibration():
     try:
         with make_source(settings) as src:
             records = _collect(src, 1.0)
+            emu.muted = True
+            records += _collect(src, 0.1)
     finally:
         emu.stop()
     chain = SignalChain([settings], CalibrationSettings(tare_samples=10, direction=-1, force_gain=2.0))

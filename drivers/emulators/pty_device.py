@@ -40,6 +40,7 @@ class PtyDevice:
         self._stop = threading.Event()
         self._plugged = False
         self.undelivered_bytes = 0  # output dropped because nobody read the pty
+        self.muted = False  # produce nothing (time goes on): lets a reader drain before a clean stop
         self.t0 = 0.0
         self.error: BaseException | None = None
 

@@ -145,7 +145,7 @@ class SocemEmulator(PtyDevice):
         self._last_pos = float(block.position_mm[-1])
         raw_force = block.force_n * self._gain
         self._last_force = float(raw_force[-1])
-        if not self._running or not self._plugged:
+        if not self._running or not self._plugged or self.muted:
             return b""
         out = []
         garbage = dict(block.garbage)
