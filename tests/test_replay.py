@@ -1,0 +1,192 @@
+"""Replay of recorded sessions: exact reproduction, reprocessing, rotation, damage, the pool, pacing."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from stemflex.config.recording import RecordingSettings
+from stemflex.daemon.cli import main as cli_main
+from stemflex.daemon.plots_csv import read_rows
+from stemflex.daemon.replay import (
+    ReplaySettingsError,
+    SettingsChange,
+    group_recordings,
+    replay_many,
+    replay_recording,
+    replay_settings,
+)
+from stemflex.daemon.replay_source import ReplayClock, ReplaySource, replay_sources
+from stemflex.solver import models
+from test_replay_support import WALL0, Session, record_session
+
+PLOTS = [("A1", 6, 3.0), ("A2", 7, 2.0), ("A3", 2, 3.0), ("A4", 8, 2.5)]
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory: pytest.TempPathFactory) -> Session:
+    return record_session(tmp_path_factory.mktemp("live"), PLOTS, garbage_every=97)
+
+
+def test_replay_reproduces_the_live_rows_exactly(session: Session, tmp_path: Path) -> None:
+    live = read_rows(session.plots_csv)
+    assert [r["plot_id"] for r in live] == ["A1", "A2", "A3", "A4"]
+    [result] = replay_many(group_recordings(session.files))
+    assert result.rows == live
+    assert result.pipeline["rejected"] and sum(result.pipeline["rejected"].values()) == result.records // 97
+    assert not result.damaged
+    out = tmp_path / "replayed.csv"
+    assert cli_main(["replay", str(session.files[0]), "-o", str(out)]) == 0
+    assert out.read_bytes() == session.plots_csv.read_bytes()
+
+
+def test_changed_length_reprocesses_as_the_solver_says(session: Session) -> None:
+    live = {r["plot_id"]: r for r in read_rows(session.plots_csv)}
+    [result] = replay_many([session.files], SettingsChange(sets=("plots.length_mm=190",)))
+    solver = session.settings.solver
+    for row in result.rows:
+        before = live[row["plot_id"]]
+        assert row["length_mm"] == "190.00" and row["fx_peaks_n"] == before["fx_peaks_n"]  # same peaks
+        peaks = [float(v) for v in row["fx_peaks_n"].split(";")]
+        geometry = models.solve(
+            solver.model, length_mm=190.0, height_mm=165.0, spacing_mm=24.9, ei_nmm2=1.0,
+            force_direction=solver.force_direction, height_factor=solver.height_factor,
+        )
+        u = min(int(geometry.u[0]), len(peaks))
+        assert int(row["u"]) == u and int(row["m"]) == len(peaks) + 1 - u
+        used = peaks[: int(row["m"])]
+        # each peak and the mean are printed to 4 decimals: 1e-4 N covers both roundings
+        assert float(row["fx_peak_n"]) == pytest.approx(sum(used) / len(used), abs=1e-4)
+        solved = models.solve(
+            solver.model, length_mm=190.0, height_mm=165.0, spacing_mm=24.9, beams=len(peaks),
+            fx_peak_n=float(row["fx_peak_n"]), force_direction=solver.force_direction,
+            height_factor=solver.height_factor,
+        )
+        # EI is linear in the force: the 4-decimal force gives a relative error below 1e-4 / 1.9 N
+        assert float(row["ei_n_mm2"]) == pytest.approx(float(solved.ei_nmm2[0]), rel=1e-4)
+        assert float(row["ei_n_mm2"]) != pytest.approx(float(before["ei_n_mm2"]), rel=0.01)
+
+
+def test_settings_changes_are_validated() -> None:
+    recorded = json.loads(replay_settings(None).to_json())
+    assert replay_settings(recorded, SettingsChange(sets=("solver.model=hifi",))).solver.model == "hifi"
+    with pytest.raises(ReplaySettingsError, match=r"plots\.lenth_mm: unknown key"):
+        replay_settings(recorded, SettingsChange(sets=("plots.lenth_mm=190",)))
+    with pytest.raises(ReplaySettingsError, match=r"expected section\.key=value"):
+        replay_settings(recorded, SettingsChange(sets=("plots.length_mm",)))
+    with pytest.raises(ReplaySettingsError, match="height_mm"):
+        replay_settings(recorded, SettingsChange(sets=("plots.length_mm=100",)))  # below the bar height
+
+
+def test_config_file_is_merged_over_the_recorded_settings(session: Session, tmp_path: Path) -> None:
+    config = tmp_path / "reprocess.toml"
+    config.write_text("[plots]\nlength_mm = 190.0\n")
+    [by_file] = replay_many([session.files], SettingsChange(config=config))
+    [by_set] = replay_many([session.files], SettingsChange(sets=("plots.length_mm=190",)))
+    assert by_file.rows == by_set.rows
+
+
+def test_rotated_files_replay_as_one_recording(tmp_path: Path) -> None:
+    rec = RecordingSettings(rotate_bytes=64 * 1024, chunk_bytes=8 * 1024)
+    s = record_session(tmp_path / "live", PLOTS * 2, recording=rec)
+    assert len(s.files) >= 3
+    groups = group_recordings(list(reversed(s.files)))  # order given does not matter
+    assert groups == [s.files]
+    [result] = replay_many(groups)
+    live = read_rows(s.plots_csv)
+    assert result.rows == live
+    assert len({r["mcap_file"] for r in live}) >= 2  # the rows name the file current at each plot's end
+
+
+def test_truncated_and_corrupted_copies_replay_up_to_the_damage(session: Session, tmp_path: Path) -> None:
+    live = read_rows(session.plots_csv)
+    data = session.files[0].read_bytes()
+    torn = tmp_path / session.files[0].name  # same name: the mcap_file column stays comparable
+    torn.write_bytes(data[: len(data) * 2 // 3])
+    result = replay_recording([torn])
+    assert result.damaged and not result.reports[0].complete
+    assert 1 <= len(result.rows) <= len(live)
+    assert result.rows[:-1] == live[: len(result.rows) - 1]  # the plots before the cut are exact
+
+    small = record_session(tmp_path / "chunks", PLOTS, recording=RecordingSettings(chunk_bytes=4 * 1024))
+    with open(small.files[0], "rb") as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
+    bad = chunks[len(chunks) // 2]
+    broken = bytearray(small.files[0].read_bytes())
+    broken[bad.chunk_start_offset + bad.chunk_length - 50] ^= 0xFF
+    copy = tmp_path / "broken" / small.files[0].name
+    copy.parent.mkdir()
+    copy.write_bytes(bytes(broken))
+    result = replay_recording([copy])
+    [damage] = result.reports[0].damage
+    assert damage.kind == "bad_chunk" and damage.lost_messages
+    live_small = read_rows(small.plots_csv)
+    with open(small.files[0], "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    raw_id = next(c.id for c in summary.channels.values() if c.topic.startswith("/raw/"))
+    recorded_raw = summary.statistics.channel_message_counts[raw_id]
+    assert recorded_raw - damage.lost_messages <= result.records < recorded_raw  # the loss is bounded
+    assert len(result.rows) == len(live_small)  # still one row per plot
+    exact = 0
+    for replayed, original in zip(result.rows, live_small, strict=True):
+        if _mono_ns(original["end_time"]) < damage.lost_start_ns:  # type: ignore[operator]
+            assert replayed == original  # ended before the lost chunk: exact
+            exact += 1
+    assert exact >= 1
+
+
+def _mono_ns(iso: str) -> int:
+    """The synthetic session's host monotonic ns of a row's time (wall = WALL0 + mono there)."""
+    from datetime import datetime
+
+    wall = datetime.fromisoformat(iso.replace("Z", "+00:00")).timestamp()
+    return round(wall * 1000) * 1_000_000 - WALL0
+
+
+def test_pool_of_two_gives_the_same_rows_as_one_process(session: Session, tmp_path: Path, capsys) -> None:
+    other = record_session(tmp_path / "other", [("B1", 6, 4.0)])
+    out1, out2 = tmp_path / "one.csv", tmp_path / "two.csv"
+    summary = tmp_path / "summary.json"
+    args = [str(session.files[0]), str(other.files[0])]
+    assert cli_main(["replay", *args, "-o", str(out1), "--no-progress"]) == 0
+    assert cli_main(["replay", *args, "-o", str(out2), "--jobs", "2", "--summary-json", str(summary)]) == 0
+    assert out1.read_bytes() == out2.read_bytes()
+    rows = read_rows(out2)
+    assert [r["plot_id"] for r in rows] == ["A1", "A2", "A3", "A4", "B1"]
+    facts = json.loads(summary.read_text())
+    assert facts["recordings"] == 2 and facts["plots"] == 5 and facts["failed"] == 0
+    assert "replayed 2 recordings: 5 plots" in capsys.readouterr().err
+
+
+def test_replay_source_paces_restamps_and_keeps_the_interleaving(session: Session) -> None:
+    [source] = replay_sources(session.files[0], rate=20.0)
+    source.open()
+    got = []
+    started = time.monotonic_ns()
+    while len(got) < 200:
+        record = source.recv(0.5)
+        assert record is not None
+        got.append(record)
+    elapsed_s = (time.monotonic_ns() - started) / 1e9
+    # 200 records 2 ms apart at 20x: 20 ms of replay (the first one is due at once)
+    assert 199 * 0.002 / 20 * 0.9 <= elapsed_s < 0.5
+    assert all(b.host_mono_ns >= a.host_mono_ns for a, b in itertools.pairwise(got))
+    assert got[0].host_mono_ns >= started  # stamped when handed on, like a live source
+    original = ReplaySource(session.files[0], source.name, ReplayClock(0, 1e9), restamp=False)
+    original.open()
+    assert [original.recv(0.1).data for _ in range(200)] == [r.data for r in got]  # type: ignore[union-attr]
+    source.close()
+
+
+def test_replay_of_a_missing_or_bad_file_is_a_clear_error(tmp_path: Path, capsys) -> None:
+    assert cli_main(["replay", str(tmp_path / "nope.mcap")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    assert cli_main(["replay", str(junk), "-o", str(tmp_path / "out.csv"), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "bad_magic" in err and "0 plots" in err
