@@ -62,6 +62,14 @@ def _thin_by_travel(candidates: np.ndarray, x_mm: np.ndarray, fx_n: np.ndarray, 
     return np.array(sorted(kept), dtype=np.intp)
 
 
+def _release_ends(x_mm: np.ndarray, candidates: np.ndarray, reach_mm: float) -> np.ndarray:
+    """For each candidate, the last sample within ``reach_mm`` of travel after it (vectorized for
+    travel that only grows; the bar rarely goes back, and then the window is shorter, not wrong)."""
+    top = np.maximum.accumulate(x_mm)
+    ends = np.searchsorted(top, x_mm[candidates] + reach_mm, side="right") - 1
+    return np.maximum(ends, candidates)
+
+
 def _last_before_drop(fx_n: np.ndarray, x_mm: np.ndarray, i: int, reach_mm: float) -> int:
     """The sample just before the steepest fall at or after candidate ``i`` (within ``reach_mm``).
 
@@ -108,9 +116,16 @@ def find_stem_peaks(
     prominence = max(settings.prominence_noise_factor * noise, settings.prominence_fraction * top)
     if prominence <= 0:  # a flat, noiseless trace has no stems
         prominence = np.finfo(float).tiny
-    candidates, _ = find_peaks(fx, prominence=prominence)
+    # candidates stand out of the noise; a stem is a candidate whose force then drops by the
+    # threshold within the minimum peak distance (its release; on a flat flank the largest noisy
+    # sample can sit well before it). Measured on the release side only, so the decreasing peaks at
+    # the end of a row count as well as the equal ones.
+    reach_mm = min_mm
+    candidates, _ = find_peaks(fx, prominence=max(3.0 * noise, np.finfo(float).tiny))
+    ends = _release_ends(x, candidates, reach_mm)
+    drops = np.array([fx[c] - np.min(fx[c : e + 1]) for c, e in zip(candidates, ends, strict=True)])
+    candidates = candidates[drops >= prominence] if candidates.size else candidates
     candidates = _thin_by_travel(candidates, x, fx, min_mm)
-    reach_mm = 0.1 * spacing_mm
     window_mm = settings.flank_fraction * spacing_mm
     index = np.array([_last_before_drop(fx, x, int(i), reach_mm) for i in candidates], dtype=np.intp)
     sample_max = fx[candidates].astype(float)

@@ -34,7 +34,7 @@ def fit_sigma(n: int, sigma: float) -> float:
 
 
 def test_noise_estimate_matches_the_added_noise() -> None:
-    x, fx = sawtooth(8)
+    _, fx = sawtooth(8)
     rng = np.random.default_rng(1)
     for sigma in (0.005, 0.02, 0.1):
         noisy = fx + rng.normal(0.0, sigma, fx.size)

@@ -67,7 +67,7 @@ def test_a_torn_last_row_is_cut_off_when_opened(tmp_path: Path) -> None:
 def test_another_file_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "plots.csv"
     path.write_text("a,b,c\n1,2,3\n")
-    with pytest.raises(ValueError, match="not a stemflex plots.csv"):
+    with pytest.raises(ValueError, match=r"not a stemflex plots\.csv"):
         PlotsCsv(path)
 
 
