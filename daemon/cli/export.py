@@ -1,15 +1,55 @@
-"""`stemflex export` (not implemented yet)."""
+"""`stemflex export FILE.mcap --plots plots.csv | --samples samples.csv [--plot ID]`: stored data out."""
+
+from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 from stemflex.daemon.cli import CommandError
 
-HELP = "(not implemented yet)"
+HELP = "export a log's stored plot results (no recompute) or a plot's time, travel and force to CSV"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument("files", nargs="+", type=Path, metavar="FILE", help="MCAP log(s) of one recording")
+    parser.add_argument("--plots", type=Path, metavar="CSV", help="write the stored plot rows ('-': stdout)")
+    parser.add_argument("--samples", type=Path, metavar="CSV", help="write time, travel, force ('-': stdout)")
+    parser.add_argument("--plot", metavar="ID", help="with --samples: only this plot (its last measurement)")
 
 
 def run(args: argparse.Namespace) -> int:
-    raise CommandError("not implemented yet")
+    from stemflex.daemon.export import plot_samples, stored_plots, stored_rows, write_samples_csv
+    from stemflex.daemon.mcap_reader import ReadReport
+
+    if args.plots is None and args.samples is None:
+        raise CommandError("say what to export: --plots CSV and/or --samples CSV")
+    if args.plot is not None and args.samples is None:
+        raise CommandError("--plot goes with --samples")
+    for f in args.files:
+        if not f.is_file():
+            raise CommandError(f"no such file: {f}")
+    reports: list[ReadReport] = []
+    if args.plots is not None:
+        rows = stored_rows(args.files, reports)
+        from stemflex.daemon.replay import write_rows_csv
+
+        if str(args.plots) == "-":
+            from stemflex.daemon.cli.replay import _write_stdout_csv
+
+            _write_stdout_csv(rows)
+        else:
+            write_rows_csv(rows, args.plots)
+        print(f"{len(rows)} plots exported", file=sys.stderr)
+    if args.samples is not None:
+        try:
+            samples = plot_samples(args.files, args.plot, stored_plots(args.files))
+        except KeyError as exc:
+            raise CommandError(str(exc.args[0])) from None
+        out = sys.stdout if str(args.samples) == "-" else args.samples
+        n = write_samples_csv(samples, out)
+        print(f"{n} samples exported" + (f" of plot {args.plot}" if args.plot else ""), file=sys.stderr)
+    for report in reports:
+        if not report.ok:
+            print(report.summary(), file=sys.stderr)
+    return 0

@@ -1,15 +1,40 @@
-"""`stemflex figure` (not implemented yet)."""
+"""`stemflex figure FILE.mcap --plot ID -o plot.png`: force vs travel, peaks, and the model curve."""
+
+from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 from stemflex.daemon.cli import CommandError
 
-HELP = "(not implemented yet)"
+HELP = "draw a plot's force against bar travel with its peaks and the model curve for the solved EI"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument("files", nargs="+", type=Path, metavar="FILE", help="MCAP log(s) of one recording")
+    parser.add_argument("--plot", required=True, metavar="ID", help="the plot (its last measurement)")
+    parser.add_argument("-o", "--output", type=Path, required=True, help="PNG file to write")
+    parser.add_argument("--dpi", type=int, default=120)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise CommandError("not implemented yet")
+    for f in args.files:
+        if not f.is_file():
+            raise CommandError(f"no such file: {f}")
+    try:
+        from stemflex.daemon.figure import plot_figure
+    except ImportError as exc:
+        raise CommandError(f"figures need matplotlib (pip install 'stemflex[plot]'): {exc}") from None
+    try:
+        info = plot_figure(args.files, args.plot, args.output, dpi=args.dpi)
+    except KeyError as exc:
+        raise CommandError(str(exc.args[0])) from None
+    except ModuleNotFoundError as exc:
+        raise CommandError(f"figures need matplotlib (pip install 'stemflex[plot]'): {exc}") from None
+    print(
+        f"{args.output}: plot {info.plot_id}, {info.samples} samples, {info.peaks} peaks, "
+        f"{info.used} used, EI {info.ei_n_mm2}" + (f" ({info.note})" if info.note else ""),
+        file=sys.stderr,
+    )
+    return 0

@@ -1,0 +1,205 @@
+"""What a log stored, read back without recomputing: the plots' results and their samples.
+
+``stored_rows`` rebuilds the plots.csv rows from the outputs the pipeline logged (``/plot`` start
+and end, ``/peaks``, ``/result``, and the plan columns of the ``/control`` plot start), in the
+same fixed formats as the live CSV. ``plot_samples`` gives time, bar travel and force of a plot
+(or of the whole log) for any spreadsheet. Units: s, mm, N.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stemflex.daemon import mcap_topics as topics
+from stemflex.daemon.mcap_reader import McapScan, ReadReport
+
+PLOT, PEAKS, RESULT = "/plot", "/peaks", "/result"
+FORCE, POSITION = "/samples/force", "/samples/position"
+
+
+@dataclass
+class StoredPlot:
+    """One plot's logged outputs."""
+
+    plot_id: str
+    start: dict[str, Any]
+    end: dict[str, Any] | None = None
+    peaks: dict[str, Any] | None = None
+    result: dict[str, Any] | None = None
+    extra: dict[str, str] = field(default_factory=dict)
+    mcap_file: str = ""
+
+    @property
+    def start_mono_ns(self) -> int:
+        return int(self.start["t_mono_ns"])
+
+    @property
+    def end_mono_ns(self) -> int | None:
+        return None if self.end is None else int(self.end["t_mono_ns"])
+
+
+def stored_plots(paths: Iterable[Path], reports: list[ReadReport] | None = None) -> list[StoredPlot]:
+    """The plots of one recording (its files in order), as logged; a plot cut off by the end of a
+    damaged file has no end/result."""
+    plots: list[StoredPlot] = []
+    extra_of_next: list[dict[str, str]] = []
+    current: StoredPlot | None = None
+    for path in paths:
+        scan = McapScan(path)
+        for msg in scan.messages([PLOT, PEAKS, RESULT, topics.CONTROL.name]):
+            body = json.loads(msg.data)
+            topic = msg.channel.topic
+            if topic == topics.CONTROL.name:
+                if body.get("kind") == "plot_start":
+                    extra_of_next.append({str(k): str(v) for k, v in (body.get("extra") or {}).items()})
+            elif topic == PLOT and body.get("event") == "start":
+                current = StoredPlot(str(body["plot_id"]), body, mcap_file=path.name)
+                current.extra = extra_of_next.pop(0) if extra_of_next else {}
+                plots.append(current)
+            elif current is not None and body.get("plot_id") == current.plot_id:
+                if topic == PLOT:
+                    current.end = body
+                elif topic == PEAKS:
+                    current.peaks = body
+                else:
+                    current.result = body
+                    current.mcap_file = path.name
+        if reports is not None:
+            reports.append(scan.report)
+    return plots
+
+
+def stored_rows(paths: Iterable[Path], reports: list[ReadReport] | None = None) -> list[dict[str, str]]:
+    """The plots.csv rows of the finished plots, from the stored results (nothing recomputed)."""
+    from stemflex.daemon.plots_csv import DECIMALS, format_float, format_int, iso_utc
+
+    rows = []
+    for p in stored_plots(paths, reports):
+        r, end = p.result, p.end
+        if r is None or end is None:
+            continue
+        fx_peaks = (p.peaks or {}).get("fx_n") or []
+
+        def num(key: str, r: dict[str, Any] = r) -> str:
+            return format_float(r.get(key), DECIMALS[key])
+
+        row = {
+            "plot_id": p.plot_id,
+            "start_time": iso_utc(int(p.start["t_wall_ns"])),
+            "end_time": iso_utc(int(end["t_wall_ns"])),
+            "length_mm": num("length_mm"),
+            "height_mm": num("height_mm"),
+            "spacing_mm": num("spacing_mm"),
+            "spacing_estimated_mm": num("spacing_estimated_mm"),
+            "beams": format_int(r.get("beams")),
+            "u": format_int(r.get("u")),
+            "m": format_int(r.get("m")),
+            "fx_peaks_n": ";".join(
+                format_float(float(v) if v is not None else None, DECIMALS["fx_peaks_n"]) for v in fx_peaks
+            ),
+            "fx_peak_n": num("fx_peak_n"),
+            "f_peak_n": num("f_peak_n"),
+            "ei_n_mm2": num("ei_n_mm2"),
+            "model": str(r.get("model", "")),
+            "flags": ";".join(r.get("flags") or []),
+            "mcap_file": p.mcap_file,
+        }
+        for key, value in p.extra.items():
+            row[f"plan_{key}" if key in row else key] = value
+        rows.append(row)
+    return rows
+
+
+@dataclass
+class Samples:
+    """Force samples with the bar travel at their times (linear between position samples)."""
+
+    t_mono_s: np.ndarray  # host monotonic time, s
+    time_s: np.ndarray  # from the plot's start (or the first sample), s
+    travel_mm: np.ndarray  # from the plot's start position (or absolute without a plot), mm
+    force_n: np.ndarray
+    position_mm: np.ndarray  # absolute bar position at each force sample (what the peaks' x use)
+    plot_id: list[str]
+
+
+def plot_samples(
+    paths: Sequence[Path], plot_id: str | None = None, plots: list[StoredPlot] | None = None
+) -> Samples:
+    """The force samples of a plot (its last occurrence, if measured twice) or of the whole log."""
+    plots = stored_plots(paths) if plots is None else plots
+    window: tuple[float, float] | None = None
+    if plot_id is not None:
+        chosen = [p for p in plots if p.plot_id == plot_id]
+        if not chosen:
+            known = ", ".join(dict.fromkeys(p.plot_id for p in plots)) or "none"
+            raise KeyError(f"no plot {plot_id!r} in the log (plots: {known})")
+        p = chosen[-1]
+        window = (p.start_mono_ns / 1e9, (p.end_mono_ns or 2**62) / 1e9)
+    ft: list[float] = []
+    fv: list[float] = []
+    pt: list[float] = []
+    pv: list[float] = []
+    for path in paths:
+        for msg in McapScan(path).messages([FORCE, POSITION]):
+            body = json.loads(msg.data)
+            if msg.channel.topic == FORCE:
+                if body.get("force_n") is not None:
+                    ft.append(body["t_s"])
+                    fv.append(body["force_n"])
+            elif body.get("position_mm") is not None:
+                pt.append(body["t_s"])
+                pv.append(body["position_mm"])
+    t = np.asarray(ft, dtype=float)
+    f = np.asarray(fv, dtype=float)
+    pos_t, pos = np.asarray(pt, dtype=float), np.asarray(pv, dtype=float)
+    position = np.interp(t, pos_t, pos) if pos_t.size else np.full(t.size, np.nan)
+    if window is not None:
+        keep = (t >= window[0]) & (t <= window[1])
+        t, f, position = t[keep], f[keep], position[keep]
+        start_pos = float(np.interp(window[0], pos_t, pos)) if pos_t.size else float("nan")
+        time_s, travel = t - window[0], position - start_pos
+        ids = [plot_id or ""] * t.size
+    else:
+        time_s = t - (t[0] if t.size else 0.0)
+        travel = position
+        ids = _plot_ids(t, plots)
+    return Samples(t, time_s, travel, f, position, ids)
+
+
+def _plot_ids(t_s: np.ndarray, plots: list[StoredPlot]) -> list[str]:
+    ids = [""] * t_s.size
+    for p in plots:
+        lo = int(np.searchsorted(t_s, p.start_mono_ns / 1e9, "left"))
+        hi = int(np.searchsorted(t_s, (p.end_mono_ns or 2**62) / 1e9, "right"))
+        ids[lo:hi] = [p.plot_id] * (hi - lo)
+    return ids
+
+
+def write_samples_csv(samples: Samples, out: Path | Any) -> int:
+    """time_s, travel_mm, force_n, t_mono_s, plot_id; returns the number of rows."""
+    own = isinstance(out, str | Path)
+    fh = open(out, "w", newline="") if own else out  # noqa: SIM115
+    try:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["time_s", "travel_mm", "force_n", "t_mono_s", "plot_id"])
+        for i in range(samples.t_mono_s.size):
+            travel = samples.travel_mm[i]
+            w.writerow(
+                [
+                    f"{samples.time_s[i]:.6f}",
+                    "" if not np.isfinite(travel) else f"{travel:.3f}",
+                    f"{samples.force_n[i]:.4f}",
+                    f"{samples.t_mono_s[i]:.6f}",
+                    samples.plot_id[i],
+                ]
+            )
+    finally:
+        if own:
+            fh.close()
+    return int(samples.t_mono_s.size)
