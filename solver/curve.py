@@ -34,6 +34,7 @@ class ForceCurve:
     peak_x_mm: FloatArray  # (t,) bar position when stem k slips under the bar
     peak_fx_n: FloatArray
     peak_f_n: FloatArray
+    segment_max_fx_n: FloatArray  # (t,) largest Fx while stem k is frontmost (> peak at large deflection)
     u: int
     m: int
     f_peak_n: float
@@ -119,6 +120,7 @@ def force_curve(
         peak_x_mm=peak_x,
         peak_fx_n=peaks.fx_peak_n.copy(),
         peak_f_n=peaks.f_peak_n.copy(),
+        segment_max_fx_n=np.maximum(np.max(fx.reshape(t, npts), axis=1), peaks.fx_peak_n),
         u=int(peaks.u[0]),
         m=int(peaks.m[0]),
         f_peak_n=float(peaks.f_peak_n[0]),

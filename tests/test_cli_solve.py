@@ -1,0 +1,88 @@
+"""`stemflex solve` and `stemflex curve` as a user runs them: the installed console script, a subprocess."""
+
+import csv
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from stemflex.solver import prbm
+
+FIG9 = ["--length", "180", "--height", "165", "--spacing", "24.9", "--beams", "6"]
+
+
+def stemflex(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    exe = shutil.which("stemflex", path=str(Path(sys.executable).parent))
+    cmd = [exe] if exe else [sys.executable, "-m", "stemflex.daemon.cli"]
+    return subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=60, cwd=cwd)
+
+
+def test_solve_json_and_table() -> None:
+    out = stemflex("solve", *FIG9, "--ei", "63000", "--json")
+    assert out.returncode == 0, out.stderr
+    row = json.loads(out.stdout)
+    ref = prbm.solve(180.0, 165.0, 24.9, beams=6, ei_nmm2=63_000.0)
+    assert row["u"] == ref.u[0] == 3 and row["m"] == 4
+    assert row["fx_peak"] == ref.fx_peak_n[0] and row["f_peak"] == ref.f_peak_n[0]
+    assert row["ei"] == pytest.approx(63_000.0, rel=1e-12)
+    assert len(row["theta_deg"]) == 3 and row["flags"] == ["height_ratio_over_0.9"]
+    assert row["model"] == "prbm"
+    # the inverse from the printed Fx_peak, as a table, without --beams: m unknown
+    out = stemflex(
+        "solve", "--length", "180", "--height", "165", "--spacing", "24.9", "--fx", repr(row["fx_peak"])
+    )
+    assert out.returncode == 0, out.stderr
+    assert "EI = 63000 N*mm^2" in out.stdout and "u = 3 stems" in out.stdout and "m =" not in out.stdout
+    assert "flags: height_ratio_over_0.9" in out.stdout
+
+
+def test_solve_rejects_bad_input_with_a_one_line_error() -> None:
+    out = stemflex("solve", "--length", "180", "--height", "190", "--spacing", "24.9", "--force", "2")
+    assert out.returncode == 2
+    assert out.stderr.strip() == (
+        "stemflex solve: error: height_mm must be below length_mm (height_mm=190, length_mm=180)"
+    )
+    assert out.stdout == ""
+
+
+def test_solve_batch_writes_results_and_an_error_column(tmp_path: Path) -> None:
+    src = tmp_path / "in.csv"
+    src.write_text(
+        "plot,length,height,spacing,beams,fx\n"
+        "A1,180,165,24.9,6,3.998630770211779\n"
+        "A2,180,abc,24.9,6,4.0\n"
+        "A3,180,190,24.9,,2\n"
+        "A4,180,150,19.1,,1.5\n"
+    )
+    dst = tmp_path / "out.csv"
+    out = stemflex("solve", "--batch", str(src), "-o", str(dst))
+    assert out.returncode == 0, out.stderr
+    assert "2 of 4 row(s) not solved" in out.stderr
+    rows = list(csv.DictReader(dst.open()))
+    assert [r["plot"] for r in rows] == ["A1", "A2", "A3", "A4"]  # other columns are carried through
+    assert float(rows[0]["ei"]) == pytest.approx(63_000.0, rel=1e-10)
+    assert rows[0]["u"] == "3" and rows[0]["m"] == "4" and rows[0]["error"] == ""
+    assert rows[0]["flags"] == "height_ratio_over_0.9" and len(rows[0]["theta_deg"].split(";")) == 3
+    assert rows[1]["error"] == "height: not a number: 'abc'" and rows[1]["ei"] == ""
+    assert "height_mm must be below length_mm" in rows[2]["error"] and rows[2]["u"] == ""
+    ref = prbm.solve(180.0, 150.0, 19.1, fx_peak_n=1.5)
+    assert float(rows[3]["ei"]) == pytest.approx(ref.ei_nmm2[0], rel=1e-11) and rows[3]["m"] == ""
+    missing = tmp_path / "bad.csv"
+    missing.write_text("length,height,ei\n180,165,1\n")
+    out = stemflex("solve", "--batch", str(missing))
+    assert out.returncode == 2 and "missing column(s) spacing" in out.stderr
+
+
+def test_curve_csv_and_png(tmp_path: Path) -> None:
+    out = stemflex("curve", *FIG9, "--ei", "63000", "-o", "curve.csv", "--png", "fig.png", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "m = 4" in out.stdout
+    data = np.loadtxt(tmp_path / "curve.csv", delimiter=",", skiprows=1)
+    assert (tmp_path / "curve.csv").read_text().splitlines()[0] == "x_mm,fx_n,f_n"
+    assert np.all(np.diff(data[:, 0]) > 0)
+    ref = prbm.solve(180.0, 165.0, 24.9, beams=6, ei_nmm2=63_000.0)
+    assert int(np.sum(np.abs(data[:, 1] / ref.fx_peak_n[0] - 1) < 1e-9)) == 4  # repr() keeps full precision
+    assert (tmp_path / "fig.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
