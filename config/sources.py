@@ -199,7 +199,7 @@ class CalibrationSettings(StrictModel):
     counts_per_mm: float = Field(40.0, gt=0)
     direction: Literal[1, -1] = 1
     wrap_counts: int | None = Field(None, gt=1)  # modulus of a position counter (None: from the signal width)
-    reset_window_mm: float = Field(1.0, ge=0)  # a jump to within this of 0 is an encoder reset
+    max_step_mm: float = Field(50.0, gt=0)  # a jump back by more than this is an encoder reset
 
     @field_validator("force_gain", "load_cell_n_per_count")
     @classmethod

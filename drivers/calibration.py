@@ -33,27 +33,32 @@ class Unwrapper:
 
 
 class PositionTracker:
-    """Bar position in mm: unwraps a wrapping counter and detects encoder resets (a jump to ~0)."""
+    """Bar position in mm: unwraps a wrapping counter and detects encoder resets.
 
-    def __init__(self, modulus_mm: float | None, reset_window_mm: float, max_step_mm: float) -> None:
+    A reset (device rebooted, counter cleared by a stop command) is a jump back toward 0 by more than
+    ``max_step_mm``, a distance the bar cannot travel between two samples. For a wrapping counter a
+    jump is a wrap unless it lands within ``max_step_mm`` of 0 from a value far from both ends.
+    """
+
+    def __init__(self, modulus_mm: float | None, max_step_mm: float) -> None:
         self._unwrap = Unwrapper(modulus_mm) if modulus_mm else None
         self.modulus_mm = modulus_mm
-        self.reset_window_mm = reset_window_mm
         self.max_step_mm = max_step_mm
         self._last_raw: float | None = None
         self.resets = 0
 
-    def _near_edge(self, raw: float) -> bool:
-        near = abs(raw) <= self.reset_window_mm + self.max_step_mm
-        if self.modulus_mm:
-            near = near or abs(raw - self.modulus_mm) <= self.reset_window_mm + self.max_step_mm
-        return near
+    def _is_reset(self, last: float, raw: float) -> bool:
+        if self.modulus_mm is None:
+            return abs(raw) < abs(last) - self.max_step_mm
+        edge = 2 * self.max_step_mm
+        far = edge < last < self.modulus_mm - edge
+        return far and (raw <= self.max_step_mm or raw >= self.modulus_mm - self.max_step_mm)
 
     def update(self, raw_mm: float) -> float:
         """Raw position (mm, possibly wrapped) -> continuous position (mm) since the last reset."""
         last = self._last_raw
         self._last_raw = raw_mm
-        if last is not None and abs(raw_mm) <= self.reset_window_mm and not self._near_edge(last):
+        if last is not None and self._is_reset(last, raw_mm):
             self.resets += 1
             if self._unwrap is not None:
                 self._unwrap.restart()

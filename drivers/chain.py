@@ -34,8 +34,6 @@ from stemflex.drivers.decode_line import LineDecoder
 from stemflex.drivers.reading import Reading
 from stemflex.drivers.records import RawRecord, Rejection, Sample, Signal
 
-MAX_STEP_MM = 50.0  # a larger jump between position samples can only be an encoder reset or a wrap
-
 
 class Decoder(Protocol):
     def decode(self, record: RawRecord) -> Reading | Rejection: ...
@@ -79,9 +77,7 @@ class _SourceState:
             pos_mod = float(cal.wrap_counts)
         self.force_per_unit = cal.load_cell_n_per_count if self.force_unit == "counts" else 1.0
         _, self.time_modulus = _signal_meta(settings, "device_time")
-        self.position = PositionTracker(
-            pos_mod / self.pos_per_mm if pos_mod else None, cal.reset_window_mm, MAX_STEP_MM
-        )
+        self.position = PositionTracker(pos_mod / self.pos_per_mm if pos_mod else None, cal.max_step_mm)
         self.tare = ForceTare(cal.tare_samples, cal.tare_at_start)
         self.held: list[tuple[float, float, float | None]] = []  # forces awaiting the start tare
         self.clocks: dict[int, ClockAlignment] = {}  # one device clock per CAN id (0 for lines)
@@ -181,6 +177,7 @@ class SignalChain:
             "counts_per_mm": c.counts_per_mm,
             "direction": c.direction,
             "wrap_counts": c.wrap_counts,
+            "max_step_mm": c.max_step_mm,
             "sources": sources,
         }
 

@@ -1,0 +1,291 @@
+"""The live side: every source read on its own thread, lost devices reopened with backoff.
+
+The consumer gets, in arrival order, ``(source_name, RawRecord)`` items and ``Gap`` items. A gap says
+when a source delivered nothing it should have: the device was away (``source_lost``: from its last
+record, or from the start if it was never there, to the moment it was open again), or records were
+dropped because the consumer fell behind (``overflow``: the queue is bounded, so memory is; the
+dropped records are counted, and the gap covers their time span). Nothing disappears unaccounted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from stemflex.config.sources import CanSourceSettings, SerialSourceSettings
+from stemflex.drivers.records import RawRecord
+from stemflex.drivers.source import Source, SourceLost, make_source
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class Gap:
+    """A stretch of host monotonic time (ns) in which a source's data is missing, and why."""
+
+    source_name: str
+    start_mono_ns: int
+    end_mono_ns: int
+    reason: str  # "source_lost" or "overflow"
+    detail: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Gap:
+        return cls(str(d["source_name"]), int(d["start_mono_ns"]), int(d["end_mono_ns"]), str(d["reason"]),
+                   str(d.get("detail", "")))
+
+
+Item = tuple[str, RawRecord] | Gap
+
+
+@dataclass
+class SourceStatus:
+    """What the reader of one source knows (for status displays); counters since start."""
+
+    name: str
+    connected: bool = False
+    records: int = 0
+    opens: int = 0
+    losses: int = 0
+    dropped: int = 0  # records dropped on a full queue (each stretch also reported as a Gap)
+    last_error: str = ""
+    last_record_mono_ns: int = 0
+
+
+class _Reader:
+    """The thread of one source."""
+
+    def __init__(self, acq: Acquisition, source: Source) -> None:
+        self.acq = acq
+        self.source = source
+        self.status = SourceStatus(source.name)
+        self.lock = threading.Lock()  # open/close/send of the source
+        self.thread = threading.Thread(target=self._run, name=f"source-{source.name}", daemon=True)
+        self._lost_since_ns: int | None = None  # set while the source is away
+        self._lost_detail = ""
+        self._drop_start_ns = 0
+        self._drop_end_ns = 0
+        self._dropping = 0
+
+    def _run(self) -> None:
+        acq, st = self.acq, self.status
+        backoff = acq.backoff_initial_s
+        try:
+            while not acq._stop.is_set():
+                if not st.connected:
+                    if not self._try_open():
+                        acq._stop.wait(backoff)
+                        backoff = min(backoff * 2.0, acq.backoff_max_s)
+                        continue
+                    backoff = acq.backoff_initial_s
+                try:
+                    rec = self.source.recv(acq.recv_timeout_s)
+                except SourceLost as exc:
+                    self._lose(str(exc))
+                    continue
+                except Exception as exc:  # a backend bug must not kill acquisition: treat as a loss
+                    log.exception("%s: unexpected error in recv", st.name)
+                    self._lose(f"{type(exc).__name__}: {exc}")
+                    continue
+                if rec is not None:
+                    st.records += 1
+                    st.last_record_mono_ns = rec.host_mono_ns
+                    self._put((st.name, rec))
+        finally:
+            with self.lock:
+                if st.connected:
+                    st.connected = False
+                    with contextlib.suppress(Exception):
+                        self.source.close()
+            if self._lost_since_ns is not None:
+                self._emit_gap(self._lost_since_ns, time.monotonic_ns(), "source_lost",
+                               f"{self._lost_detail}; still away at close")
+            self._flush_drops(block=True)
+
+    def _try_open(self) -> bool:
+        st = self.status
+        with self.lock:
+            try:
+                self.source.open()
+            except Exception as exc:  # SourceLost, or a backend's own error type on open
+                st.last_error = str(exc) if isinstance(exc, SourceLost) else f"{type(exc).__name__}: {exc}"
+                if self._lost_since_ns is None and st.opens == 0:
+                    self._lost_since_ns = time.monotonic_ns()  # absent from the start: a gap until it opens
+                    self._lost_detail = f"not present at start: {st.last_error}"
+                    log.warning("%s: cannot open: %s", st.name, st.last_error)
+                return False
+            st.connected = True
+            st.opens += 1
+        log.info("%s: open", st.name)
+        if self._lost_since_ns is not None:
+            self._emit_gap(self._lost_since_ns, time.monotonic_ns(), "source_lost", self._lost_detail)
+            self._lost_since_ns = None
+        return True
+
+    def _lose(self, why: str) -> None:
+        st = self.status
+        log.warning("%s: lost: %s", st.name, why)
+        with self.lock:
+            st.connected = False
+            st.losses += 1
+            st.last_error = why
+            with contextlib.suppress(Exception):
+                self.source.close()
+        self._lost_since_ns = st.last_record_mono_ns or time.monotonic_ns()
+        self._lost_detail = why
+
+    def _put(self, item: Item) -> None:
+        q = self.acq._queue
+        if self._dropping and not self._flush_drops(block=False):
+            self._drop(item)  # still full: the gap must go first, so this record is dropped too
+            return
+        try:
+            q.put_nowait(item)
+        except queue.Full:
+            self._drop(item)
+
+    def _drop(self, item: Item) -> None:
+        assert not isinstance(item, Gap)
+        mono = item[1].host_mono_ns
+        if not self._dropping:
+            self._drop_start_ns = mono
+        self._drop_end_ns = mono
+        self._dropping += 1
+        self.status.dropped += 1
+        self.acq._overflow_records += 1
+
+    def _flush_drops(self, block: bool) -> bool:
+        """Report the records dropped so far as an overflow gap; False if the queue is still full."""
+        if not self._dropping:
+            return True
+        gap = Gap(self.status.name, self._drop_start_ns, self._drop_end_ns, "overflow",
+                  f"{self._dropping} records dropped: the consumer fell behind")
+        try:
+            if block:
+                self.acq._queue.put(gap, timeout=1.0)
+            else:
+                self.acq._queue.put_nowait(gap)
+        except queue.Full:
+            return False
+        self._dropping = 0
+        return True
+
+    def _emit_gap(self, start_ns: int, end_ns: int, reason: str, detail: str) -> None:
+        gap = Gap(self.status.name, start_ns, end_ns, reason, detail)
+        self.acq._gaps.append(gap)
+        try:
+            self.acq._queue.put(gap, timeout=5.0)
+        except queue.Full:
+            log.error("%s: queue full, gap not delivered: %s", self.status.name, gap)
+
+
+class Acquisition:
+    """Reads the sources on threads; ``get`` hands on records and gaps in arrival order.
+
+    ``sources`` are source settings (opened with ``make_source``) or ready-made ``Source`` objects
+    (e.g. a replay source). Memory is bounded by ``max_queue`` items.
+    """
+
+    def __init__(
+        self,
+        sources: Sequence[SerialSourceSettings | CanSourceSettings | Source],
+        *,
+        max_queue: int = 100_000,
+        backoff_initial_s: float = 0.2,
+        backoff_max_s: float = 5.0,
+        recv_timeout_s: float = 0.1,
+    ) -> None:
+        built = [s if isinstance(s, Source) else make_source(s) for s in sources]
+        names = [s.name for s in built]
+        if len(set(names)) != len(names):
+            raise ValueError(f"source names must be unique: {names}")
+        self.backoff_initial_s = backoff_initial_s
+        self.backoff_max_s = backoff_max_s
+        self.recv_timeout_s = recv_timeout_s
+        self._queue: queue.Queue[Item] = queue.Queue(maxsize=max_queue)
+        self._stop = threading.Event()
+        self._overflow_records = 0
+        self._gaps: list[Gap] = []
+        self._readers = {s.name: _Reader(self, s) for s in built}
+        self._started = False
+
+    def start(self) -> Acquisition:
+        """Start the reader threads (each opens its source, retrying with backoff)."""
+        if not self._started:
+            self._started = True
+            for r in self._readers.values():
+                r.thread.start()
+        return self
+
+    def __enter__(self) -> Acquisition:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def get(self, timeout_s: float) -> Item | None:
+        """The next record or gap, or None after ``timeout_s`` seconds."""
+        try:
+            return self._queue.get(timeout=timeout_s) if timeout_s > 0 else self._queue.get_nowait()
+        except queue.Empty:
+            return None
+
+    def send(self, source_name: str, data: bytes) -> None:
+        """Write bytes to a source (a command); ``SourceLost`` if it is not connected now."""
+        reader = self._reader(source_name)
+        with reader.lock:
+            if not reader.status.connected:
+                raise SourceLost(f"{source_name}: not connected")
+            reader.source.send(data)
+
+    def send_command(self, source_name: str, command: str, **values: object) -> bool:
+        """Send the source's configured ``start``/``stop``/``tare``/``calibrate`` command.
+
+        False if the source has no such command; ``SourceLost`` if it is not connected.
+        """
+        reader = self._reader(source_name)
+        text = getattr(reader.source.commands, command, None)
+        if not isinstance(text, str):
+            return False
+        self.send(source_name, text.format(**values).encode())
+        return True
+
+    def close(self) -> None:
+        """Stop the readers, close the sources (their stop commands are sent). Items stay readable."""
+        self._stop.set()
+        for r in self._readers.values():
+            if r.thread.is_alive():
+                r.thread.join(10.0)
+
+    @property
+    def source_names(self) -> list[str]:
+        return list(self._readers)
+
+    def status(self) -> dict[str, dict[str, Any]]:
+        """Per source: connected, records, opens, losses, dropped, last_error, last_record_mono_ns."""
+        return {name: asdict(r.status) for name, r in self._readers.items()}
+
+    @property
+    def overflow_records(self) -> int:
+        """Records dropped because the queue was full (all sources)."""
+        return self._overflow_records
+
+    @property
+    def gaps(self) -> list[Gap]:
+        """Every source_lost gap so far (also handed on through ``get``)."""
+        return list(self._gaps)
+
+    def _reader(self, name: str) -> _Reader:
+        try:
+            return self._readers[name]
+        except KeyError:
+            raise KeyError(f"no source named {name!r}: {', '.join(self._readers)}") from None

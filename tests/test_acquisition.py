@@ -1,0 +1,117 @@
+"""Acquisition: sources on threads, unplug/replug survived with the gap recorded, bounded queue."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from stemflex.config.sources import CalibrationSettings, can_settings, socem_settings
+from stemflex.drivers.acquisition import Acquisition, Gap
+from stemflex.drivers.chain import SignalChain
+from stemflex.drivers.emulators import PlayerConfig, Trace
+from stemflex.drivers.emulators.socem import SocemEmulator
+from stemflex.drivers.emulators.virtual import VirtualCanEmulator
+from stemflex.drivers.records import Rejection, Signal
+
+
+def _pump(acq: Acquisition, seconds: float) -> list:
+    items, end = [], time.monotonic() + seconds
+    while time.monotonic() < end:
+        it = acq.get(0.05)
+        if it is not None:
+            items.append(it)
+    return items
+
+
+def test_unplug_replug_gap_while_the_other_source_keeps_running(tmp_path):
+    long_plot = Trace(np.array([0.0, 1e5]), np.array([3.0, 3.0]))
+    emu = SocemEmulator([long_plot], PlayerConfig(rate_hz=300, speed_mm_s=200.0, pause_s=0.0),
+                        link=tmp_path / "ttySOCEM")
+    can_emu = VirtualCanEmulator([long_plot], PlayerConfig(rate_hz=200, speed_mm_s=100.0, pause_s=0.0),
+                                 channel="acq-test")
+    path = emu.start()
+    socem = socem_settings(path)
+    can = can_settings("acq-test", interface="virtual")
+    acq = Acquisition([socem, can], backoff_initial_s=0.02, backoff_max_s=0.05).start()
+    can_emu.start()
+    try:
+        items = _pump(acq, 0.6)
+        emu.unplug()
+        t_unplug = time.monotonic_ns()
+        items += _pump(acq, 0.6)
+        t_replug = time.monotonic_ns()
+        emu.replug()
+        items += _pump(acq, 0.8)
+        assert acq.send_command("socem", "tare") is True
+        items += _pump(acq, 0.2)
+    finally:
+        acq.close()
+        can_emu.stop()
+        emu.stop()
+    items += _pump(acq, 0.05)
+    gaps = [g for g in items if isinstance(g, Gap)]
+    assert len(gaps) == 1 and gaps[0].source_name == "socem" and gaps[0].reason == "source_lost"
+    gap = gaps[0]
+    socem_t = [r.host_mono_ns for it in items if not isinstance(it, Gap) for n, r in [it] if n == "socem"]
+    before = [t for t in socem_t if t <= gap.start_mono_ns]
+    after = [t for t in socem_t if t >= gap.end_mono_ns]
+    assert len(before) + len(after) == len(socem_t)  # no socem record inside its gap
+    assert before[-1] == gap.start_mono_ns <= t_unplug  # the gap starts at the last record before
+    assert t_replug <= gap.end_mono_ns <= after[0]  # and ends when the device was open again
+    assert len(before) > 100 and len(after) > 100
+    can_t = [r.host_mono_ns for it in items if not isinstance(it, Gap) for n, r in [it] if n == "can"]
+    inside = [t for t in can_t if gap.start_mono_ns < t < gap.end_mono_ns]
+    assert len(inside) > 50  # the CAN source kept running during the socem gap
+    assert "t" in emu.commands  # the tare command reached the (re-plugged) device
+    st = acq.status()["socem"]
+    assert st["opens"] == 2 and st["losses"] == 1 and not st["connected"]
+    # the re-plugged device rebooted: its encoder starts again at 0, which the chain counts as a reset
+    chain = SignalChain([socem, can], CalibrationSettings(tare_samples=5))
+    pos = []
+    for it in items:
+        if isinstance(it, Gap):
+            continue
+        out = chain.feed(*it)
+        if not isinstance(out, Rejection):
+            pos += [s.value for s in out if s.signal is Signal.POSITION and it[0] == "socem"]
+    assert chain.calibration()["sources"]["socem"]["encoder_resets"] == 1
+    jump = int(np.argmin(np.diff(pos)))
+    assert pos[jump] > 110 and pos[jump + 1] < 25  # ~0.6 s at 200 mm/s, then from 0 again
+    assert chain.counters().get("partial_line") == 2  # the first line after each open
+
+
+def test_source_absent_at_start_is_a_gap_until_it_appears(tmp_path):
+    link = tmp_path / "ttyLATE"
+    acq = Acquisition([socem_settings(str(link))], backoff_initial_s=0.05, backoff_max_s=0.1).start()
+    emu = SocemEmulator([Trace.ramp()], PlayerConfig(rate_hz=200), link=link)
+    try:
+        time.sleep(0.3)
+        emu.start()
+        items = _pump(acq, 0.6)
+    finally:
+        acq.close()
+        emu.stop()
+    assert isinstance(items[0], Gap) and items[0].reason == "source_lost"
+    assert items[0].detail.startswith("not present at start")
+    assert items[0].end_mono_ns - items[0].start_mono_ns > 0.25e9
+    assert sum(1 for it in items if not isinstance(it, Gap)) > 50
+
+
+def test_full_queue_drops_are_counted_and_reported_as_a_gap():
+    emu = SocemEmulator([Trace.ramp()], PlayerConfig(rate_hz=500))
+    path = emu.start()
+    acq = Acquisition([socem_settings(path)], max_queue=40).start()
+    try:
+        time.sleep(0.6)  # the consumer does not read: the queue fills and records are dropped
+        items = _pump(acq, 0.4)
+    finally:
+        acq.close()
+        emu.stop()
+    items += _pump(acq, 0.05)
+    gaps = [g for g in items if isinstance(g, Gap)]
+    dropped = acq.status()["socem"]["dropped"]
+    assert dropped > 100 and acq.overflow_records == dropped
+    assert all(g.reason == "overflow" for g in gaps)
+    assert sum(int(g.detail.split()[0]) for g in gaps) == dropped
+    records = sum(1 for it in items if not isinstance(it, Gap))
+    assert records + dropped == acq.status()["socem"]["records"]  # every record read is accounted for
