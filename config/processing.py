@@ -81,7 +81,7 @@ class QualitySettings(StrictModel):
         0.10, ge=0, description="relative standard deviation of the m peaks above this: peak_spread_high"
     )
     pattern_tolerance: float = Field(
-        0.10, ge=0, description="a peak after the m-th above mean*(1+tol): peak_pattern_mismatch"
+        0.10, ge=0, description="a peak off the model's pattern by more than this x mean: pattern mismatch"
     )
     spacing_tolerance: float = Field(
         0.20, ge=0, description="|estimated/configured spacing - 1| above this: spacing_mismatch"

@@ -124,7 +124,9 @@ def _num(v: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _solve(settings: ProcessingSettings, plot: FinishedPlot, beams: int | None, **load: float) -> Any:
+def _solve(
+    settings: ProcessingSettings, plot: FinishedPlot, beams: int | np.ndarray | None, **load: float
+) -> Any:
     g = plot.geometry
     s = settings.solver
     return models.solve(
@@ -138,6 +140,26 @@ def _solve(settings: ProcessingSettings, plot: FinishedPlot, beams: int | None, 
         errors="mark",
         **load,
     )
+
+
+def expected_pattern(settings: ProcessingSettings, plot: FinishedPlot, beams: int) -> np.ndarray:
+    """The model's peaks of a row of ``beams`` stems relative to the first (EI cancels): stem k is
+    frontmost with beams - k + 1 stems ahead of the bar, so m ones, then the decreasing end of the row."""
+    ahead = np.arange(beams, 0, -1)
+    solved = _solve(settings, plot, ahead, ei_nmm2=1.0)
+    return solved.fx_peak_n / solved.fx_peak_n[0]
+
+
+def _fits_pattern(
+    settings: ProcessingSettings, plot: FinishedPlot, peaks_n: np.ndarray, mean: float, beams: int
+) -> bool:
+    """Each found peak within pattern_tolerance (relative to the mean) of the model's pattern."""
+    if peaks_n.size < 2 or not mean > 0:
+        return True
+    expected = expected_pattern(settings, plot, beams)[: peaks_n.size]
+    if not np.all(np.isfinite(expected)):
+        return True  # the solver flags what it cannot solve
+    return bool(np.all(np.abs(peaks_n / mean - expected) <= settings.quality.pattern_tolerance))
 
 
 def _quality_of_samples(result: PlotResult, plot: FinishedPlot, settings: ProcessingSettings) -> None:
@@ -215,11 +237,7 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
         result.spread = float(np.std(first, ddof=1) / mean) if mean > 0 else math.inf
         if result.spread > q.peak_spread_max:
             result.flag(PEAK_SPREAD_HIGH)
-    later = peaks.fx_n[used:]
-    if later.size and (
-        float(np.max(later)) > mean * (1.0 + q.pattern_tolerance)
-        or bool(np.any(np.diff(later) > q.pattern_tolerance * mean))
-    ):
+    if not _fits_pattern(settings, plot, peaks.fx_n[:beams], mean, beams):
         result.flag(PEAK_PATTERN_MISMATCH)
     if found >= 2 and not result.flags.count(NO_POSITION):
         result.spacing_estimated_mm = float(np.median(np.diff(peaks.x_mm)))

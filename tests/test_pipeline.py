@@ -246,3 +246,18 @@ def test_built_from_the_daemon_settings() -> None:
     pipeline.finish(max(item.host_mono_ns for kind, item in session.items if kind == "raw"))
     assert [r["plot_id"] for r in sink.rows] == ["A", "B"]
     assert sink.rows == _session().run()[1].rows
+
+
+def test_peaks_off_the_model_pattern_are_flagged() -> None:
+    # measured at h = 165 mm but configured as 150: the model expects m = 3 equal peaks, the row
+    # shows 5 (u = 3 at the true height), so the end of the row does not decrease where it should
+    session = Session(sigma_n=SIGMA, seed=6)
+    session.still(0.5)
+    curve = force_curve(180.0, 165.0, 24.9, 7, 63000.0)
+    session.plot("true_height", curve, overrides={"height_mm": 165.0})
+    session.plot("wrong_height", curve, overrides={"height_mm": 150.0})
+    _, sink = session.run()
+    right, wrong = sink.rows
+    assert "peak_pattern_mismatch" not in _flags(right)
+    assert "peak_pattern_mismatch" in _flags(wrong)
+    assert (wrong["u"], wrong["m"]) == ("5", "3")
