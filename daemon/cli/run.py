@@ -1,15 +1,59 @@
-"""`stemflex run` (not implemented yet)."""
+"""`stemflex run`: the acquisition daemon (what the systemd unit starts)."""
+
+from __future__ import annotations
 
 import argparse
+import logging
+from pathlib import Path
 
 from stemflex.daemon.cli import CommandError
+from stemflex.daemon.plot_plan import PlanError, PlotPlan
 
-HELP = "(not implemented yet)"
+HELP = "run the acquisition daemon: devices -> MCAP log -> plots -> plots.csv, control socket, sd_notify"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE",
+        help="settings file (default /etc/stemflex/stemflex.toml if present)",
+    )
+    parser.add_argument(
+        "--profile", metavar="NAME", help="built-in device profile instead of the settings' sources"
+    )
+    parser.add_argument("--port", metavar="PATH", help="the device of --profile (serial port or CAN channel)")
+    parser.add_argument("--data-dir", type=Path, metavar="DIR", help="folder of the MCAP logs and plots.csv")
+    parser.add_argument("--socket", type=Path, metavar="PATH", help="control socket path")
+    parser.add_argument(
+        "--plan", type=Path, metavar="PLAN.csv", help="plot plan to step through with `plot next`"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-    raise CommandError("not implemented yet")
+    from stemflex.config.settings import SettingsError, cli_overrides, load_settings
+
+    try:
+        overrides = cli_overrides(
+            data_dir=args.data_dir, socket_path=args.socket, profile=args.profile, port=args.port
+        )
+        settings, used = load_settings(args.config, overrides)
+    except SettingsError as exc:
+        raise CommandError("\n  ".join(["bad settings:", *exc.problems])) from None
+    plan = _load_plan(args.plan) if args.plan else None
+    if logging.getLogger().getEffectiveLevel() > logging.INFO:
+        logging.getLogger("stemflex").setLevel(logging.INFO)  # a daemon's journal wants its INFO lines
+    from stemflex.daemon.control_socket import ControlError
+    from stemflex.daemon.service import Service
+
+    try:
+        return Service(settings, plan=plan, config_file=used).run()
+    except ControlError as exc:
+        raise CommandError(str(exc)) from None
+
+
+def _load_plan(path: Path) -> PlotPlan:
+    try:
+        return PlotPlan.load(path)
+    except PlanError as exc:
+        raise CommandError(str(exc)) from None

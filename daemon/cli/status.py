@@ -1,15 +1,87 @@
-"""`stemflex status` (not implemented yet)."""
+"""`stemflex status [--json]`: what the running daemon is doing."""
+
+from __future__ import annotations
 
 import argparse
+import json
+from typing import Any
 
-from stemflex.daemon.cli import CommandError
+from stemflex.daemon.cli._control import add_socket_argument, ask
 
-HELP = "(not implemented yet)"
+HELP = "state, rates, current plot, last result and disk left of the running daemon"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument("--json", action="store_true", help="the full status as one JSON object")
+    add_socket_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise CommandError("not implemented yet")
+    status = ask(args, "status")
+    if args.json:
+        print(json.dumps(status, indent=2, sort_keys=True))
+    else:
+        print(format_status(status))
+    return 0
+
+
+def _bytes(n: int | None) -> str:
+    if n is None:
+        return "unknown"
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if n < 1024 or unit == "TiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024  # type: ignore[assignment]
+    return f"{n} B"
+
+
+def format_status(s: dict[str, Any]) -> str:
+    """The status as aligned lines for a terminal."""
+    lines = []
+    health = "healthy" if s.get("healthy") else f"UNHEALTHY: {s.get('health_problem')}"
+    lines.append(
+        f"state      {s.get('state')} ({health}), up {s.get('uptime_s', 0):.0f} s, pid {s.get('pid')}"
+    )
+    sources = s.get("sources") or {}
+    if sources:
+        for i, (name, src) in enumerate(sources.items()):
+            label = "sources" if i == 0 else ""
+            lines.append(f"{label:<10} {name}: {src['rate_hz']:.1f} records/s ({src['records']} records)")
+    else:
+        lines.append("sources    no record yet")
+    if s.get("reopening"):
+        lines.append(f"reopening  {', '.join(s['reopening'])}")
+    pipeline = s.get("pipeline") or {}
+    plot = pipeline.get("plot")
+    if plot:
+        beams = plot.get("beams") or "counted"
+        lines.append(
+            f"plot       {plot['plot_id']}: {plot.get('force_samples', 0)} force samples, "
+            f"l {plot.get('length_mm')} mm, h {plot.get('height_mm')} mm, "
+            f"s {plot.get('spacing_mm')} mm, t {beams}"
+        )
+    else:
+        lines.append("plot       none open")
+    plan = s.get("plan")
+    if plan:
+        lines.append(f"plan       {plan.get('index')}/{plan.get('total')}")
+    last = s.get("last_result")
+    if last:
+        lines.append(
+            f"last plot  {last.get('plot_id')}: EI {last.get('ei_n_mm2') or '-'} N*mm^2, "
+            f"Fx peak {last.get('fx_peak_n') or '-'} N, m {last.get('m') or '-'}, u {last.get('u') or '-'}, "
+            f"flags {last.get('flags') or 'none'}"
+        )
+    lines.append(f"plots      {s.get('plots_written', 0)} written to plots.csv")
+    if s.get("plots_pending"):
+        lines.append(f"           {s['plots_pending']} NOT YET WRITTEN: {s.get('csv_error')}")
+    rec = s.get("recording") or {}
+    if rec.get("healthy"):
+        lines.append(f"recording  {rec.get('file')} ({rec.get('messages', 0)} messages)")
+    else:
+        lines.append(f"recording  STOPPED: {rec.get('stop_reason')}")
+    low = "  LOW" if s.get("disk_low") else ""
+    lines.append(f"disk free  {_bytes(s.get('disk_free_bytes'))} in {s.get('data_dir')}{low}")
+    for item in s.get("recovered") or []:
+        lines.append(f"recovered  {item.get('file')}: {item.get('summary') or item.get('error')}")
+    return "\n".join(lines)

@@ -1,15 +1,19 @@
-"""`stemflex tare` (not implemented yet)."""
+"""`stemflex tare`: zero the force on the running daemon."""
+
+from __future__ import annotations
 
 import argparse
 
-from stemflex.daemon.cli import CommandError
+from stemflex.daemon.cli._control import add_socket_argument, ask
 
-HELP = "(not implemented yet)"
+HELP = "tare the load cell of the running daemon (control socket)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    add_socket_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise CommandError("not implemented yet")
+    ask(args, "tare")
+    print("tared")
+    return 0

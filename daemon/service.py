@@ -1,0 +1,584 @@
+"""The live loop behind `stemflex run`: devices -> MCAP (raw first) -> pipeline -> plots.csv.
+
+One thread owns the pipeline: it takes records and gaps from the acquisition, writes each to the
+MCAP log *before* the pipeline sees it, and runs the operator's commands (which arrive on the
+control socket's threads and wait for the loop) between two records, recording each resulting
+control event first too. So a log holds every input in the order the pipeline saw it, and replay
+reproduces the live results.
+
+systemd hears READY=1 once the devices are open and the MCAP file is started, WATCHDOG=1 every
+half watchdog period only while the service is healthy (records arriving or a device being
+reopened, the MCAP writer not hung, the loop turning), STATUS= lines, and STOPPING=1 on SIGTERM or
+SIGINT, after which the open plot ends as interrupted, the MCAP file is finished and plots.csv is
+complete before the process exits 0.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import queue
+import shutil
+import signal
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from stemflex.config.settings import Settings
+from stemflex.daemon import mcap_topics as topics
+from stemflex.daemon.control_events import OVERRIDE_KEYS, ControlEvent, ControlEventError
+from stemflex.daemon.control_socket import ControlServer
+from stemflex.daemon.mcap_topics import JsonTopic
+from stemflex.daemon.notify import Notifier, watchdog_interval_s
+from stemflex.daemon.plot_plan import PlotPlan
+from stemflex.daemon.plots_csv import PlotsCsv
+from stemflex.drivers.acquisition import Gap
+
+log = logging.getLogger(__name__)
+
+PLOTS_CSV_NAME = "plots.csv"
+COMMAND_WAIT_S = 5.0  # a control client waits this long for the loop to take its command
+LOOP_POLL_S = 0.02  # longest a command waits for the loop while no record arrives
+
+
+@dataclass
+class _Pending:
+    """A control command waiting for the loop thread."""
+
+    request: dict[str, Any]
+    done: threading.Event = field(default_factory=threading.Event)
+    result: dict[str, Any] | None = None
+    error: str | None = None
+
+
+class LiveSink:
+    """The pipeline's sink in the live service: outputs to the MCAP writer, rows to plots.csv.
+
+    A row that cannot be written (disk full, I/O error) is kept and retried, never dropped; the
+    last finished row is remembered for `stemflex status`.
+    """
+
+    def __init__(self, writer: Any, plots: PlotsCsv) -> None:
+        self.writer = writer
+        self.plots = plots
+        self.last_row: dict[str, str] | None = None
+        self.rows_written = 0
+        self.rows_pending: list[dict[str, str]] = []
+        self.csv_error: str | None = None
+        self.row_latency_s: float | None = None
+
+    def emit(self, topic: JsonTopic, message: dict[str, Any], log_time_ns: int) -> None:
+        self.writer.write_json(topic, message, log_time_ns)
+
+    def plot_finished(self, row: dict[str, str]) -> None:
+        if not row.get("mcap_file"):
+            path = self.writer.current_path
+            row = {**row, "mcap_file": path.name if path else ""}
+        self.last_row = dict(row)
+        self.rows_pending.append(dict(row))
+        self.retry()
+
+    def retry(self) -> None:
+        """Write the rows still pending (called per row and on every status tick)."""
+        while self.rows_pending:
+            row = self.rows_pending[0]
+            try:
+                self.plots.append(row)
+            except (OSError, ValueError) as exc:
+                if self.csv_error is None:
+                    log.error(
+                        "cannot write %s (plot %s kept, retrying): %s",
+                        self.plots.path,
+                        row.get("plot_id"),
+                        exc,
+                    )
+                self.csv_error = str(exc)
+                return
+            self.rows_pending.pop(0)
+            self.rows_written += 1
+            self.csv_error = None
+            log.info(
+                "plot %s: EI %s N*mm^2, m %s, flags %s",
+                row.get("plot_id"),
+                row.get("ei_n_mm2") or "-",
+                row.get("m") or "-",
+                row.get("flags") or "none",
+            )
+
+
+class Service:
+    """`stemflex run`: build with the effective settings, then ``run()`` until SIGTERM/SIGINT or ``stop()``.
+
+    ``sources``: ready-made ``Source`` objects instead of the configured devices (real-time replay
+    plugs a recorded session in this way). ``plan``: a plot plan to step through with `plot next`.
+    """
+
+    def __init__(
+        self,
+        settings: Settings,
+        *,
+        plan: PlotPlan | None = None,
+        sources: Sequence[Any] | None = None,
+        notifier: Notifier | None = None,
+        config_file: Path | None = None,
+    ) -> None:
+        self.settings = settings
+        self.plan = plan
+        self._given_sources = list(sources) if sources is not None else None
+        self.notifier = notifier or Notifier()
+        self.config_file = config_file
+        self._stop = threading.Event()
+        self._stop_reason = ""
+        self._commands: queue.Queue[_Pending] = queue.Queue()
+        self._started_mono = time.monotonic()
+        self.state = "starting"
+        self._records: dict[str, int] = {}
+        self._records_at_tick: dict[str, int] = {}
+        self._rates: dict[str, float] = {}
+        self._gaps = 0
+        self._last_record_mono = 0.0
+        self._last_tick_mono = 0.0
+        self._last_watchdog_mono = 0.0
+        self._last_loop_mono = time.monotonic()
+        self._healthy = True
+        self._health_reason = ""
+        self._disk_warned = False
+        self._writer_warned = False
+        self.recovered: list[dict[str, Any]] = []
+        self.acquisition: Any = None
+        self.writer: Any = None
+        self.pipeline: Any = None
+        self.sink: LiveSink | None = None
+        self.control: ControlServer | None = None
+
+    # -- public -------------------------------------------------------------------------------
+    def stop(self, reason: str = "stop requested") -> None:
+        """Ask the loop to end (thread-safe, also from a signal handler)."""
+        self._stop_reason = self._stop_reason or reason
+        self._stop.set()
+
+    def run(self) -> int:
+        """Start everything, loop until asked to stop, shut down in order. Returns the exit status."""
+        self._install_signals()
+        try:
+            self._start()
+        except BaseException:
+            self.notifier.stopping("start failed")
+            self._shutdown()
+            raise
+        try:
+            self._loop()
+        finally:
+            self._shutdown()
+        return 0
+
+    # -- start --------------------------------------------------------------------------------
+    def _start(self) -> None:
+        s = self.settings
+        log.info("stemflex run: settings from %s", self.config_file or "defaults")
+        log.info("effective settings: %s", s.to_json())
+        s.data_dir.mkdir(parents=True, exist_ok=True)
+        if s.service.recover_on_start:
+            self._recover_unfinished()
+        plots = PlotsCsv(s.data_dir / PLOTS_CSV_NAME, extra_columns=self._plan_columns())
+        if self.plan is not None:
+            self._skip_done_plan_rows(plots)
+        from stemflex.daemon.mcap_writer import LogWriter, software_metadata
+
+        metadata = {
+            topics.METADATA_SETTINGS: {"json": s.to_json()},
+            topics.METADATA_SOFTWARE: software_metadata(),
+        }
+        self.writer = LogWriter(s.recording, s.data_dir, metadata)
+        self._log_handler = self.writer.log_handler(logging.INFO)
+        logging.getLogger("stemflex").addHandler(self._log_handler)
+        self.sink = LiveSink(self.writer, plots)
+        from stemflex.daemon.pipeline import Pipeline
+
+        self.pipeline = Pipeline(s, self.sink)
+        from stemflex.drivers.acquisition import Acquisition
+
+        given = self._given_sources
+        self.acquisition = Acquisition(given if given is not None else s.sources).start()
+        control = s.control
+        tcp = (control.tcp_host, control.tcp_port) if control.tcp_enabled else None
+        self.control = ControlServer(
+            self._submit, control.socket_path, mode=control.socket_mode, tcp_address=tcp
+        )
+        self.control.start()
+        self.state = "running"
+        self._last_record_mono = time.monotonic()
+        path = self.writer.current_path
+        self.notifier.ready(f"recording to {path.name if path else '-'}; no plot open")
+        log.info("ready: recording to %s, control socket %s", path, control.socket_path)
+
+    def _recover_unfinished(self) -> None:
+        from stemflex.daemon.mcap_recover import repair_in_place, unfinished_files
+
+        for path in unfinished_files(self.settings.data_dir):
+            try:
+                report = repair_in_place(path)
+            except Exception as exc:  # a file we cannot repair must not keep the cart from working
+                log.error("could not repair %s (left as it is): %s", path, exc)
+                self.recovered.append({"file": path.name, "error": str(exc)})
+                continue
+            log.warning("repaired %s after an unclean stop: %s", path.name, report.summary())
+            self.recovered.append({"file": path.name, "summary": report.summary()})
+
+    def _plan_columns(self) -> list[str]:
+        return list(self.plan.extra_columns) if self.plan is not None else []
+
+    def _skip_done_plan_rows(self, plots: PlotsCsv) -> None:
+        """After a restart, continue the plan after the last plot that is already in plots.csv."""
+        known = plots.keys()  # (plot_id, start_time) of every row already in the file
+        skipped = self.plan.skip_done(plot_id for plot_id, _ in known)
+        if skipped:
+            log.info("plot plan: %d plots already in %s, continuing after them", skipped, plots.path)
+
+    def _install_signals(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda signum, _frame: self.stop(signal.Signals(signum).name))
+
+    # -- loop ---------------------------------------------------------------------------------
+    def _loop(self) -> None:
+        acquisition = self.acquisition
+        writer = self.writer
+        pipeline = self.pipeline
+        records = self._records
+        commands = self._commands
+        while not self._stop.is_set():
+            item = acquisition.get(LOOP_POLL_S)
+            if item is not None:
+                if type(item) is tuple:  # the hot path, inline
+                    source_name, record = item
+                    writer.write_raw(source_name, record)
+                    pipeline.on_raw(source_name, record)
+                    records[source_name] = records.get(source_name, 0) + 1
+                    self._last_record_mono = time.monotonic()
+                else:
+                    self._handle(item)
+            if not commands.empty():
+                self._run_commands()
+            now = time.monotonic()
+            self._last_loop_mono = now
+            if now - self._last_tick_mono >= self._tick_interval_s():
+                self._tick(now)
+
+    def _handle(self, item: tuple[str, Any] | Gap) -> None:
+        """One acquisition item: raw record (logged, then processed) or gap (logged, then processed)."""
+        if isinstance(item, Gap):
+            self._on_gap(item)
+            return
+        source_name, record = item
+        self.writer.write_raw(source_name, record)
+        self.pipeline.on_raw(source_name, record)
+        self._records[source_name] = self._records.get(source_name, 0) + 1
+        self._last_record_mono = time.monotonic()
+
+    def _on_gap(self, gap: Gap) -> None:
+        message = {
+            "source": gap.source_name,
+            "start_mono_ns": gap.start_mono_ns,
+            "end_mono_ns": gap.end_mono_ns,
+            "reason": gap.reason,
+            "detail": gap.detail,
+        }
+        self.writer.write_json(topics.GAP, message, gap.end_mono_ns)
+        self.pipeline.on_gap(gap)
+        self._gaps += 1
+        took = (gap.end_mono_ns - gap.start_mono_ns) / 1e9
+        log.warning("source %s: %s for %.2f s (%s)", gap.source_name, gap.reason, took, gap.detail)
+
+    def _reopening(self) -> list[str]:
+        """Sources that are not connected now (their readers are retrying with backoff)."""
+        if self.acquisition is None:
+            return []
+        return sorted(name for name, st in self.acquisition.status().items() if not st["connected"])
+
+    def _tick_interval_s(self) -> float:
+        interval = self.settings.service.status_interval_s
+        wd = watchdog_interval_s()
+        return min(interval, wd / 4) if wd else interval
+
+    def _tick(self, now: float) -> None:
+        """Rates, health, watchdog ping and STATUS line; pending CSV rows retried."""
+        dt = now - self._last_tick_mono if self._last_tick_mono else 0.0
+        if dt > 0:
+            self._rates = {
+                name: (count - self._records_at_tick.get(name, 0)) / dt
+                for name, count in self._records.items()
+            }
+        self._records_at_tick = dict(self._records)
+        self._last_tick_mono = now
+        if self.sink is not None and self.sink.rows_pending:
+            self.sink.retry()
+        self._healthy, self._health_reason = self._health(now)
+        wd = watchdog_interval_s()
+        if wd and self._healthy and now - self._last_watchdog_mono >= wd / 2 * 0.9:
+            self.notifier.watchdog()
+            self._last_watchdog_mono = now
+        elif not self._healthy:
+            log.warning("unhealthy, no watchdog ping: %s", self._health_reason)
+        self.notifier.status(self.status_line())
+
+    def _health(self, now: float) -> tuple[bool, str]:
+        stale = self.settings.service.stale_after_s
+        reopening = bool(self._reopening())
+        if now - self._last_record_mono > stale and not reopening:
+            return False, f"no record for {now - self._last_record_mono:.1f} s and no device reopening"
+        writer = self.writer
+        if writer.healthy:
+            overdue = now - writer.last_flush_mono
+            if overdue > max(5 * self.settings.recording.flush_interval_s, 5.0):
+                return False, f"MCAP writer has not flushed for {overdue:.1f} s"
+        elif not self._writer_warned:
+            self._writer_warned = True
+            log.error("MCAP recording stopped: %s (acquisition and plots.csv go on)", writer.stop_reason)
+        return True, ""
+
+    # -- commands -----------------------------------------------------------------------------
+    def _submit(self, request: dict[str, Any]) -> dict[str, Any]:
+        """Called on a control-socket thread: hand the command to the loop and wait for its answer."""
+        if request["cmd"] == "status":
+            return self.status()
+        if self.state != "running":
+            raise ValueError(f"the daemon is {self.state}")
+        pending = _Pending(request)
+        self._commands.put(pending)
+        if not pending.done.wait(COMMAND_WAIT_S):
+            raise ValueError(f"the acquisition loop did not take the command within {COMMAND_WAIT_S:g} s")
+        if pending.error is not None:
+            raise ValueError(pending.error)
+        return pending.result or {}
+
+    def _run_commands(self) -> None:
+        while True:
+            try:
+                pending = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                pending.result = self._command(pending.request)
+            except (ValueError, ControlEventError) as exc:
+                pending.error = str(exc)
+            except Exception as exc:
+                log.exception("command %s failed", pending.request.get("cmd"))
+                pending.error = f"internal error: {type(exc).__name__}: {exc}"
+            finally:
+                pending.done.set()
+
+    def _command(self, request: dict[str, Any]) -> dict[str, Any]:
+        cmd = request["cmd"]
+        if cmd == "plot_start":
+            overrides = request.get("overrides") or {}
+            if not isinstance(overrides, dict):
+                raise ValueError("overrides must be an object")
+            unknown = set(overrides) - set(OVERRIDE_KEYS)
+            if unknown:
+                raise ValueError(f"unknown plot overrides: {', '.join(sorted(unknown))}")
+            plot_id = str(request.get("plot_id", "")).strip()
+            extra: dict[str, str] = {}
+            entry = self.plan.find(plot_id) if self.plan is not None else None
+            if (
+                entry is not None
+            ):  # a plan plot started by id: its geometry and columns, the plan goes on after it
+                overrides = {**entry.overrides, **overrides}
+                extra = dict(entry.extra)
+            ended = self._end_open_plot("command")
+            started = self._start_plot(plot_id, overrides, extra)
+            if entry is not None:
+                self.plan.seek(plot_id)
+            return {"started": started, "ended": ended, "plan": self._plan_position()}
+        if cmd == "plot_end":
+            ended = self._end_open_plot("command")
+            if ended is None:
+                raise ValueError("no plot is open")
+            return {"ended": ended}
+        if cmd == "plot_next":
+            return self._plot_next()
+        if cmd == "tare":
+            self._feed_control(ControlEvent.tare(time.monotonic_ns(), time.time_ns()))
+            return {"tared": True}
+        raise ValueError(f"unknown command {cmd!r}")
+
+    def _plot_next(self) -> dict[str, Any]:
+        if self.plan is None:
+            raise ValueError("no plot plan: start the daemon with --plan PLAN.csv")
+        entry = self.plan.advance()
+        ended = self._end_open_plot("next")
+        if entry is None:
+            return {"ended": ended, "started": None, "plan": "finished"}
+        started = self._start_plot(entry.plot_id, dict(entry.overrides), dict(entry.extra))
+        return {"ended": ended, "started": started, "plan": self._plan_position()}
+
+    def _plan_position(self) -> dict[str, Any]:
+        if self.plan is None:
+            return {}
+        nxt = self.plan.peek()
+        return {
+            "index": self.plan.position,
+            "total": len(self.plan),
+            "next": nxt.plot_id if nxt is not None else None,
+        }
+
+    def _open_plot_id(self) -> str | None:
+        status = self.pipeline.status()
+        plot = status.get("plot") or status.get("current_plot")
+        if isinstance(plot, dict):
+            return str(plot.get("plot_id")) if plot.get("plot_id") is not None else None
+        return str(plot) if plot else None
+
+    def _end_open_plot(self, reason: str) -> str | None:
+        plot_id = self._open_plot_id()
+        if plot_id is None:
+            return None
+        self._feed_control(ControlEvent.plot_end(time.monotonic_ns(), time.time_ns(), reason))
+        return plot_id
+
+    def _start_plot(self, plot_id: str, overrides: dict[str, Any], extra: dict[str, str]) -> str:
+        event = ControlEvent.plot_start(plot_id, time.monotonic_ns(), time.time_ns(), overrides, extra)
+        self._feed_control(event)
+        return event.plot_id
+
+    def _feed_control(self, event: ControlEvent) -> None:
+        """Record the event to /control first, then give it to the pipeline."""
+        self.writer.write_json(topics.CONTROL, event.to_dict(), event.t_mono_ns)
+        self.pipeline.on_control(event)
+        log.info("control: %s", event.to_json())
+
+    # -- status -------------------------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        """What `stemflex status` shows (JSON-able). Read from other threads: only snapshots."""
+        writer = self.writer
+        sink = self.sink
+        pipeline_status: dict[str, Any] = {}
+        if self.pipeline is not None:
+            try:
+                pipeline_status = dict(self.pipeline.status())
+            except Exception as exc:  # a snapshot taken mid-update must not break `status`
+                pipeline_status = {"error": str(exc)}
+        disk_free = None
+        if writer is not None:
+            try:
+                disk_free = int(writer.free_bytes())
+            except OSError:
+                disk_free = None
+        elif self.settings.data_dir.exists():
+            disk_free = shutil.disk_usage(self.settings.data_dir).free
+        return {
+            "state": self.state,
+            "healthy": self._healthy,
+            "health_problem": self._health_reason or None,
+            "uptime_s": round(time.monotonic() - self._started_mono, 3),
+            "pid": os.getpid(),
+            "sources": {
+                name: {"records": count, "rate_hz": round(self._rates.get(name, 0.0), 1)}
+                for name, count in sorted(self._records.items())
+            },
+            "gaps": self._gaps,
+            "reopening": self._reopening(),
+            "pipeline": pipeline_status,
+            "plan": self._plan_position() if self.plan is not None else None,
+            "last_result": sink.last_row if sink else None,
+            "plots_written": sink.rows_written if sink else 0,
+            "plots_pending": len(sink.rows_pending) if sink else 0,
+            "csv_error": sink.csv_error if sink else None,
+            "recording": {
+                "file": str(writer.current_path) if writer is not None and writer.current_path else None,
+                "healthy": bool(writer.healthy) if writer is not None else False,
+                "stop_reason": writer.stop_reason if writer is not None else None,
+                "messages": int(writer.messages) if writer is not None else 0,
+            },
+            "disk_free_bytes": disk_free,
+            "disk_low": disk_free is not None
+            and disk_free < self.settings.service.min_disk_free_warning_bytes,
+            "data_dir": str(self.settings.data_dir),
+            "recovered": self.recovered,
+            "control": {
+                "requests": self.control.counters.requests if self.control else 0,
+                "rejected": self.control.counters.rejected if self.control else 0,
+            },
+        }
+
+    def status_line(self) -> str:
+        """The one-line STATUS= text: plot, rate, EI of the last plot, recording state."""
+        plot = self._open_plot_id() if self.pipeline is not None else None
+        rate = sum(self._rates.values())
+        parts = [f"plot {plot}" if plot else "no plot open", f"{rate:.0f} rec/s"]
+        last = self.sink.last_row if self.sink else None
+        if last:
+            parts.append(f"last {last.get('plot_id')}: EI {last.get('ei_n_mm2') or '-'} N*mm^2")
+        if self.writer is not None and not self.writer.healthy:
+            parts.append(f"RECORDING STOPPED: {self.writer.stop_reason}")
+        if not self._healthy:
+            parts.append(f"UNHEALTHY: {self._health_reason}")
+        reopening = self._reopening()
+        if reopening:
+            parts.append(f"reopening {', '.join(reopening)}")
+        return "; ".join(parts)
+
+    # -- shutdown -----------------------------------------------------------------------------
+    def _shutdown(self) -> None:
+        """End the open plot as interrupted, close devices, finish the MCAP file, complete the CSV."""
+        previous = self.state
+        self.state = "stopping"
+        self.notifier.stopping(f"stopping: {self._stop_reason or 'exit'}")
+        timer = threading.Timer(self.settings.service.stop_timeout_s, _stop_took_too_long)
+        timer.daemon = True
+        timer.start()
+        try:
+            if self.control is not None:
+                self.control.close()
+            self._fail_pending_commands()
+            if self.acquisition is not None:
+                with contextlib.suppress(Exception):
+                    self.acquisition.close()
+                if previous == "running":
+                    self._drain_acquisition()
+            if self.pipeline is not None and previous == "running":
+                try:
+                    self._end_open_plot("interrupted")
+                    self.pipeline.finish(time.monotonic_ns())
+                except Exception:
+                    log.exception("could not finish the open plot")
+            if self.sink is not None and self.sink.rows_pending:
+                self.sink.retry()
+                if self.sink.rows_pending:
+                    log.error("%d plots could not be written to plots.csv", len(self.sink.rows_pending))
+            if self.writer is not None:
+                logging.getLogger("stemflex").removeHandler(self._log_handler)
+                self.writer.close()
+        finally:
+            timer.cancel()
+            self.state = "stopped"
+            log.info("stopped (%s)", self._stop_reason or "exit")
+
+    def _drain_acquisition(self) -> None:
+        """Records already read when the stop came are logged and processed too: none is lost."""
+        drained = 0
+        while (item := self.acquisition.get(0)) is not None:
+            self._handle(item)
+            drained += 1
+        if drained:
+            log.info("processed %d records read before the stop", drained)
+
+    def _fail_pending_commands(self) -> None:
+        while True:
+            try:
+                pending = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            pending.error = "the daemon is stopping"
+            pending.done.set()
+
+
+def _stop_took_too_long() -> None:
+    log.critical("orderly stop took too long: exiting now")
+    logging.shutdown()
+    os._exit(1)

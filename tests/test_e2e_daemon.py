@@ -1,0 +1,190 @@
+"""End to end: `stemflex run` as a subprocess against emulated devices, plots driven by the control CLI.
+
+The devices play force traces of the model itself (`stemflex.solver.curve.force_curve`, known EI)
+with seeded noise: the SOCEM Arduino on a pty, and an SLCAN adapter on a pty that python-can's
+`slcan` interface opens. The test binds the NOTIFY_SOCKET, so it sees what systemd would see.
+
+EI tolerance. For fixed l, h, s, t the model's EI is proportional to the mean Fx peak, so the
+relative EI error is the relative error of that mean. It is bounded by (a) the noise: 3 sigma
+(no averaging credit), and (b) where the peak is sampled: the drop is located to within one sample
+step v / rate plus the position's printed resolution (SOCEM: 0.01 in = 0.254 mm; CAN: 1/40 mm),
+times the steepest flank slope dFx/dx of the first m peaks (taken from the trace itself).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from daemon_harness import Daemon
+from stemflex.daemon.plots_csv import read_rows
+from stemflex.drivers.emulators.player import PlayerConfig
+from stemflex.drivers.emulators.trace import PlotRun, Trace
+from stemflex.solver import prbm
+from stemflex.solver.curve import force_curve
+
+NOISE_N = 0.02
+
+
+@dataclass(frozen=True)
+class PlotCase:
+    plot_id: str
+    length_mm: float
+    height_mm: float
+    spacing_mm: float
+    stems: int  # stems really in the row (what the trace has)
+    ei_nmm2: float
+    declared_beams: int | None = None  # what the operator tells the daemon (None: the real count)
+    dropout: bool = False  # unplug the device in the middle of this plot
+
+
+GOOD = [
+    PlotCase("P1", 180.0, 160.0, 25.0, 8, 2.0e5),
+    PlotCase("P2", 200.0, 170.0, 30.0, 7, 3.0e5),
+    PlotCase("P3", 180.0, 150.0, 25.0, 6, 1.5e5),
+]
+TOO_FEW = PlotCase("BAD-FEW", 180.0, 160.0, 25.0, 2, 2.0e5, declared_beams=8)
+DROPOUT = PlotCase("BAD-DROP", 180.0, 160.0, 25.0, 8, 2.0e5, dropout=True)
+SETTINGS = "[plots]\nlength_mm = 180.0\nheight_mm = 160.0\nspacing_mm = 25.0\nidle_end_s = 0\n"
+
+
+def _trace(case: PlotCase) -> Trace:
+    curve = force_curve(case.length_mm, case.height_mm, case.spacing_mm, case.stems, case.ei_nmm2)
+    return Trace.from_curve(curve)
+
+
+def _tolerance_n(case: PlotCase, step_mm: float, resolution_mm: float) -> float:
+    curve = force_curve(case.length_mm, case.height_mm, case.spacing_mm, case.stems, case.ei_nmm2)
+    slope = 0.0
+    for x_peak in curve.peak_x_mm[: curve.m]:
+        near = (curve.x_mm > x_peak - 3.0) & (curve.x_mm <= x_peak)
+        x, f = curve.x_mm[near], curve.fx_n[near]
+        dx = np.diff(x)
+        ok = dx > 1e-3
+        slope = max(slope, float(np.max(np.abs(np.diff(f)[ok] / dx[ok]))))
+    return 3 * NOISE_N + slope * (step_mm + resolution_mm)
+
+
+def _drive(daemon: Daemon, emulator, motion, cases: list[PlotCase], speed_mm_s: float) -> None:
+    """Start each plot in the pause before its travel and end it in the pause after (control CLI)."""
+    for case, start_s, run in zip(cases, motion.start_s, motion.plots, strict=True):
+        _wait_until(emulator.t0 + start_s - 0.6)
+        args = ["plot", "start", case.plot_id]
+        args += ["--length", str(case.length_mm), "--height", str(case.height_mm)]
+        args += ["--spacing", str(case.spacing_mm), "--beams", str(case.declared_beams or case.stems)]
+        out = daemon.cli(*args).stdout
+        assert f"started plot {case.plot_id}" in out
+        travel_s = run.trace.length_mm / speed_mm_s
+        if case.dropout:
+            _wait_until(emulator.t0 + start_s + travel_s * 0.4)
+            emulator.unplug()
+            time.sleep(0.4)
+            emulator.replug()
+        _wait_until(emulator.t0 + start_s + travel_s + 0.4)
+        assert daemon.cli("plot", "end").stdout.strip() == f"ended plot {case.plot_id}"
+
+
+def _wait_until(t_mono: float) -> None:
+    delay = t_mono - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
+
+
+def _check_rows(rows: dict[str, dict[str, str]], step_mm: float, resolution_mm: float) -> None:
+    for case in GOOD:
+        row = rows[case.plot_id]
+        expected = prbm.solve(
+            case.length_mm, case.height_mm, case.spacing_mm, beams=case.stems, ei_nmm2=case.ei_nmm2
+        )
+        assert int(row["u"]) == int(expected.u[0]), row
+        assert int(row["m"]) == int(expected.m[0]), row
+        assert int(row["beams"]) == case.stems
+        tol_rel = _tolerance_n(case, step_mm, resolution_mm) / float(expected.fx_peak_n[0])
+        ei = float(row["ei_n_mm2"])
+        assert abs(ei / case.ei_nmm2 - 1) <= tol_rel, (case, ei, tol_rel)
+        assert row["flags"] == "", row  # nothing doubtful about a clean plot
+        assert abs(float(row["spacing_estimated_mm"]) / case.spacing_mm - 1) < 0.05
+        assert row["mcap_file"].endswith(".mcap")
+
+
+def _check_service_contract(daemon: Daemon, started: float, stopped: float) -> None:
+    notify = daemon.notify
+    assert notify is not None
+    assert notify.seen("READY", "1")
+    pings = [t for t in notify.seen("WATCHDOG", "1") if started <= t <= stopped]
+    # WATCHDOG_USEC = 1 s: a ping every 0.5 s while healthy; systemd would kill us after 1 s without
+    assert len(pings) >= (stopped - started) / 0.5 * 0.7
+    assert max(np.diff([started, *pings, stopped])) < 1.0
+    assert notify.seen("STOPPING", "1")
+    assert any(s.startswith("plot ") for s in notify.statuses())
+    assert any("last P1: EI" in s for s in notify.statuses())
+
+
+def test_socem_session_end_to_end(tmp_path: Path) -> None:
+    from stemflex.drivers.emulators.socem import SocemEmulator
+
+    speed, rate = 200.0, 1000.0
+    cases = [*GOOD, TOO_FEW, DROPOUT]
+    plots = [PlotRun(_trace(c), pause_before_s=3.0 if i == 0 else 1.5) for i, c in enumerate(cases)]
+    emulator = SocemEmulator(plots, PlayerConfig(rate_hz=rate, speed_mm_s=speed, noise_n=NOISE_N, seed=7))
+    port = emulator.start()
+    config = tmp_path / "stemflex.toml"
+    config.write_text(SETTINGS)
+    try:
+        with Daemon(tmp_path, ["--config", str(config), "--profile", "socem", "--port", port]) as daemon:
+            started = daemon.start()
+            _drive(daemon, emulator, emulator.player.motion, cases, speed)
+            status = daemon.cli("status", "--json").stdout
+            stopped = time.monotonic()
+            rc, took = daemon.terminate()
+            assert rc == 0, daemon.output()
+            assert took < 5.0
+    finally:
+        emulator.stop()
+    rows = {r["plot_id"]: r for r in read_rows(daemon.data_dir / "plots.csv")}
+    assert list(rows) == [c.plot_id for c in cases]
+    _check_rows(rows, speed / rate, 0.254)
+    assert "too_few_peaks" in rows["BAD-FEW"]["flags"].split(";")
+    assert "dropout" in rows["BAD-DROP"]["flags"].split(";")
+    _check_service_contract(daemon, started, stopped)
+    assert '"state": "running"' in status
+
+
+def test_slcan_session_end_to_end(tmp_path: Path) -> None:
+    pytest.importorskip("can")
+    from stemflex.drivers.emulators.slcan import SlcanEmulator
+
+    speed, rate = 200.0, 1000.0
+    cases = [GOOD[0], GOOD[1], TOO_FEW]
+    plots = [PlotRun(_trace(c), pause_before_s=3.0 if i == 0 else 1.5) for i, c in enumerate(cases)]
+    emulator = SlcanEmulator(plots, PlayerConfig(rate_hz=rate, speed_mm_s=speed, noise_n=NOISE_N, seed=11))
+    port = emulator.start()
+    config = tmp_path / "stemflex.toml"
+    config.write_text(SETTINGS)
+    try:
+        with Daemon(tmp_path, ["--config", str(config), "--profile", "can", "--port", port]) as daemon:
+            started = daemon.start()
+            _drive(daemon, emulator, emulator.frames.player.motion, cases, speed)
+            stopped = time.monotonic()
+            rc, _ = daemon.terminate()
+            assert rc == 0, daemon.output()
+    finally:
+        emulator.stop()
+    rows = {r["plot_id"]: r for r in read_rows(daemon.data_dir / "plots.csv")}
+    assert list(rows) == [c.plot_id for c in cases]
+    for case in cases[:2]:
+        row = rows[case.plot_id]
+        expected = prbm.solve(
+            case.length_mm, case.height_mm, case.spacing_mm, beams=case.stems, ei_nmm2=case.ei_nmm2
+        )
+        assert (int(row["u"]), int(row["m"])) == (int(expected.u[0]), int(expected.m[0]))
+        tol_rel = _tolerance_n(case, speed / rate, 1 / 40) / float(expected.fx_peak_n[0])
+        assert abs(float(row["ei_n_mm2"]) / case.ei_nmm2 - 1) <= tol_rel, (row, tol_rel)
+        assert row["flags"] == ""
+    assert "too_few_peaks" in rows["BAD-FEW"]["flags"].split(";")
+    notify = daemon.notify
+    assert notify is not None and notify.seen("READY", "1") and notify.seen("STOPPING", "1")
+    assert len([t for t in notify.seen("WATCHDOG", "1") if started <= t <= stopped]) >= 4
