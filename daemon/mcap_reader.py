@@ -27,7 +27,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.records import Channel, Metadata, Schema
 from stemflex.daemon import mcap_topics as topics
 from stemflex.daemon.control_events import ControlEvent, ControlEventError
-from stemflex.drivers.records import RawRecord
+from stemflex.drivers.records import CanFlags, RawRecord, RecordKind
 
 MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
@@ -113,6 +113,20 @@ class RecordedMessage:
         return self.channel.topic
 
 
+# An input of the pipeline: ("raw", log_time_ns, source_name, RawRecord),
+# ("control", log_time_ns, "", ControlEvent) or ("gap", log_time_ns, source_name, dict)
+Input = tuple[str, int, str, Any]
+# (buffer, start, end, log_time_ns, publish_time_ns) -> the item to yield
+Converter = Callable[[bytes, int, int, int, int], Any]
+
+
+def _as_message(info: ChannelInfo) -> Converter:
+    def convert(buf: bytes, start: int, end: int, log_time: int, publish_time: int) -> RecordedMessage:
+        return RecordedMessage(info, log_time, publish_time, buf[start:end])
+
+    return convert
+
+
 def _decompress(compression: str, data: bytes, size: int) -> bytes:
     if compression == "":
         return data
@@ -137,14 +151,29 @@ class McapScan:
         self.channels: dict[int, ChannelInfo] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self._schemas: dict[int, Schema] = {}
+        self.position = 0  # byte offset the pass has reached (for progress bars)
 
     # -- public
     def messages(
-        self, topics: Collection[str] | None = None, *, decode_chunks: bool = True
-    ) -> Iterator[RecordedMessage]:
+        self,
+        topics: Collection[str] | None = None,
+        *,
+        decode_chunks: bool = True,
+        convert: Callable[[ChannelInfo], Converter | None] | None = None,
+    ) -> Iterator[Any]:
         """Every readable message in file order; ``topics``: names or shell patterns (``/raw/*``).
-        With ``decode_chunks=False`` only the records outside chunks (metadata) are read."""
-        wanted = _topic_filter(topics)
+
+        Yields :class:`RecordedMessage`, or with ``convert`` (channel -> converter, or None to skip
+        the channel) whatever the converter makes of ``(buffer, start, end, log_time, publish_time)``;
+        a converter's ValueError counts the message in ``report.rejected_inputs``. With
+        ``decode_chunks=False`` only the records outside chunks (metadata) are read.
+        """
+        topic_ok = _topic_filter(topics)
+        make = convert or _as_message
+
+        def wanted(info: ChannelInfo) -> Converter | None:
+            return make(info) if topic_ok(info.topic) else None
+
         with open(self.path, "rb") as fh:
             size = self.report.file_bytes = _file_size(fh)
             if size == 0:
@@ -155,15 +184,20 @@ class McapScan:
 
     # -- the pass
     def _pass(
-        self, buf: mmap.mmap, size: int, wanted: Callable[[str], bool], decode_chunks: bool
-    ) -> Iterator[RecordedMessage]:
+        self,
+        buf: mmap.mmap,
+        size: int,
+        wanted: Callable[[ChannelInfo], Converter | None],
+        decode_chunks: bool,
+    ) -> Iterator[Any]:
         if size < len(MAGIC) or buf[: len(MAGIC)] != MAGIC:
             self.report.damage.append(Damage(0, "bad_magic", "not an MCAP file", size))
             return
-        selected: dict[int, bool] = {}
+        selected: dict[int, Converter | None] = {}
         pos = len(MAGIC)
         pending_lost: Damage | None = None  # a bad chunk whose message indexes follow
         while pos < size:
+            self.position = pos
             if pos + 9 > size:
                 self._damage(Damage(pos, "truncated", "file ends inside a record header", size - pos))
                 return
@@ -225,38 +259,53 @@ class McapScan:
         self.report.damage.append(damage)
 
     def _chunk_messages(
-        self, records: bytes, wanted: Callable[[str], bool], selected: dict[int, bool]
-    ) -> Iterator[RecordedMessage]:
+        self,
+        records: bytes,
+        wanted: Callable[[ChannelInfo], Converter | None],
+        selected: dict[int, Converter | None],
+    ) -> Iterator[Any]:
         p, n = 0, len(records)
         rec_unpack, msg_unpack = _REC.unpack_from, _MSG.unpack_from
         channels = self.channels
         report = self.report
-        while p + 9 <= n:
-            op, length = rec_unpack(records, p)
-            end = p + 9 + length
-            if op == _OP_MESSAGE:
-                ch, _seq, log_time, publish_time = msg_unpack(records, p + 9)
-                keep = selected.get(ch)
-                if keep is None:
-                    info = channels.get(ch)
-                    if info is None:
-                        report.unknown_channel += 1
-                        p = end
-                        continue
-                    keep = selected[ch] = wanted(info.topic)
-                if keep:
-                    report.messages += 1
-                    if report.start_ns is None or log_time < report.start_ns:
-                        report.start_ns = log_time
-                    if report.end_ns is None or log_time > report.end_ns:
-                        report.end_ns = log_time
-                    yield RecordedMessage(channels[ch], log_time, publish_time, records[p + 31 : end])
-            elif op == _OP_SCHEMA:
-                schema = Schema.read(ReadDataStream(BytesIO(records[p + 9 : end])))
-                self._schemas[schema.id] = schema
-            elif op == _OP_CHANNEL:
-                self._add_channel(Channel.read(ReadDataStream(BytesIO(records[p + 9 : end]))))
-            p = end
+        start_ns, end_ns, count = report.start_ns, report.end_ns, report.messages
+        try:
+            while p + 9 <= n:
+                op, length = rec_unpack(records, p)
+                end = p + 9 + length
+                if op == _OP_MESSAGE:
+                    ch, _seq, log_time, publish_time = msg_unpack(records, p + 9)
+                    try:
+                        conv = selected[ch]
+                    except KeyError:
+                        info = channels.get(ch)
+                        if info is None:
+                            report.unknown_channel += 1
+                            p = end
+                            continue
+                        conv = selected[ch] = wanted(info)
+                    if conv is not None:
+                        count += 1
+                        if start_ns is None or log_time < start_ns:
+                            start_ns = log_time
+                        if end_ns is None or log_time > end_ns:
+                            end_ns = log_time
+                        try:
+                            item = conv(records, p + 31, end, log_time, publish_time)
+                        except ValueError as exc:
+                            key = f"{channels[ch].topic}: {type(exc).__name__}"
+                            report.rejected_inputs[key] = report.rejected_inputs.get(key, 0) + 1
+                        else:
+                            report.start_ns, report.end_ns, report.messages = start_ns, end_ns, count
+                            yield item
+                elif op == _OP_SCHEMA:
+                    schema = Schema.read(ReadDataStream(BytesIO(records[p + 9 : end])))
+                    self._schemas[schema.id] = schema
+                elif op == _OP_CHANNEL:
+                    self._add_channel(Channel.read(ReadDataStream(BytesIO(records[p + 9 : end]))))
+                p = end
+        finally:
+            report.start_ns, report.end_ns, report.messages = start_ns, end_ns, count
 
     def _add_channel(self, channel: Channel) -> None:
         schema = self._schemas.get(channel.schema_id)
@@ -276,10 +325,10 @@ class McapScan:
         buf: mmap.mmap,
         start: int,
         end: int,
-        wanted: Callable[[str], bool],
-        selected: dict[int, bool],
+        wanted: Callable[[ChannelInfo], Converter | None],
+        selected: dict[int, Converter | None],
         decode: bool,
-    ) -> RecordedMessage | None:
+    ) -> Any:
         if op == _OP_METADATA:
             md = Metadata.read(ReadDataStream(BytesIO(buf[start:end])))
             self.metadata[md.name] = dict(md.metadata)
@@ -381,28 +430,64 @@ def read_settings_json(path: Path | str) -> dict[str, Any] | None:
     return json.loads(record["json"])
 
 
-# An input of the pipeline: ("raw", log_time_ns, source_name, RawRecord),
-# ("control", log_time_ns, "", ControlEvent) or ("gap", log_time_ns, source_name, dict)
-Input = tuple[str, int, str, Any]
+_KINDS = {int(k): k for k in RecordKind}
+_FLAGS: dict[int, CanFlags] = {}
+_RAW_HEADER = struct.Struct("<BqqIBBH")  # RawRecord.encode's header (stemflex.raw.v1)
+
+
+def _raw_converter(source: str) -> Converter:
+    """``RawRecord.decode`` inlined for replay speed (same checks, same result; tested against it)."""
+    unpack, size = _RAW_HEADER.unpack_from, _RAW_HEADER.size
+
+    def convert(buf: bytes, start: int, end: int, log_time: int, publish_time: int) -> Input:
+        if end - start < size:
+            raise ValueError(f"raw record too short: {end - start} bytes < {size}")
+        kind, mono, wall, can_id, dlc, flags, n = unpack(buf, start)
+        if end - start - size != n:
+            raise ValueError(f"raw record data length {end - start - size} != header's {n}")
+        flag = _FLAGS.get(flags)
+        if flag is None:
+            flag = _FLAGS[flags] = CanFlags(flags)
+        record_kind = _KINDS.get(kind)
+        if record_kind is None:
+            raise ValueError(f"{kind} is not a valid RecordKind")
+        data = buf[start + size : end]
+        return ("raw", log_time, source, RawRecord(record_kind, mono, wall, data, can_id, dlc, flag))
+
+    return convert
+
+
+def _control(buf: bytes, start: int, end: int, log_time: int, publish_time: int) -> Input:
+    try:
+        return ("control", log_time, "", ControlEvent.from_json(buf[start:end]))
+    except ControlEventError as exc:
+        raise ValueError(str(exc)) from exc
+
+
+def _gap(buf: bytes, start: int, end: int, log_time: int, publish_time: int) -> Input:
+    gap = topics.decode_json(buf[start:end])
+    if not isinstance(gap, dict):
+        raise ValueError("a gap must be a JSON object")
+    return ("gap", log_time, str(gap.get("source", "")), gap)
+
+
+def _input_converter(info: ChannelInfo) -> Converter | None:
+    source = topics.source_of(info.topic)
+    if source is not None:
+        if info.message_encoding != topics.RAW_ENCODING:
+            return None
+        return _raw_converter(source)
+    if info.topic == topics.CONTROL.name:
+        return _control
+    if info.topic == topics.GAP.name:
+        return _gap
+    return None
 
 
 def decode_inputs(scan: McapScan) -> Iterator[Input]:
-    """The pipeline inputs of a scan, decoded; undecodable ones are counted in the report."""
-    rejected = scan.report.rejected_inputs
-    for msg in scan.messages(["/raw/*", topics.CONTROL.name, topics.GAP.name]):
-        topic = msg.channel.topic
-        try:
-            if topic.startswith(topics.RAW_TOPIC_PREFIX):
-                source = topic[len(topics.RAW_TOPIC_PREFIX) :]
-                yield ("raw", msg.log_time_ns, source, RawRecord.decode(msg.data))
-            elif topic == topics.CONTROL.name:
-                yield ("control", msg.log_time_ns, "", ControlEvent.from_json(msg.data))
-            else:
-                gap = topics.decode_json(msg.data)
-                yield ("gap", msg.log_time_ns, str(gap.get("source", "")), gap)
-        except (ValueError, ControlEventError) as exc:
-            key = f"{topic}: {type(exc).__name__}"
-            rejected[key] = rejected.get(key, 0) + 1
+    """The pipeline inputs of a scan, decoded; undecodable ones are counted in the report
+    (``rejected_inputs``, by topic and error) and skipped."""
+    return scan.messages(convert=_input_converter)
 
 
 def read_inputs(path: Path | str, report: list[ReadReport] | None = None) -> Iterator[Input]:
