@@ -1,0 +1,185 @@
+"""Replay and MCAP-writer throughput, beside python-can's BLFReader on the same frames (same run).
+
+A synthetic CAN session (the "can" profile: load-cell frames 0x101 and encoder frames 0x102, each
+at 2 kHz, plots of 8 stems every few seconds) is recorded with the LogWriter, and the same frames
+are written to a BLF file with ``can.BLFWriter``. Then, in one run:
+
+- BLFReader: bare read of every frame (the baseline);
+- MCAP decode: the recorded inputs decoded (``read_inputs``), no pipeline;
+- replay: decode + the live Pipeline + the plots.csv (``replay_recording`` + ``write_rows_csv``);
+- writer: ``write_raw`` for both sources plus ``write_json`` for the decoded samples (what the live
+  service writes at 2+2 kHz), as records/s and the CPU share that 2+2 kHz costs.
+
+The one-hour figure is extrapolated linearly from the measured rate (replay cost is per record:
+the pipeline keeps one plot in memory at a time). Run: ``.venv/bin/python benchmarks/bench_replay.py
+[--seconds 60]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import struct
+import tempfile
+import time
+from pathlib import Path
+
+import can
+from stemflex.config.recording import RecordingSettings
+from stemflex.config.settings import Settings
+from stemflex.config.sources import CAN_ENCODER_ID, CAN_FORCE_ID, can_settings, profile_calibration
+from stemflex.daemon import mcap_topics as topics
+from stemflex.daemon.control_events import ControlEvent
+from stemflex.daemon.mcap_reader import read_inputs
+from stemflex.daemon.mcap_writer import LogWriter, software_metadata
+from stemflex.daemon.output_topics import SAMPLES_FORCE, SAMPLES_POSITION
+from stemflex.daemon.replay import replay_recording, write_rows_csv
+from stemflex.drivers.records import RawRecord, RecordKind
+
+RATE_HZ = 2000  # per signal
+SPEED_MM_S = 150.0
+SPACING_MM = 24.9
+STEMS = 8
+WALL0 = 1_780_000_000_000_000_000
+
+
+def _force_n(x_mm: float) -> float:
+    """Triangular stem peaks of 3 N, one per spacing (the pipeline's job is the same as real data)."""
+    if x_mm < 0 or x_mm > STEMS * SPACING_MM:
+        return 0.0
+    phase = (x_mm / SPACING_MM) % 1.0
+    return 3.0 * min(phase / 0.8, (1.0 - phase) / 0.2)
+
+
+def make_session(folder: Path, seconds: float) -> tuple[Path, Path, int]:
+    """The MCAP recording and the BLF file of the same frames; returns (mcap, blf, frames)."""
+    source = can_settings("bench", name="can")
+    settings = Settings.model_validate(
+        {
+            "sources": [source.model_dump()],
+            "calibration": profile_calibration("can").model_dump(),
+            "recording": RecordingSettings(rotate_bytes=2**40, rotate_s=1e9).model_dump(),
+        }
+    )
+    metadata = {
+        topics.METADATA_SETTINGS: {"json": settings.to_json()},
+        topics.METADATA_SOFTWARE: software_metadata(),
+    }
+    writer = LogWriter(settings.recording, folder, metadata, flusher=False)
+    blf_path = folder / "session.blf"
+    blf = can.BLFWriter(str(blf_path))
+    plot_s = STEMS * SPACING_MM / SPEED_MM_S + 1.0
+    period_s = plot_s + 1.0
+    n = int(seconds * RATE_HZ)
+    frames = 0
+    plot_open = False
+    plot_index = 0
+    for i in range(n):
+        t_s = 1.0 + i / RATE_HZ
+        t_ns = round(t_s * 1e9)
+        in_period = (t_s - 1.0) % period_s
+        if in_period < plot_s and not plot_open:
+            plot_index += 1
+            event = ControlEvent.plot_start(f"P{plot_index}", t_ns, WALL0 + t_ns)
+            writer.write_json(topics.CONTROL, event.to_dict(), t_ns)
+            plot_open = True
+            plot_x0 = SPEED_MM_S * (t_s - 1.0)
+        elif in_period >= plot_s and plot_open:
+            event = ControlEvent.plot_end(t_ns, WALL0 + t_ns)
+            writer.write_json(topics.CONTROL, event.to_dict(), t_ns)
+            plot_open = False
+        x_mm = SPEED_MM_S * (t_s - 1.0)
+        force_mn = round(_force_n(x_mm - plot_x0) * 1000) if plot_open else 0
+        device_us = i * 1_000_000 // RATE_HZ
+        counts = round(x_mm * 40.0) % 65536
+        for can_id, data in (
+            (CAN_FORCE_ID, struct.pack("<iI", force_mn, device_us)),
+            (CAN_ENCODER_ID, struct.pack("<HHI", counts, 0, device_us)),
+        ):
+            record = RawRecord(RecordKind.CAN_FRAME, t_ns, WALL0 + t_ns, data, can_id, 8)
+            writer.write_raw("can", record)
+            stamp = (WALL0 + t_ns) / 1e9
+            blf.on_message_received(can.Message(timestamp=stamp, arbitration_id=can_id, data=data))
+            frames += 1
+    writer.close()
+    blf.stop()
+    return writer.files[0], blf_path, frames
+
+
+def bench_blf(path: Path) -> tuple[int, float]:
+    t0 = time.perf_counter()
+    n = sum(1 for _ in can.BLFReader(str(path)))
+    return n, time.perf_counter() - t0
+
+
+def bench_decode(path: Path) -> tuple[int, float]:
+    t0 = time.perf_counter()
+    n = sum(1 for kind, *_ in read_inputs(path) if kind == "raw")
+    return n, time.perf_counter() - t0
+
+
+def bench_replay(path: Path, folder: Path) -> tuple[int, int, float]:
+    import stemflex.daemon.pipeline  # noqa: F401  (scipy and the solver load once, not per record)
+
+    t0 = time.perf_counter()
+    result = replay_recording([path])
+    write_rows_csv(result.rows, folder / "replayed.csv")
+    return result.records, len(result.rows), time.perf_counter() - t0
+
+
+def bench_writer(folder: Path, records: int) -> tuple[float, float]:
+    """Write 2 raw records + 2 samples per 1/2000 s; returns (raw records/s, CPU s per second of 2+2 kHz)."""
+    w = LogWriter(RecordingSettings(), folder, {"settings": {"json": "{}"}})
+    data = struct.pack("<iI", 1234, 0)
+    cpu0, t0 = time.process_time(), time.perf_counter()
+    for i in range(records // 2):
+        t_ns = i * 500_000
+        w.write_raw("can", RawRecord(RecordKind.CAN_FRAME, t_ns, WALL0 + t_ns, data, CAN_FORCE_ID, 8))
+        w.write_raw("can", RawRecord(RecordKind.CAN_FRAME, t_ns, WALL0 + t_ns, data, CAN_ENCODER_ID, 8))
+        t_s = t_ns / 1e9
+        force = {"source": "can", "t_s": t_s, "device_t_s": t_s, "force_n": 1.234}
+        position = {"source": "can", "t_s": t_s, "device_t_s": t_s, "position_mm": 5.5}
+        w.write_json(SAMPLES_FORCE, force, t_ns)
+        w.write_json(SAMPLES_POSITION, position, t_ns)
+    wall = time.perf_counter() - t0
+    cpu = time.process_time() - cpu0
+    w.close()
+    seconds_of_data = records / 2 / RATE_HZ
+    return records / wall, cpu / seconds_of_data
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="length of the synthetic session (s)")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        t0 = time.perf_counter()
+        mcap_path, blf_path, frames = make_session(folder, args.seconds)
+        mb_mcap, mb_blf = mcap_path.stat().st_size / 1e6, blf_path.stat().st_size / 1e6
+        print(
+            f"session: {args.seconds:g} s at 2+2 kHz = {frames} CAN frames; MCAP {mb_mcap:.1f} MB, "
+            f"BLF {mb_blf:.1f} MB (made in {time.perf_counter() - t0:.1f} s)"
+        )
+        n_blf, t_blf = bench_blf(blf_path)
+        n_dec, t_dec = bench_decode(mcap_path)
+        n_rep, plots, t_rep = bench_replay(mcap_path, folder)
+        assert n_blf == n_dec == n_rep == frames, (n_blf, n_dec, n_rep, frames)
+        blf_rate, dec_rate, rep_rate = n_blf / t_blf, n_dec / t_dec, n_rep / t_rep
+        print(f"BLFReader bare read:          {blf_rate:12,.0f} frames/s")
+        print(f"MCAP decode (read_inputs):    {dec_rate:12,.0f} records/s = {dec_rate / blf_rate:5.2f} x BLF")
+        print(f"replay (decode+pipeline+CSV): {rep_rate:12,.0f} records/s = {rep_rate / blf_rate:5.2f} x BLF")
+        print(f"  replay made {plots} plots; pipeline alone ~{1e6 / rep_rate - 1e6 / dec_rate:.1f} us/record")
+        for label, per_s in (("2 kHz total", 2000), ("2+2 kHz", 4000)):
+            hour = 3600 * per_s / rep_rate
+            mark = "ok" if hour < 30 else "OVER 30 s"
+            print(f"one hour at {label:<11}: {hour:6.1f} s to reprocess (extrapolated) [{mark}]; "
+                  f"with --jobs 2 over two files ~{hour / 2:5.1f} s")
+        w_rate, cpu_share = bench_writer(folder / "w", min(frames, 200_000))
+        print(
+            f"writer: {w_rate:12,.0f} raw records/s (+1 sample each); CPU at 2+2 kHz raw + samples: "
+            f"{cpu_share * 100:.1f} % of one core"
+        )
+
+
+if __name__ == "__main__":
+    main()
