@@ -42,6 +42,8 @@ _HALF_PI = 0.5 * math.pi
 # an end angle this close to 90 deg has no meaningful PRBM load ratio (n = tan(theta_o) -> inf)
 _THETA_O_MAX = _HALF_PI - 1e-6
 
+_NEWTON_STEP_TOL = math.sqrt(GAMMA_TOL)
+
 # failure codes of the first-stem iteration
 _FAIL_NONE, _FAIL_BELOW_PIVOT, _FAIL_END_ANGLE = 0, 1, 2
 
@@ -59,96 +61,106 @@ class StemState:
 
 
 def _iterate_first_stem(
-    length: FloatArray,
-    target: FloatArray,
-    theta_of: Callable[[FloatArray, FloatArray, FloatArray], FloatArray],
+    param: FloatArray, theta_of: Callable[[FloatArray, FloatArray], FloatArray]
 ) -> StemState:
     """Fig. 4: start at n = 0, gamma = 0.8517; Theta from gamma, theta_o = c(n) Theta, n = tan theta_o,
-    gamma = gamma(n); repeat until gamma and n stop changing. `theta_of(gamma, length, target)` is
-    Eq. 2 (target = bar height) or its x-form (target = tip x).
+    gamma = gamma(n); repeat until n (and so gamma = gamma(n)) stops changing. `theta_of(gamma, param)`
+    is Eq. 2 (param = (l - h) / l) or its x-form (param = tip x / l).
 
     Finished rows are dropped from the working set once enough of them have accumulated (dropping
-    costs a gather per array; a finished row iterated once more stays at its fixed point)."""
-    size = length.shape[0]
+    costs a gather per array; a finished row iterated once more stays at its fixed point). A row whose
+    end angle reaches 90 deg (or NaN: bar below the pivot) stops with fail != 0."""
+    size = param.shape[0]
     gam_out = np.full(size, fits.GAMMA_START)
     n_out = np.zeros(size)
     conv_out = np.zeros(size, dtype=bool)
-    fail_out = np.zeros(size, dtype=np.int8)
+    bad_out = np.zeros(size, dtype=bool)
     act = np.arange(size)
-    ln, tg = length, target
+    prm = param
     g, nn = gam_out.copy(), n_out.copy()
     conv = np.zeros(size, dtype=bool)
-    fail = np.zeros(size, dtype=np.int8)
+    bad = np.zeros(size, dtype=bool)
+    back1, back2 = nn, nn  # n one and two steps ago, for the Aitken extrapolation
     for it in range(MAX_ITER + 1):
         last = it == MAX_ITER
         if not last:
             with np.errstate(invalid="ignore", divide="ignore"):
-                th = theta_of(g, ln, tg)
-                tho = fits.c_theta(nn) * th
+                tho = fits.c_theta(nn) * theta_of(g, prm)
                 n_new = np.tan(tho)
-            g_new = fits.gamma(n_new)
-            bad_pivot = ~(th <= _HALF_PI)  # bar at or below the pivot (also catches NaN)
-            bad_angle = ~bad_pivot & ~(tho < _THETA_O_MAX)
-            with np.errstate(invalid="ignore"):
-                done = (np.abs(g_new - g) <= GAMMA_TOL) & (
-                    np.abs(n_new - nn) <= GAMMA_TOL * (1.0 + np.abs(n_new))
-                )
-            fresh = fail == 0
-            fail[fresh & bad_pivot] = _FAIL_BELOW_PIVOT
-            fail[fresh & bad_angle] = _FAIL_END_ANGLE
-            conv |= done & (fail == 0)
-            g, nn = g_new, n_new
-        finished = conv | (fail != 0)
-        count = int(finished.sum())
+                bad |= ~(tho < _THETA_O_MAX)  # also NaN
+                conv |= np.abs(n_new - nn) <= GAMMA_TOL * (1.0 + np.abs(n_new))
+            back2, back1 = back1, nn
+            g, nn = fits.gamma(n_new), n_new
+            conv &= ~bad
+            if it % 3 == 2:
+                nn, g = _aitken(back2, back1, nn, g, conv | bad)
+        finished = conv | bad
+        count = int(np.count_nonzero(finished))
         if last or count == act.size or count > 0.3 * act.size:
             take = np.ones(act.size, dtype=bool) if last else finished
             rows = act[take]
-            gam_out[rows], n_out[rows], conv_out[rows], fail_out[rows] = (
+            gam_out[rows], n_out[rows], conv_out[rows], bad_out[rows] = (
                 g[take],
                 nn[take],
                 conv[take],
-                fail[take],
+                bad[take],
             )
             keep = ~take
             if not keep.any():
                 break
-            act, ln, tg, g, nn, conv, fail = (
-                act[keep],
-                ln[keep],
-                tg[keep],
-                g[keep],
-                nn[keep],
-                conv[keep],
-                fail[keep],
-            )
+            act, prm, g, nn, conv, bad = act[keep], prm[keep], g[keep], nn[keep], conv[keep], bad[keep]
+            back1, back2 = back1[keep], back2[keep]
     with np.errstate(invalid="ignore"):
-        theta = theta_of(gam_out, length, target)
+        theta = theta_of(gam_out, param)
         theta_o = fits.c_theta(n_out) * theta
-    return StemState(theta, theta_o, n_out, gam_out, conv_out, fail_out)
+    fail = np.zeros(size, dtype=np.int8)
+    if bad_out.any():
+        below = bad_out & ~(theta < _HALF_PI)
+        fail[bad_out] = _FAIL_END_ANGLE
+        fail[below] = _FAIL_BELOW_PIVOT
+    return StemState(theta, theta_o, n_out, gam_out, conv_out, fail)
 
 
-def _theta_from_height(g: FloatArray, length: FloatArray, height: FloatArray) -> FloatArray:
-    """Eq. 2: Theta_1 = pi/2 - asin((h - b) / (gamma l)), b = (1 - gamma) l (Eq. 3)."""
-    return _HALF_PI - np.arcsin((height - (1.0 - g) * length) / (g * length))
+def _aitken(
+    n0: FloatArray, n1: FloatArray, n2: FloatArray, g: FloatArray, skip: NDArray[np.bool_]
+) -> tuple[FloatArray, FloatArray]:
+    """Aitken's delta-squared step on three successive iterates of the (linearly converging) Fig. 4
+    map: n2 - (n2 - n1)^2 / (n2 - 2 n1 + n0). Accepted only where it is finite, moves at most 10 steps'
+    worth, and stays on the same side of gamma's jump at n = 0.5, so the iteration still ends at the
+    fixed point it was heading for; the plain iteration then confirms convergence."""
+    step = n2 - n1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        acc = n2 - step * step / (step - (n1 - n0))
+        ok = (np.abs(acc - n2) <= 10.0 * np.abs(step)) & ((acc > 0.5) == (n2 > 0.5)) & ~skip
+    if not ok.any():
+        return n2, g
+    return np.where(ok, acc, n2), np.where(ok, fits.gamma(np.where(ok, acc, n2)), g)
 
 
-def _theta_from_tip_x(g: FloatArray, length: FloatArray, tip_x: FloatArray) -> FloatArray:
-    """Eq. 4 inverted: x_1 = gamma l sin Theta_1 (the bar's position relative to the stem base)."""
-    return np.arcsin(np.minimum(tip_x / (g * length), 1.0))
+def _theta_from_height(g: FloatArray, drop: FloatArray) -> FloatArray:
+    """Eq. 2: Theta_1 = pi/2 - asin((h - b) / (gamma l)) with b = (1 - gamma) l (Eq. 3), written as
+    acos(1 - drop / gamma) with drop = (l - h) / l."""
+    return np.arccos(1.0 - drop / g)
+
+
+def _theta_from_tip_x(g: FloatArray, reach: FloatArray) -> FloatArray:
+    """Eq. 4 inverted: x_1 = gamma l sin Theta_1 with reach = x_1 / l."""
+    return np.arcsin(np.minimum(reach / g, 1.0))
 
 
 def _iterate_follower(theta: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """Stem i > 1 with Theta_i fixed by Eq. 6: solve n = tan(c_theta(n) Theta_i) by Newton's method
     from n = tan(c_theta(0) Theta_i). c_theta is continuous for n > -0.5, so the root is unique and
-    Newton reaches the fixed point of the paper's iteration in 3-4 steps instead of 7-10. All rows are
-    stepped until all have converged (a converged row stays put)."""
+    Newton reaches the fixed point of the paper's iteration in 3 steps instead of 7-10. Convergence is
+    quadratic, so a step below sqrt(GAMMA_TOL) leaves an error far below GAMMA_TOL. All rows are stepped
+    until all have converged (a converged row stays put)."""
     n = np.tan(fits.c_theta(np.zeros_like(theta)) * theta)
     converged = np.zeros(theta.shape, dtype=bool)
     for _ in range(MAX_ITER):
         t = np.tan(fits.c_theta(n) * theta)
         slope = 1.0 - (1.0 + t * t) * fits.c_theta_slope(n) * theta
         n_new = n - (n - t) / slope
-        converged |= np.abs(n_new - n) <= GAMMA_TOL * (1.0 + np.abs(n_new))
+        converged |= np.abs(n_new - n) <= _NEWTON_STEP_TOL * (1.0 + np.abs(n_new))
         n = n_new
         if converged.all():
             break
@@ -210,16 +222,18 @@ def chain_geometry(
     """
     size = length.shape[0]
     rows = np.nonzero(first.fail == 0)[0]
-    ln = length[rows]
+    ln, sp, cap = length[rows], spacing[rows], beams_cap[rows]
     th, tho, g = first.theta[rows], first.theta_o[rows], first.gamma[rows]
     x, tip_h = g * ln * np.sin(th), g * ln * np.cos(th)
     phi = _HALF_PI - tho  # the bar pushes perpendicular to stem 1's end
     col = StemColumn(
-        rows, rows, th, tho, first.n[rows], g, x, tip_h, x - spacing[rows], phi,
+        rows, rows, th, tho, first.n[rows], g, x, tip_h, x - sp, phi,
         np.cos(phi) * x + np.sin(phi) * tip_h, np.zeros(rows.size),
     )  # fmt: skip
     columns = [col]
     converged = first.converged.copy()
+    # n falls along the chain (Theta_i < Theta_{i-1}, and n = tan(c(n) Theta) grows with Theta), so
+    # stem 1 has the largest n: checking it covers every stem
     outside = np.zeros(size, dtype=bool)
     outside[rows] = ~fits.n_in_fit_range(col.n)
     u = np.zeros(size, dtype=np.int64)
@@ -227,7 +241,7 @@ def chain_geometry(
     too_long = np.zeros(size, dtype=bool)
     while True:
         prev = columns[-1]
-        cont = (prev.d > 0.0) & (beams_cap[prev.rows] > len(columns))
+        cont = (prev.d > 0.0) & (cap > len(columns))
         if not cont.any():
             break
         if len(columns) >= MAX_STEMS:
@@ -235,12 +249,15 @@ def chain_geometry(
             break
         in_prev = np.nonzero(cont)[0]
         rows = prev.rows[in_prev]
+        ln, sp, cap = ln[in_prev], sp[in_prev], cap[in_prev]
         d_prev, h_prev, tho_prev = prev.d[in_prev], prev.tip_h[in_prev], prev.theta_o[in_prev]
-        th = np.arctan2(d_prev, h_prev)  # Eq. 6: stem i's link passes through stem i-1's tip
+        # Eq. 6: stem i's link passes through stem i-1's tip at (d_{i-1}, gamma_{i-1} l sin(beta_{i-1}))
+        reach = np.hypot(d_prev, h_prev)
+        th = np.arctan2(d_prev, h_prev)
         n_i, tho, conv = _iterate_follower(th)
         g = fits.gamma(n_i)
-        ln = length[rows]
-        x, tip_h = g * ln * np.sin(th), g * ln * np.cos(th)
+        scale = g * ln / reach  # gamma_i l sin(Theta_i) = gamma_i l d / reach, cos likewise
+        x, tip_h = d_prev * scale, h_prev * scale
         if force_direction == "beam_i":
             phi = _HALF_PI - tho_prev
         elif force_direction == "beam_next":
@@ -258,14 +275,14 @@ def chain_geometry(
                 g,
                 x,
                 tip_h,
-                x - spacing[rows],
+                x - sp,
                 phi,
                 cos_phi * d_prev + sin_phi * h_prev,  # Eqs. 11/14 denominators
                 cos_phi * prev.x[in_prev] + sin_phi * h_prev,  # Eqs. 14/15 numerators
             )
         )
-        converged[rows] &= conv
-        outside[rows] |= ~fits.n_in_fit_range(n_i)
+        if not conv.all():
+            converged[rows[~conv]] = False
         u[rows] = len(columns)
     # back up the chain: the last stem has only F_{i,i-1} (Eq. 11), the others also carry F_{i+1,i}
     ahead = None
@@ -393,7 +410,7 @@ def solve(
     beams_int = np.where(t_unknown | ~ok, 0, np.nan_to_num(t_raw)).astype(np.int64)
 
     idx = np.nonzero(ok)[0]
-    first = _iterate_first_stem(length[idx], h_eff[idx], _theta_from_height)
+    first = _iterate_first_stem((length[idx] - h_eff[idx]) / length[idx], _theta_from_height)
     cap = np.where(beams_int[idx] > 0, beams_int[idx], MAX_STEMS + 1)
     geo = chain_geometry(length[idx], spacing[idx], cap, first, force_direction)
     for k in np.nonzero((geo.fail != 0) | geo.too_long)[0]:
@@ -539,7 +556,7 @@ def bar_force_at_tip_x(
     tip: (F, Fx, virtual bar height, u) per element. Used to sweep the force curve (Sec. 2): the same
     equations as `solve`, with Eq. 2 replaced by x_1 = gamma l sin(Theta_1). Inputs are assumed valid
     1-D arrays of equal length (beams >= 1); no flags, no error text."""
-    first = _iterate_first_stem(length_mm, tip_x_mm, _theta_from_tip_x)
+    first = _iterate_first_stem(tip_x_mm / length_mm, _theta_from_tip_x)
     geo = chain_geometry(length_mm, spacing_mm, beams, first, force_direction)
     g1, n1, th1 = geo.first("gamma"), geo.first("n"), geo.first("theta")
     k = g1 * fits.k_theta(n1) * ei_nmm2 / length_mm

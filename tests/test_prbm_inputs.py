@@ -80,7 +80,7 @@ def test_flags_mark_doubtful_results() -> None:
     assert "n_outside_fit" in names[4] and np.nanmax(r.n[4]) > 10
     assert not np.any(r.flags & Flag.NOT_CONVERGED)
     # deeper still, the extrapolated fits stop converging: flagged, never silent
-    deep = prbm.solve(180.0, 86.0, 10.0, ei_nmm2=1e4)
+    deep = prbm.solve(180.0, 84.0, 10.0, ei_nmm2=1e4)
     assert "not_converged" in flag_names(int(deep.flags[0]))
 
 
