@@ -50,8 +50,11 @@ def stored_plots(paths: Iterable[Path], reports: list[ReadReport] | None = None)
     plots: list[StoredPlot] = []
     extra_of_next: list[dict[str, str]] = []
     current: StoredPlot | None = None
+    from stemflex.daemon.replay import recorded_name
+
     for path in paths:
         scan = McapScan(path)
+        name = recorded_name(path)
         for msg in scan.messages([PLOT, PEAKS, RESULT, topics.CONTROL.name]):
             body = json.loads(msg.data)
             topic = msg.channel.topic
@@ -59,7 +62,7 @@ def stored_plots(paths: Iterable[Path], reports: list[ReadReport] | None = None)
                 if body.get("kind") == "plot_start":
                     extra_of_next.append({str(k): str(v) for k, v in (body.get("extra") or {}).items()})
             elif topic == PLOT and body.get("event") == "start":
-                current = StoredPlot(str(body["plot_id"]), body, mcap_file=path.name)
+                current = StoredPlot(str(body["plot_id"]), body, mcap_file=name)
                 current.extra = extra_of_next.pop(0) if extra_of_next else {}
                 plots.append(current)
             elif current is not None and body.get("plot_id") == current.plot_id:
@@ -69,7 +72,7 @@ def stored_plots(paths: Iterable[Path], reports: list[ReadReport] | None = None)
                     current.peaks = body
                 else:
                     current.result = body
-                    current.mcap_file = path.name
+                    current.mcap_file = name
         if reports is not None:
             reports.append(scan.report)
     return plots

@@ -32,7 +32,8 @@ PROFILE = "stemflex"
 METADATA_SETTINGS = "settings"  # {"json": <effective settings as JSON>}
 METADATA_SOFTWARE = "software"  # {"version": ..., "host": ..., "python": ...}
 METADATA_CALIBRATION = "calibration"  # {"json": <SignalChain.calibration() as JSON>}
-METADATA_CLOCK = "clock"  # {"wall_minus_mono_ns": ..., "file_index": ..., "started_wall_ns": ...}
+# {"wall_minus_mono_ns", "started_wall_ns", "file_index", "file_name" (as written), "previous_file"}
+METADATA_CLOCK = "clock"
 
 
 def raw_topic(source_name: str) -> str:

@@ -301,6 +301,7 @@ class LogWriter:
                     "wall_minus_mono_ns": str(wall - mono),
                     "started_wall_ns": str(wall),
                     "file_index": str(self._sequence),
+                    "file_name": path.name,
                     "previous_file": self._files[-1].name if self._files else "",
                 },
             )

@@ -161,10 +161,17 @@ def group_recordings(paths: Sequence[Path]) -> list[list[Path]]:
 
 
 # ----- one recording
+def recorded_name(path: Path) -> str:
+    """The name the file had when it was written (what the live plots.csv calls it), even if it
+    was renamed or copied since; the current name for logs without that record."""
+    return read_metadata(path).get(topics.METADATA_CLOCK, {}).get("file_name") or path.name
+
+
 @dataclass
 class ReplaySink:
     """The replay's PipelineSink: counts outputs, keeps the plots.csv rows; ``mcap_file`` is the
-    name of the file being read (what the live sink wrote: the file current at the plot's end)."""
+    recorded name of the file being read (what the live sink wrote: the file current at the
+    plot's end)."""
 
     mcap_file: str = ""
     rows: list[dict[str, str]] = field(default_factory=list)
@@ -218,8 +225,8 @@ def replay_recording(
     last_t = 0
     records = inputs = 0
     for path in result.files:
-        sink.mcap_file = path.name
         scan = McapScan(path)
+        sink.mcap_file = recorded_name(path)
         reported = 0
         for kind, t, source, payload in decode_inputs(scan):
             inputs += 1

@@ -105,7 +105,7 @@ def test_rotated_files_replay_as_one_recording(tmp_path: Path) -> None:
 def test_truncated_and_corrupted_copies_replay_up_to_the_damage(session: Session, tmp_path: Path) -> None:
     live = read_rows(session.plots_csv)
     data = session.files[0].read_bytes()
-    torn = tmp_path / session.files[0].name  # same name: the mcap_file column stays comparable
+    torn = tmp_path / "torn.mcap"  # renamed: mcap_file still names the file as recorded
     torn.write_bytes(data[: len(data) * 2 // 3])
     result = replay_recording([torn])
     assert result.damaged and not result.reports[0].complete
@@ -118,8 +118,7 @@ def test_truncated_and_corrupted_copies_replay_up_to_the_damage(session: Session
     bad = chunks[len(chunks) // 2]
     broken = bytearray(small.files[0].read_bytes())
     broken[bad.chunk_start_offset + bad.chunk_length - 50] ^= 0xFF
-    copy = tmp_path / "broken" / small.files[0].name
-    copy.parent.mkdir()
+    copy = tmp_path / "broken.mcap"
     copy.write_bytes(bytes(broken))
     result = replay_recording([copy])
     [damage] = result.reports[0].damage
