@@ -1,0 +1,168 @@
+"""The service in-process (on a thread) against the SOCEM emulator: health, watchdog, full disk, stop."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from daemon_harness import NotifyListener
+from stemflex.config.recording import RecordingSettings
+from stemflex.config.settings import ServiceSettings, Settings, load_settings
+from stemflex.config.sources import socem_settings
+from stemflex.daemon.control_socket import ControlError, request
+from stemflex.daemon.notify import Notifier
+from stemflex.daemon.plots_csv import read_rows
+from stemflex.daemon.service import Service
+from stemflex.drivers.emulators.player import PlayerConfig
+from stemflex.drivers.emulators.socem import SocemEmulator
+from stemflex.drivers.emulators.trace import PlotRun, Trace
+
+
+@pytest.fixture
+def emulator() -> Iterator[SocemEmulator]:
+    emu = SocemEmulator([PlotRun(Trace.ramp(300.0, 10.0, 6), 1.0)], PlayerConfig(rate_hz=500, speed_mm_s=300))
+    emu.start()
+    yield emu
+    emu.stop()
+
+
+def _settings(tmp_path: Path, port: str, **updates: object) -> Settings:
+    settings, _ = load_settings(
+        tmp_path / "none.toml",
+        {"data_dir": tmp_path / "data", "control": {"socket_path": tmp_path / "c.sock"}, **updates},
+        required=False,
+    )
+    return settings.model_copy(update={"sources": [socem_settings(port)]})
+
+
+class _Running:
+    """A Service on a background thread, with a NotifyListener as its systemd."""
+
+    def __init__(self, settings: Settings, tmp_path: Path) -> None:
+        self.notify = NotifyListener(tmp_path / f"notify-{time.monotonic_ns()}.sock")
+        self.service = Service(settings, notifier=Notifier(str(self.notify.path)))
+        self.error: BaseException | None = None
+        self.rc: int | None = None
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        try:
+            self.rc = self.service.run()
+        except BaseException as exc:
+            self.error = exc
+
+    def __enter__(self) -> _Running:
+        self.thread.start()
+        self.notify.wait_for("READY", "1", timeout_s=10)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.service.stop("test over")
+        self.thread.join(timeout=10)
+        self.notify.close()
+        assert not self.thread.is_alive()
+        assert self.error is None, self.error
+        assert self.rc == 0
+
+
+def test_full_disk_stops_recording_not_the_service(
+    tmp_path: Path, emulator: SocemEmulator, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("WATCHDOG_USEC", "400000")
+    import shutil
+
+    free = shutil.disk_usage(tmp_path).free
+    # the disk is "full": less free than the recording keeps in reserve (the real check, on this disk)
+    recording = RecordingSettings(min_free_bytes=free + 10**12)
+    settings = _settings(tmp_path, emulator.path).model_copy(update={"recording": recording})
+    with _Running(settings, tmp_path) as running:
+        time.sleep(0.6)
+        status = request(settings.control.socket_path, "status")
+        assert status["recording"]["healthy"] is False
+        assert "free" in status["recording"]["stop_reason"]
+        assert status["state"] == "running"
+        assert status["sources"]["socem"]["records"] > 100  # acquisition goes on
+        # plots still work and still reach plots.csv (the CSV is tiny, the reserve is for MCAP)
+        request(settings.control.socket_path, "plot_start", plot_id="F1", overrides={"beams": 6})
+        time.sleep(0.3)
+        request(settings.control.socket_path, "plot_end")
+        time.sleep(0.3)
+        assert any("RECORDING STOPPED" in s for s in running.notify.statuses())
+        assert running.notify.seen("WATCHDOG", "1")  # a clean stop of the writer is not a hang
+    assert [r["plot_id"] for r in read_rows(tmp_path / "data" / "plots.csv")] == ["F1"]
+
+
+def test_silent_device_is_unhealthy_and_gets_no_watchdog(
+    tmp_path: Path, emulator: SocemEmulator, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("WATCHDOG_USEC", "400000")
+    source = socem_settings(emulator.path)
+    # the device is there, but never told to start: it sends nothing
+    quiet = source.model_copy(
+        update={"commands": source.commands.model_copy(update={"send_start_on_open": False})}
+    )
+    settings = _settings(tmp_path, emulator.path).model_copy(
+        update={"sources": [quiet], "service": ServiceSettings(stale_after_s=0.5)}
+    )
+    with _Running(settings, tmp_path) as running:
+        time.sleep(1.5)
+        status = request(settings.control.socket_path, "status")
+        assert status["healthy"] is False
+        assert "no record for" in status["health_problem"]
+        pings = running.notify.seen("WATCHDOG", "1")
+        # pings only in the first stale_after_s, then none: systemd would restart the service
+        assert all(t - pings[0] < 0.6 for t in pings)
+        assert any("UNHEALTHY" in s for s in running.notify.statuses())
+
+
+def test_commands_refused_with_reasons_and_stop_interrupts_open_plot(
+    tmp_path: Path, emulator: SocemEmulator
+) -> None:
+    settings = _settings(tmp_path, emulator.path)
+    path = settings.control.socket_path
+    with _Running(settings, tmp_path) as running:
+        with pytest.raises(ControlError, match="no plot is open"):
+            request(path, "plot_end")
+        with pytest.raises(ControlError, match="no plot plan"):
+            request(path, "plot_next")
+        with pytest.raises(ControlError, match="unknown plot overrides: width_mm"):
+            request(path, "plot_start", plot_id="X", overrides={"width_mm": 3})
+        with pytest.raises(ControlError, match="plot_start needs a non-empty plot_id"):
+            request(path, "plot_start", plot_id="  ")
+        with pytest.raises(ControlError, match="must be a positive finite length"):
+            request(path, "plot_start", plot_id="X", overrides={"length_mm": -1})
+        assert request(path, "tare") == {"tared": True}
+        started = request(path, "plot_start", plot_id="A1")
+        assert started["started"] == "A1" and started["ended"] is None
+        again = request(path, "plot_start", plot_id="A2")  # a new start ends the open plot first
+        assert again == {"started": "A2", "ended": "A1", "plan": {}}
+        assert request(path, "status")["pipeline"]["plot"]["plot_id"] == "A2"
+        assert running.service.control is not None
+        assert running.service.control.counters.errors == {"refused": 5}
+    rows = read_rows(tmp_path / "data" / "plots.csv")
+    assert [r["plot_id"] for r in rows] == ["A1", "A2"]
+    assert "plot_interrupted" in rows[1]["flags"].split(";")  # the stop ended A2 as interrupted
+    assert not path.exists()  # socket removed on the way out
+
+
+def test_no_network_listener_unless_asked(tmp_path: Path, emulator: SocemEmulator) -> None:
+    settings = _settings(tmp_path, emulator.path)
+    with _Running(settings, tmp_path) as running:
+        assert running.service.control is not None
+        assert running.service.control.tcp_address is None
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    settings = _settings(
+        tmp_path, emulator.path, control={"socket_path": tmp_path / "d.sock", "tcp_enabled": True}
+    )
+    control = settings.control.model_copy(update={"tcp_port": port})
+    settings = settings.model_copy(update={"control": control})
+    with _Running(settings, tmp_path) as running:
+        assert running.service.control is not None
+        assert running.service.control.tcp_address == ("127.0.0.1", port)
+        assert request(f"tcp://127.0.0.1:{port}", "status")["state"] == "running"
