@@ -18,6 +18,7 @@ Conventions where the paper is not explicit (see docs/solver.md):
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -61,7 +62,9 @@ class StemState:
 
 
 def _iterate_first_stem(
-    param: FloatArray, theta_of: Callable[[FloatArray, FloatArray], FloatArray]
+    param: FloatArray,
+    theta_of: Callable[[FloatArray, FloatArray], FloatArray],
+    start: tuple[FloatArray, FloatArray] | None = None,
 ) -> StemState:
     """Fig. 4: start at n = 0, gamma = 0.8517; Theta from gamma, theta_o = c(n) Theta, n = tan theta_o,
     gamma = gamma(n); repeat until n (and so gamma = gamma(n)) stops changing. `theta_of(gamma, param)`
@@ -69,10 +72,13 @@ def _iterate_first_stem(
 
     Finished rows are dropped from the working set once enough of them have accumulated (dropping
     costs a gather per array; a finished row iterated once more stays at its fixed point). A row whose
-    end angle reaches 90 deg (or NaN: bar below the pivot) stops with fail != 0."""
+    end angle reaches 90 deg (or NaN: bar below the pivot) stops with fail != 0. `start` = (n, gamma)
+    replaces the paper's start for rows known to converge to the same fixed point (`_first_stem_start`)."""
     size = param.shape[0]
-    gam_out = np.full(size, fits.GAMMA_START)
-    n_out = np.zeros(size)
+    if start is None:
+        gam_out, n_out = np.full(size, fits.GAMMA_START), np.zeros(size)
+    else:
+        n_out, gam_out = (np.array(a, dtype=float) for a in start)
     conv_out = np.zeros(size, dtype=bool)
     bad_out = np.zeros(size, dtype=bool)
     act = np.arange(size)
@@ -149,12 +155,16 @@ def _theta_from_tip_x(g: FloatArray, reach: FloatArray) -> FloatArray:
 
 
 def _iterate_follower(theta: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
-    """Stem i > 1 with Theta_i fixed by Eq. 6: solve n = tan(c_theta(n) Theta_i) by Newton's method
-    from n = tan(c_theta(0) Theta_i). c_theta is continuous for n > -0.5, so the root is unique and
-    Newton reaches the fixed point of the paper's iteration in 3 steps instead of 7-10. Convergence is
-    quadratic, so a step below sqrt(GAMMA_TOL) leaves an error far below GAMMA_TOL. All rows are stepped
-    until all have converged (a converged row stays put)."""
-    n = np.tan(fits.c_theta(np.zeros_like(theta)) * theta)
+    """Stem i > 1 with Theta_i fixed by Eq. 6: solve n = tan(c_theta(n) Theta_i) by Newton's method.
+    c_theta is continuous for n > -0.5, so the root is unique: Newton ends at the fixed point of the
+    paper's iteration. It starts from a fine table of that root (`_follower_table`), so one step
+    usually suffices; convergence is quadratic, so a step below sqrt(GAMMA_TOL) leaves an error far
+    below GAMMA_TOL. All rows are stepped until all have converged (a converged row stays put)."""
+    grid, roots = _follower_table()
+    return _newton_follower(theta, np.interp(theta, grid, roots))
+
+
+def _newton_follower(theta: FloatArray, n: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     converged = np.zeros(theta.shape, dtype=bool)
     for _ in range(MAX_ITER):
         t = np.tan(fits.c_theta(n) * theta)
@@ -165,6 +175,40 @@ def _iterate_follower(theta: FloatArray) -> tuple[FloatArray, FloatArray, NDArra
         if converged.all():
             break
     return n, fits.c_theta(n) * theta, converged
+
+
+_TABLE_POINTS = 16385
+_FOLLOWER_TABLE_MAX_RAD = 1.25  # stem 1's Theta stays below about 1.26 rad (theta_o < 90 deg)
+_FIRST_TABLE_MAX_DROP = 0.6  # (l - h) / l; beyond it the end angle passes 90 deg
+
+
+@functools.cache
+def _follower_table() -> tuple[FloatArray, FloatArray]:
+    """n(Theta) of a follower stem on a fine grid: the starting guess of `_iterate_follower`."""
+    grid = np.linspace(0.0, _FOLLOWER_TABLE_MAX_RAD, _TABLE_POINTS)
+    n, _, _ = _newton_follower(grid, np.tan(fits.c_theta(np.zeros_like(grid)) * grid))
+    return grid, n
+
+
+@functools.cache
+def _first_stem_table() -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Stem 1's fixed point n as the paper's iteration (from n = 0) finds it, on a fine grid of the only
+    parameter it depends on, drop = (l - h) / l; `ok` where it converged."""
+    grid = np.linspace(0.0, _FIRST_TABLE_MAX_DROP, _TABLE_POINTS)
+    state = _iterate_first_stem(grid, _theta_from_height)
+    return grid, state.n, state.converged & (state.fail == 0)
+
+
+def _first_stem_start(drop: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Starting (n, gamma) for stem 1 from the table, interpolated between two converged nodes on the
+    same side of gamma's jump at n = 0.5 (so the iteration ends at the fixed point the paper's start
+    leads to); elsewhere the paper's start n = 0, gamma = 0.8517."""
+    grid, roots, ok = _first_stem_table()
+    hi = np.clip(np.searchsorted(grid, drop), 1, grid.size - 1)
+    lo = hi - 1
+    usable = ok[lo] & ok[hi] & ((roots[lo] > 0.5) == (roots[hi] > 0.5)) & (drop <= grid[-1]) & (drop > 0)
+    n = np.where(usable, np.interp(drop, grid, roots), 0.0)
+    return n, np.where(usable, fits.gamma(n), fits.GAMMA_START)
 
 
 @dataclass
@@ -410,7 +454,8 @@ def solve(
     beams_int = np.where(t_unknown | ~ok, 0, np.nan_to_num(t_raw)).astype(np.int64)
 
     idx = np.nonzero(ok)[0]
-    first = _iterate_first_stem((length[idx] - h_eff[idx]) / length[idx], _theta_from_height)
+    drop = (length[idx] - h_eff[idx]) / length[idx]
+    first = _iterate_first_stem(drop, _theta_from_height, _first_stem_start(drop))
     cap = np.where(beams_int[idx] > 0, beams_int[idx], MAX_STEMS + 1)
     geo = chain_geometry(length[idx], spacing[idx], cap, first, force_direction)
     for k in np.nonzero((geo.fail != 0) | geo.too_long)[0]:
