@@ -101,13 +101,13 @@ def run(args: argparse.Namespace) -> int:
 def format_table(result: SolveResult, model: str) -> str:
     """The human-readable report of row 0."""
     r = result.row(0)
-    beams = f"{r['beams']} stems" if r["beams"] else "row long enough"
+    beams = _count(r["beams"], "stem") if r["beams"] else "row long enough"
     lines = [
         f"{model.upper()}, {beams}: l = {r['length']:g} mm, h = {r['height']:g} mm"
         + (f" (x {r['height_factor']:g})" if r["height_factor"] != 1 else "")
         + f", s = {r['spacing']:g} mm, force direction {r['force_direction']}",
-        f"u = {r['u']} stems in contact at the first stem's maximum deflection"
-        + (f"; m = {r['m']} peaks equal F_peak" if r["m"] is not None else ""),
+        f"u = {_count(r['u'], 'stem')} in contact at the first stem's maximum deflection"
+        + (f"; m = {_count(r['m'], 'peak')} equal to F_peak" if r["m"] is not None else ""),
         f"F_peak = {_fmt(r['f_peak'])} N   Fx_peak = {_fmt(r['fx_peak'])} N   "
         f"EI = {_fmt(r['ei'], '.6g')} N*mm^2   K = {_fmt(r['k'], '.5g')} N*mm/rad",
         "stem  Theta(deg)  theta_o(deg)       n   gamma   x(mm)   d(mm)  F_in(N)",
@@ -120,6 +120,10 @@ def format_table(result: SolveResult, model: str) -> str:
         )
     lines.append("flags: " + (", ".join(r["flags"]) or "none"))
     return "\n".join(lines)
+
+
+def _count(k: int, noun: str) -> str:
+    return f"{k} {noun}" + ("" if k == 1 else "s")
 
 
 def _fmt(value: float | None, spec: str = ".4g") -> str:
