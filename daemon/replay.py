@@ -105,14 +105,52 @@ def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class SettingsChange:
-    """How a replay changes the recorded settings (picklable: goes to the worker processes)."""
+    """How a replay changes the recorded settings (picklable: goes to the worker processes).
+
+    ``overrides``: ``[PLOT_ID:]key=value`` items that replace a plot's recorded geometry (the
+    per-plot values of its plot start, which win over the settings' defaults): a corrected stem
+    length for one plot (``A12:length_mm=190``) or for all (``length_mm=190``).
+    """
 
     config: Path | None = None
     sets: tuple[str, ...] = ()
+    overrides: tuple[str, ...] = ()
 
     @property
     def changed(self) -> bool:
-        return self.config is not None or bool(self.sets)
+        return self.config is not None or bool(self.sets) or bool(self.overrides)
+
+
+def parse_overrides(items: Iterable[str]) -> list[tuple[str | None, str, float | int]]:
+    """``A12:length_mm=190`` -> ("A12", "length_mm", 190.0); no ``PLOT_ID:`` means every plot."""
+    from stemflex.daemon.control_events import OVERRIDE_KEYS
+
+    out: list[tuple[str | None, str, float | int]] = []
+    for item in items:
+        target, _, assignment = item.rpartition(":") if ":" in item else ("", "", item)
+        key, sep, text = assignment.partition("=")
+        key = key.strip()
+        if not sep or key not in OVERRIDE_KEYS:
+            keys = ", ".join(OVERRIDE_KEYS)
+            raise ReplaySettingsError(f"--override {item!r}: expected [PLOT_ID:]KEY=VALUE, KEY one of {keys}")
+        value = parse_value(text.strip())
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ReplaySettingsError(f"--override {item!r}: {key} must be a number")
+        out.append((target.strip() or None, key, int(value) if key == "beams" else float(value)))
+    return out
+
+
+def override_event(event: Any, overrides: list[tuple[str | None, str, float | int]]) -> Any:
+    """The plot start with its geometry replaced where an override names it (or all plots)."""
+    if event.kind != "plot_start" or not overrides:
+        return event
+    changed = dict(event.overrides)
+    for target, key, value in overrides:
+        if target is None or target == event.plot_id:
+            changed[key] = value
+    if changed == dict(event.overrides):
+        return event
+    return type(event).plot_start(event.plot_id, event.t_mono_ns, event.t_wall_ns, changed, dict(event.extra))
 
 
 def replay_settings(recorded: dict[str, Any] | None, change: SettingsChange = SettingsChange()) -> Settings:
@@ -219,6 +257,7 @@ def replay_recording(
     if recorded is None:
         log.warning("%s has no recorded settings: replaying with the defaults", result.files[0])
     settings = replay_settings(recorded, change)
+    plot_overrides = parse_overrides(change.overrides)
     sink = ReplaySink()
     pipeline = Pipeline(settings, sink)
     on_raw, on_control, on_gap = pipeline.on_raw, pipeline.on_control, pipeline.on_gap
@@ -234,7 +273,7 @@ def replay_recording(
                 records += 1
                 on_raw(source, payload)
             elif kind == "control":
-                on_control(payload)
+                on_control(override_event(payload, plot_overrides) if plot_overrides else payload)
             else:
                 on_gap(payload)
             last_t = t

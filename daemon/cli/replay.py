@@ -26,6 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
         help="change one setting, dotted key (plots.length_mm=190, solver.model=hifi); repeatable",
     )
+    parser.add_argument(
+        "--override", dest="overrides", action="append", default=[], metavar="[PLOT_ID:]KEY=VALUE",
+        help="replace a plot's recorded geometry (length_mm, height_mm, spacing_mm, beams); repeatable",
+    )
     parser.add_argument("-o", "--output", type=Path, help="plots.csv to write (default: standard output)")
     parser.add_argument("--jobs", "-j", type=int, default=1, help="recordings replayed in parallel")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
@@ -108,12 +112,13 @@ def _summary(results: list, seconds: float) -> dict:
             }
         )
     records = sum(r.records for r in results)
+    busy = sum(r.seconds for r in results)
     return {
         "recordings": len(results),
         "plots": sum(len(r.rows) for r in results),
         "raw_records": records,
         "seconds": round(seconds, 3),
-        "records_per_s": round(records / seconds) if seconds > 0 else None,
+        "records_per_s": round(records / busy) if busy > 0 else None,  # while replaying (no start-up)
         "flags": dict(sorted(flags.items())),
         "failed": sum(1 for r in results if r.error),
         "damaged": sum(1 for r in results if r.damaged),
@@ -147,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
         ReplaySettingsError,
         SettingsChange,
         group_recordings,
+        parse_overrides,
         replay_many,
         write_rows_csv,
     )
@@ -158,7 +164,11 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"no such settings file: {args.config}")
     if args.jobs < 1:
         raise CommandError("--jobs must be at least 1")
-    change = SettingsChange(args.config, tuple(args.sets))
+    change = SettingsChange(args.config, tuple(args.sets), tuple(args.overrides))
+    try:
+        parse_overrides(change.overrides)
+    except ReplaySettingsError as exc:
+        raise CommandError(str(exc)) from None
     if args.realtime:
         return _realtime(args, change)
     recordings = group_recordings(args.files)
