@@ -125,8 +125,8 @@ class Pipeline:
     def on_gap(self, gap: Any) -> None:
         """A stretch in which a source delivered nothing (drivers Gap or its JSON form)."""
         self.gaps += 1
-        source, _start, _end, reason = _gap_fields(gap)
-        if self.plot is not None:
+        source, _start, end, reason = _gap_fields(gap)
+        if self.plot is not None and (end is None or end >= self.plot.start_mono_ns):
             self.plot.gaps += 1
             log.warning("gap in %s during plot %s (%s)", source, self.plot.plot_id, reason)
 
@@ -177,7 +177,7 @@ class Pipeline:
     def _reject(self, source_name: str, rejection: Rejection, now: int) -> None:
         self.rejected[rejection.reason] = self.rejected.get(rejection.reason, 0) + 1
         if self.plot is not None:
-            self.plot.rejections += 1
+            self.plot.add_rejection(rejection.reason, rejection.detail)
         self.sink.emit(
             topics.REJECTION,
             {"source": source_name, "reason": rejection.reason, "detail": rejection.detail, "t_mono_ns": now},

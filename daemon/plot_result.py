@@ -27,7 +27,7 @@ PEAK_SPREAD_HIGH = "peak_spread_high"
 SPACING_MISMATCH = "spacing_mismatch"
 NOISE_HIGH = "noise_high"
 DROPOUT = "dropout"  # a gap in the force samples, or a source gap inside the plot
-SENSOR_SATURATION = "sensor_saturation"
+SENSOR_SATURATION = "sensor_saturation"  # at quality.saturation_n, or beyond the decoder's range
 ENCODER_BACKWARDS = "encoder_backwards"
 NO_POSITION = "no_position"  # no bar travel samples: peaks cannot be placed, no idle end
 NO_SAMPLES = "no_samples"
@@ -36,6 +36,9 @@ TARE_IN_PLOT = "tare_in_plot"
 PLOT_INTERRUPTED = "plot_interrupted"  # ended by shutdown or by the source going away
 GEOMETRY_INVALID = "geometry_invalid"
 SOLVER_ERROR = "solver_error"
+
+# the device's own status lines are expected, not a data problem
+BENIGN_REJECTIONS = frozenset({"status_line", "empty_line"})
 
 PLOT_FLAGS = (
     TOO_FEW_PEAKS,
@@ -170,8 +173,10 @@ def _quality_of_samples(result: PlotResult, plot: FinishedPlot, settings: Proces
         result.flag(DROPOUT)
     if plot.force_t_s.size >= 2 and float(np.max(np.diff(plot.force_t_s))) > q.dropout_s:
         result.flag(DROPOUT)
-    if plot.rejections:
+    if any(n for reason, n in plot.rejections.items() if reason not in BENIGN_REJECTIONS):
         result.flag(REJECTED_RECORDS)
+    if plot.saturated:
+        result.flag(SENSOR_SATURATION)
     if plot.tares:
         result.flag(TARE_IN_PLOT)
     top = float(np.max(np.abs(plot.force_n))) if plot.force_n.size else 0.0

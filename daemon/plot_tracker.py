@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from array import array
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from stemflex.config.processing import PlotSettings
@@ -59,7 +59,8 @@ class FinishedPlot:
     position_t_s: np.ndarray
     position_mm: np.ndarray
     gaps: int = 0
-    rejections: int = 0
+    rejections: dict[str, int] = field(default_factory=dict)  # rejected records by reason
+    saturated: int = 0  # force values the decoder refused as out of its range
     tares: int = 0
 
     def position_at_force(self) -> np.ndarray:
@@ -93,7 +94,8 @@ class OpenPlot:
         self._pos_t = array("d")
         self._pos = array("d")
         self.gaps = 0
-        self.rejections = 0
+        self.rejections: dict[str, int] = {}
+        self.saturated = 0
         self.tares = 0
         self._start_x: float | None = None
         self._anchor: tuple[float, float] | None = None  # (t_s, x_mm) of the last motion
@@ -108,6 +110,11 @@ class OpenPlot:
     @property
     def position_samples(self) -> int:
         return len(self._pos)
+
+    def add_rejection(self, reason: str, detail: str) -> None:
+        self.rejections[reason] = self.rejections.get(reason, 0) + 1
+        if reason == "out_of_range" and detail.startswith("force"):
+            self.saturated += 1
 
     def add_force(self, t_s: float, force_n: float) -> None:
         self._force_t.append(t_s)
@@ -159,6 +166,7 @@ class OpenPlot:
             pt,
             pv,
             gaps=self.gaps,
-            rejections=self.rejections,
+            rejections=dict(self.rejections),
+            saturated=self.saturated,
             tares=self.tares,
         )

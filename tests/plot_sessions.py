@@ -95,12 +95,14 @@ class Session:
         drop_s: tuple[float, float] | None = None,
         back_mm: float = 0.0,
         garbage: int = 0,
+        inject: tuple[bytes, ...] = (),
         gap: bool = False,
     ) -> None:
         """One plot: start event, the bar travels the curve (with free travel before and after),
         then an end event unless ``end`` is False. Faults on purpose: ``drop_s`` (no records in that
         window, s after the plot's start), ``back_mm`` (the encoder goes back that far half way),
-        ``garbage`` (that many undecodable lines), ``gap`` (a source gap item inside the plot)."""
+        ``garbage`` (that many undecodable lines), ``inject`` (these lines), ``gap`` (a source gap
+        item inside the plot)."""
         self.control(lambda m, w: ControlEvent.plot_start(plot_id, m, w, overrides, extra))
         start_t, start_x = self.t_s, self.x_mm
         span = lead_mm + float(curve.x_mm[-1]) + tail_mm
@@ -116,12 +118,12 @@ class Session:
             keep = ~((rel_t >= drop_s[0]) & (rel_t < drop_s[1]))
         t = start_t + rel_t
         x = start_x + travel
-        if garbage or gap:
+        lines = [b"\x00\xffgarbage|" + bytes([65 + k % 26]) for k in range(garbage)] + list(inject)
+        if lines or gap:
             half = n // 2
             self._records(t[:half], x[:half], fx[:half], None if keep is None else keep[:half])
-            for k in range(garbage):
-                mono = self._mono(t[half - 1] + (k + 1) * self.dt / (garbage + 1))
-                line = b"\x00\xffgarbage|" + bytes([65 + k % 26])
+            for k, line in enumerate(lines):
+                mono = self._mono(t[half - 1] + (k + 1) * self.dt / (len(lines) + 1))
                 self.items.append(("raw", self._record(mono, line)))
             if gap:
                 g0 = self._mono(t[half - 1])

@@ -108,6 +108,8 @@ def test_plots_made_bad_on_purpose_carry_the_right_flags() -> None:
     session.plot("backwards", good, overrides=geometry, back_mm=5.0)
     session.plot("garbage", good, overrides=geometry, garbage=3)
     session.plot("gap", good, overrides=geometry, gap=True)
+    session.plot("status_line", good, overrides=geometry, inject=(b"Started!",))
+    session.plot("saturated", good, overrides=geometry, inject=(b"5.00|612.000|4000",))
     session.plot("wrong_count", good, overrides={**geometry, "beams": 8})
     session.plot("wrong_spacing", good, overrides={**geometry, "spacing_mm": 40.0})
     session.plot("clean", good, overrides=geometry)
@@ -115,7 +117,7 @@ def test_plots_made_bad_on_purpose_carry_the_right_flags() -> None:
     pipeline, sink = session.run()
     rows = {r["plot_id"]: r for r in sink.rows}
     assert list(rows) == [
-        "two_stems", "dropout", "backwards", "garbage", "gap",
+        "two_stems", "dropout", "backwards", "garbage", "gap", "status_line", "saturated",
         "wrong_count", "wrong_spacing", "clean", "cut_short",
     ]  # fmt: skip
     assert "too_few_peaks" in _flags(rows["two_stems"])
@@ -123,14 +125,18 @@ def test_plots_made_bad_on_purpose_carry_the_right_flags() -> None:
     assert "dropout" in _flags(rows["dropout"])
     assert "encoder_backwards" in _flags(rows["backwards"])
     assert "rejected_records" in _flags(rows["garbage"])
-    assert pipeline.status()["rejected"] and sum(pipeline.status()["rejected"].values()) == 3
+    rejected = pipeline.status()["rejected"]
+    assert rejected.pop("status_line") == 1 and rejected.pop("out_of_range") == 1
+    assert sum(rejected.values()) == 3  # the garbage
     assert "dropout" in _flags(rows["gap"])
+    assert _flags(rows["status_line"]) == set()  # the device's own messages are expected
+    assert "sensor_saturation" in _flags(rows["saturated"])  # beyond the decoder's force range
     assert "peak_count_mismatch" in _flags(rows["wrong_count"])
     assert "spacing_mismatch" in _flags(rows["wrong_spacing"])
     assert _flags(rows["clean"]) == set()
     assert "plot_interrupted" in _flags(rows["cut_short"])
     # faults that leave the peaks intact do not disturb EI
-    for name in ("backwards", "garbage", "gap", "clean"):
+    for name in ("backwards", "garbage", "gap", "status_line", "saturated", "clean"):
         assert float(rows[name]["ei_n_mm2"]) == pytest.approx(40000.0, rel=0.02), name
 
 
