@@ -160,8 +160,9 @@ def _iterate_follower(theta: FloatArray) -> tuple[FloatArray, FloatArray, NDArra
     paper's iteration. It starts from a fine table of that root (`_follower_table`), so one step
     usually suffices; convergence is quadratic, so a step below sqrt(GAMMA_TOL) leaves an error far
     below GAMMA_TOL. All rows are stepped until all have converged (a converged row stays put)."""
-    grid, roots = _follower_table()
-    return _newton_follower(theta, np.interp(theta, grid, roots))
+    _, roots = _follower_table()
+    start, _ = _table_lookup(roots, _FOLLOWER_TABLE_MAX_RAD, theta)
+    return _newton_follower(theta, start)
 
 
 def _newton_follower(theta: FloatArray, n: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
@@ -203,12 +204,23 @@ def _first_stem_start(drop: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Starting (n, gamma) for stem 1 from the table, interpolated between two converged nodes on the
     same side of gamma's jump at n = 0.5 (so the iteration ends at the fixed point the paper's start
     leads to); elsewhere the paper's start n = 0, gamma = 0.8517."""
-    grid, roots, ok = _first_stem_table()
-    hi = np.clip(np.searchsorted(grid, drop), 1, grid.size - 1)
-    lo = hi - 1
-    usable = ok[lo] & ok[hi] & ((roots[lo] > 0.5) == (roots[hi] > 0.5)) & (drop <= grid[-1]) & (drop > 0)
-    n = np.where(usable, np.interp(drop, grid, roots), 0.0)
+    _, roots, ok = _first_stem_table()
+    n, lo = _table_lookup(roots, _FIRST_TABLE_MAX_DROP, drop)
+    usable = ok[lo] & ok[lo + 1] & ((roots[lo] > 0.5) == (roots[lo + 1] > 0.5)) & (drop > 0)
+    usable &= drop <= _FIRST_TABLE_MAX_DROP
+    n = np.where(usable, n, 0.0)
     return n, np.where(usable, fits.gamma(n), fits.GAMMA_START)
+
+
+def _table_lookup(table: FloatArray, x_max: float, x: FloatArray) -> tuple[FloatArray, NDArray[np.intp]]:
+    """Linear interpolation in a table on the uniform grid linspace(0, x_max, table.size), clamped at
+    the ends (no binary search: the grid is uniform). Returns the values and the lower node index."""
+    last = table.size - 1
+    pos = np.clip(np.nan_to_num(x) * (last / x_max), 0.0, float(last))
+    lo = np.minimum(pos.astype(np.intp), last - 1)
+    frac = pos - lo
+    below = table[lo]
+    return below + frac * (table[lo + 1] - below), lo
 
 
 @dataclass
