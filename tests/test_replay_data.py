@@ -1,0 +1,100 @@
+"""The bundled sessions (recorded by the real daemon against the emulators) replay to their live CSVs.
+
+If the pipeline's results change on purpose, re-record them: tests/replay_data/make_sessions.py.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from stemflex.daemon.cli import main as cli_main
+from stemflex.daemon.export import stored_plots, stored_rows
+from stemflex.daemon.mcap_reader import read_settings_json
+from stemflex.daemon.plots_csv import read_rows
+from stemflex.daemon.replay import SettingsChange, replay_recording
+from stemflex.solver import models
+
+DATA = Path(__file__).parent / "replay_data"
+SESSIONS = ["socem_session", "can_session", "faults_session"]
+
+
+def test_bundled_sessions_are_small() -> None:
+    assert sum(p.stat().st_size for p in DATA.iterdir()) < 5 * 1024 * 1024
+
+
+@pytest.mark.parametrize("name", SESSIONS)
+def test_replay_reproduces_the_live_csv_exactly(name: str, tmp_path: Path) -> None:
+    out = tmp_path / f"{name}.csv"
+    assert cli_main(["replay", str(DATA / f"{name}.mcap"), "-o", str(out), "--no-progress"]) == 0
+    assert out.read_bytes() == (DATA / f"{name}.csv").read_bytes()
+    assert stored_rows([DATA / f"{name}.mcap"]) == read_rows(DATA / f"{name}.csv")  # export: no recompute
+
+
+def test_faults_session_holds_its_faults() -> None:
+    result = replay_recording([DATA / "faults_session.mcap"])
+    rows = {r["plot_id"]: r for r in result.rows}
+    assert "dropout" in rows["F02-DROPOUT"]["flags"].split(";")
+    assert "too_few_peaks" in rows["F03-FEW"]["flags"].split(";")
+    assert result.pipeline["gaps"] == 1
+    assert sum(result.pipeline["rejected"].values()) >= 20  # the garbage lines, counted by reason
+    assert "rejected_records" in rows["F01"]["flags"].split(";")
+
+
+def test_corrected_length_of_one_plot_changes_its_ei_as_the_solver_says() -> None:
+    path = DATA / "socem_session.mcap"
+    live = read_rows(DATA / "socem_session.csv")
+    result = replay_recording([path], SettingsChange(overrides=("T1-R1-P01:length_mm=190",)))
+    assert result.rows[1:] == live[1:]  # the other plots are untouched
+    row, before = result.rows[0], live[0]
+    assert row["length_mm"] == "190.00" and row["fx_peaks_n"] == before["fx_peaks_n"]
+    solver = read_settings_json(path)["solver"]  # type: ignore[index]
+    beams = int(row["beams"])
+    kw = {
+        "length_mm": 190.0, "height_mm": 160.0, "spacing_mm": 25.0, "beams": beams,
+        "force_direction": solver["force_direction"], "height_factor": solver["height_factor"],
+    }  # fmt: skip
+    geometry = models.solve(solver["model"], ei_nmm2=1.0, **kw)
+    assert (int(row["u"]), int(row["m"])) == (int(geometry.u[0]), int(geometry.m[0]))
+    peaks = [float(v) for v in row["fx_peaks_n"].split(";")]
+    m = int(row["m"])
+    # each peak and the mean are printed with 4 decimals: 1e-4 N covers both roundings
+    assert float(row["fx_peak_n"]) == pytest.approx(sum(peaks[:m]) / m, abs=1e-4)
+    solved = models.solve(solver["model"], fx_peak_n=float(row["fx_peak_n"]), **kw)
+    # EI is proportional to the mean peak (16 N here): its 5e-5 N rounding is a 3e-6 relative error
+    assert float(row["ei_n_mm2"]) == pytest.approx(float(solved.ei_nmm2[0]), rel=1e-5)
+    assert float(row["ei_n_mm2"]) < float(before["ei_n_mm2"]) * 0.95  # longer stems: softer per force
+
+
+def test_truncated_and_corrupted_copies(tmp_path: Path) -> None:
+    path = DATA / "socem_session.mcap"
+    live = read_rows(DATA / "socem_session.csv")
+    ends_ns = [p.end_mono_ns for p in stored_plots([path])]  # when each live plot ended
+    data = path.read_bytes()
+    torn = tmp_path / "torn.mcap"
+    torn.write_bytes(data[: len(data) // 2])
+    result = replay_recording([torn])
+    [damage] = result.reports[0].damage
+    assert damage.kind == "truncated" and not result.reports[0].complete
+    cut_ns = result.reports[0].end_ns
+    done = [i for i, end in enumerate(ends_ns) if end is not None and end <= cut_ns]
+    assert done and result.rows[: len(done)] == live[: len(done)]  # plots that ended before the cut
+    assert len(result.rows) == len(done) + 1  # and the one the cut interrupted
+    assert "plot_interrupted" in result.rows[-1]["flags"].split(";")
+
+    with open(path, "rb") as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
+    for chunk in (chunks[len(chunks) // 2], chunks[-1]):
+        broken = bytearray(data)
+        broken[chunk.chunk_start_offset + chunk.chunk_length - 20] ^= 0xFF
+        bad = tmp_path / "bad.mcap"
+        bad.write_bytes(bytes(broken))
+        result = replay_recording([bad])
+        [damage] = result.reports[0].damage
+        assert damage.kind == "bad_chunk" and damage.lost_messages
+        lost = (damage.lost_start_ns, damage.lost_end_ns)
+        assert lost == (chunk.message_start_time, chunk.message_end_time)
+        before = [i for i, end in enumerate(ends_ns) if end is not None and end < damage.lost_start_ns]
+        assert result.rows[: len(before)] == live[: len(before)]  # ended before the lost chunk: exact
+        assert len(result.rows) == len(live)  # every plot still gives its row
