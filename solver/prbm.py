@@ -556,7 +556,7 @@ def _assemble(
     # stored stem-major (S, N) so each column is one contiguous write; returned as (N, S) views
     per_stem = {
         name: np.full((stems, size), np.nan)
-        for name in ("theta", "theta_o", "gamma", "n", "x", "d", "phi", "force_over_k")
+        for name in ("theta", "theta_o", "gamma", "n", "x", "d", "force_over_k")
     }
     for j, col in enumerate(geo.columns[:stems]):
         if identity:
@@ -596,7 +596,6 @@ def _assemble(
         n=per_stem["n"],
         x_mm=per_stem["x"],
         d_mm=per_stem["d"],
-        phi_rad=per_stem["phi"],
         contact_force_n=per_stem["force_over_k"],
     )
 

@@ -46,11 +46,26 @@ class SolveResult:
     n: FloatArray  # load ratio n_i = tan(theta_o,i)
     x_mm: FloatArray  # horizontal tip position of stem i from its own base, gamma_i l sin(Theta_i)
     d_mm: FloatArray  # x_i - s: how far stem i reaches past stem i+1's base (Eq. 5)
-    phi_rad: FloatArray  # direction of F_{i,i-1} from the vertical (Eqs. 8-9); column 0: the bar force
     contact_force_n: FloatArray  # magnitude of F_{i,i-1}, the force on stem i from stem i-1 (col 0: bar)
 
     def __len__(self) -> int:
         return int(self.u.shape[0])
+
+    @property
+    def phi_rad(self) -> FloatArray:
+        """(N, S) direction of F_{i,i-1} from the vertical (Eqs. 8-9), from the end angles and the
+        Table 3 assumption; column 0 is the bar force, perpendicular to stem 1's end (Sec. 5.1)."""
+        tho = self.theta_o_rad
+        phi = np.full_like(tho, np.nan)
+        phi[:, :1] = np.pi / 2 - tho[:, :1]
+        if self.force_direction == "beam_next":
+            phi[:, 1:] = np.pi / 2 - tho[:, 1:]
+        elif self.force_direction == "mean":
+            phi[:, 1:] = np.pi / 2 - 0.5 * (tho[:, :-1] + tho[:, 1:])
+        else:  # beam_i, the paper's default
+            phi[:, 1:] = np.pi / 2 - tho[:, :-1]
+        phi[np.isnan(tho)] = np.nan  # no stem there
+        return phi
 
     @property
     def ok(self) -> NDArray[np.bool_]:

@@ -95,6 +95,7 @@ def test_force_direction_assumptions_of_table_3() -> None:
             "mean": math.pi / 2 - 0.5 * (tho[:-1] + tho[1:]),
         }[fd]
         assert np.allclose(r.phi_rad[0, 1:u], expected, rtol=0, atol=1e-15)
+        assert np.isnan(r.phi_rad[0, u:]).all()
     # the geometry does not depend on the assumption, the forces do
     assert np.array_equal(res["beam_i"].theta_rad, res["mean"].theta_rad)
     assert res["beam_i"].f_peak_n[0] != res["beam_next"].f_peak_n[0]
