@@ -1,9 +1,9 @@
 """Benchmark of the processing core: plot end -> row fsynced in plots.csv, and a long run's memory.
 
 1. Latency: plots of 8 stems (solver curve + noise, SOCEM lines at 400 Hz and, for a CAN-rate
-   plot, 2 kHz) are fed through the real SignalChain and Pipeline; the time of the plot_end call
-   (peaks, solver, CSV append + fsync) is measured, beside a bare append + fsync of the same row.
-   Target: < 100 ms.
+   plot, 2 kHz, also at a slow 10 mm/s) are fed through the real SignalChain and Pipeline; the
+   time of the plot_end call (peaks, solver, CSV append + fsync) is measured, beside a bare
+   append + fsync of the same row. Target: < 100 ms.
 2. Long run: plots with pauses, fed at full rate (no sleeping) for --hours of simulated time
    (default 6 h, a scaled day: --hours 24 runs the whole day); RSS and live Python objects (or the
    traced heap with --tracemalloc) every simulated 10 minutes. Target: flat.
@@ -60,7 +60,7 @@ class CountingSink(LogSink):
 class Device:
     """A SOCEM device printing lines: elapsed ms and distance keep counting across plots."""
 
-    def __init__(self, rate_hz: float, seed: int) -> None:
+    def __init__(self, rate_hz: float, seed: int, speed_mm_s: float = SPEED_MM_S) -> None:
         self.rate_hz = rate_hz
         self.dt_ns = round(1e9 / rate_hz)
         self.mono = 10**9
@@ -68,8 +68,8 @@ class Device:
         self.n = 0
         curve = force_curve(180.0, 160.0, 30.0, 8, 40000.0)
         span = float(curve.x_mm[-1]) + 30.0
-        samples = int(span / SPEED_MM_S * rate_hz)
-        self.travel = np.arange(1, samples + 1) / rate_hz * SPEED_MM_S
+        samples = int(span / speed_mm_s * rate_hz)
+        self.travel = np.arange(1, samples + 1) / rate_hz * speed_mm_s
         rng = np.random.default_rng(seed)
         self.fx = (curve.value_at(self.travel - 15.0) + 0.3 + rng.normal(0.0, 0.02, samples)).tolist()
         self.travel_list = self.travel.tolist()
@@ -113,9 +113,9 @@ def make_pipeline(csv_path: Path) -> tuple[Pipeline, CountingSink]:
     return Pipeline(ProcessingSettings(), sink, chain=chain), sink
 
 
-def latency(tmp: Path, plots: int, rate_hz: float) -> None:
-    pipeline, sink = make_pipeline(tmp / f"latency_{int(rate_hz)}.csv")
-    device = Device(rate_hz, 1)
+def latency(tmp: Path, plots: int, rate_hz: float, speed_mm_s: float = SPEED_MM_S) -> None:
+    pipeline, sink = make_pipeline(tmp / f"latency_{int(rate_hz)}_{int(speed_mm_s)}.csv")
+    device = Device(rate_hz, 1, speed_mm_s)
     took = []
     for record in device.still(0.5):  # free bar: the chain tares at start
         pipeline.on_raw("socem", record)
@@ -131,7 +131,7 @@ def latency(tmp: Path, plots: int, rate_hz: float) -> None:
         for record in device.still(0.5):
             pipeline.on_raw("socem", record)
     # baseline: append + fsync of the same row to a fresh file, nothing computed
-    bare = PlotsCsv(tmp / f"bare_{int(rate_hz)}.csv")
+    bare = PlotsCsv(tmp / f"bare_{int(rate_hz)}_{int(speed_mm_s)}.csv")
     row = sink.last_row
     base = []
     for k in range(plots):
@@ -245,6 +245,7 @@ def main() -> None:
         tmp = Path(d)
         latency(tmp, args.plots, 400.0)
         latency(tmp, max(args.plots // 4, 3), 2000.0)
+        latency(tmp, 3, 2000.0, 10.0)  # a slow pass: 33 s of plot at 2 kHz
         throughput(tmp, 300.0)
         long_run(tmp, args.hours, args.tracemalloc)
 

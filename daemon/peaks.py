@@ -56,41 +56,46 @@ def _thin_by_travel(candidates: np.ndarray, x_mm: np.ndarray, fx_n: np.ndarray, 
     """Keep the highest peaks, dropping any lower one within ``min_mm`` of travel of a kept one."""
     order = candidates[np.argsort(-fx_n[candidates], kind="stable")]
     kept: list[int] = []
-    for i in order:
-        if all(abs(x_mm[i] - x_mm[j]) >= min_mm for j in kept):
-            kept.append(int(i))
+    while order.size:
+        best = int(order[0])
+        kept.append(best)
+        order = order[np.abs(x_mm[order] - x_mm[best]) >= min_mm]
     return np.array(sorted(kept), dtype=np.intp)
 
 
-def _release_ends(x_mm: np.ndarray, candidates: np.ndarray, reach_mm: float) -> np.ndarray:
-    """For each candidate, the last sample within ``reach_mm`` of travel after it (vectorized for
-    travel that only grows; the bar rarely goes back, and then the window is shorter, not wrong)."""
-    top = np.maximum.accumulate(x_mm)
-    ends = np.searchsorted(top, x_mm[candidates] + reach_mm, side="right") - 1
-    return np.maximum(ends, candidates)
+def _forward_ends(top_mm: np.ndarray, starts: np.ndarray, reach_mm: float) -> np.ndarray:
+    """For each start index, the last sample within ``reach_mm`` of travel after it. ``top_mm`` is
+    the running maximum of the travel (non-decreasing, so searchsorted applies; where the bar went
+    back the window is shorter, not wrong)."""
+    ends = np.searchsorted(top_mm, top_mm[starts] + reach_mm, side="right") - 1
+    return np.maximum(ends, starts)
 
 
-def _last_before_drop(fx_n: np.ndarray, x_mm: np.ndarray, i: int, reach_mm: float) -> int:
-    """The sample just before the steepest fall at or after candidate ``i`` (within ``reach_mm``).
+def _window_min(fx_n: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """min(fx_n[s : e + 1]) for each pair, in one reduceat."""
+    padded = np.append(fx_n, np.inf)
+    bounds = np.empty(2 * starts.size, dtype=np.intp)
+    bounds[0::2] = starts
+    bounds[1::2] = ends + 1
+    return np.minimum.reduceat(padded, bounds)[0::2]
 
-    The candidate is the largest sample; with noise it can sit a few samples before the drop, never
+
+def _last_before_drop(fx_n: np.ndarray, i: int, end: int) -> int:
+    """The sample just before the steepest fall between candidate ``i`` and ``end``.
+
+    The candidate is a large sample; with noise it can sit a few samples before the drop, never
     after it (the drop is far larger than the noise).
     """
-    hi = i
-    while hi + 1 < fx_n.size and abs(x_mm[hi + 1] - x_mm[i]) <= reach_mm:
-        hi += 1
-    hi = min(hi + 1, fx_n.size - 1)
+    hi = min(end + 1, fx_n.size - 1)
     if hi <= i:
         return i
     falls = fx_n[i:hi] - fx_n[i + 1 : hi + 1]
     return i + int(np.argmax(falls))
 
 
-def _flank_value(fx_n: np.ndarray, x_mm: np.ndarray, j: int, window_mm: float) -> float:
+def _flank_value(fx_n: np.ndarray, top_mm: np.ndarray, j: int, window_mm: float) -> float:
     """Quadratic fit of the flank samples ending at j (travel within window_mm), at j + 0.5."""
-    start = j
-    while start > 0 and x_mm[j] - x_mm[start - 1] <= window_mm:
-        start -= 1
+    start = min(int(np.searchsorted(top_mm, top_mm[j] - window_mm, side="left")), j)
     n = j - start + 1
     if n < 3:
         return float(fx_n[j])
@@ -121,16 +126,20 @@ def find_stem_peaks(
     # sample can sit well before it). Measured on the release side only, so the decreasing peaks at
     # the end of a row count as well as the equal ones.
     reach_mm = min_mm
+    top_mm = np.maximum.accumulate(x)
     candidates, _ = find_peaks(fx, prominence=max(3.0 * noise, np.finfo(float).tiny))
-    ends = _release_ends(x, candidates, reach_mm)
-    drops = np.array([fx[c] - np.min(fx[c : e + 1]) for c, e in zip(candidates, ends, strict=True)])
-    candidates = candidates[drops >= prominence] if candidates.size else candidates
+    if candidates.size:
+        ends = _forward_ends(top_mm, candidates, reach_mm)
+        candidates = candidates[fx[candidates] - _window_min(fx, candidates, ends) >= prominence]
     candidates = _thin_by_travel(candidates, x, fx, min_mm)
     window_mm = settings.flank_fraction * spacing_mm
-    index = np.array([_last_before_drop(fx, x, int(i), reach_mm) for i in candidates], dtype=np.intp)
+    ends = _forward_ends(top_mm, candidates, reach_mm)
+    index = np.array(
+        [_last_before_drop(fx, int(i), int(e)) for i, e in zip(candidates, ends, strict=True)], dtype=np.intp
+    )
     sample_max = fx[candidates].astype(float)
     if settings.refine == "flank_fit":
-        values = np.array([_flank_value(fx, x, int(j), window_mm) for j in index], dtype=float)
+        values = np.array([_flank_value(fx, top_mm, int(j), window_mm) for j in index], dtype=float)
     else:
         values = sample_max
     return StemPeaks(index, x[index], t[index], values, sample_max, noise, prominence, min_mm)
