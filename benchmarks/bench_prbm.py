@@ -105,14 +105,14 @@ def main() -> None:
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 100_000
     subset = int(sys.argv[2]) if len(sys.argv) > 2 else 2_000
     cfg = configurations(n)
-    prbm.solve(**{k: v[:1000] for k, v in cfg.items()})  # warm up
-    times = []
+    prbm.solve(**{k: v[:1000] for k, v in cfg.items()})  # warm up (builds the start tables)
+    wall, cpu = [], []
     for _ in range(5):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = prbm.solve(**cfg)
-        times.append(time.perf_counter() - t0)
-    vec = min(times)
-    t0 = time.perf_counter()
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    t0, c0 = time.perf_counter(), time.process_time()
     loop = [
         solve_one(
             cfg["length_mm"][i],
@@ -123,27 +123,29 @@ def main() -> None:
         )
         for i in range(subset)
     ]
-    loop_time = time.perf_counter() - t0
-    loop_rate = subset / loop_time
+    loop_wall, loop_cpu = time.perf_counter() - t0, time.process_time() - c0
     f_loop = np.array([r[0] for r in loop])
     u_loop = np.array([r[2] for r in loop])
     diff = float(np.max(np.abs(f_loop / res.f_peak_n[:subset] - 1)))
-    vec_rate = n / vec
     print(
         f"configurations: {n} in one call (h/l 0.70-0.95, s/l 0.05-0.50, t 0-10; max u {res.u.max()}, "
         f"per-stem arrays {res.theta_rad.shape})"
     )
-    print(f"vectorized solve: {vec * 1e3:8.1f} ms  -> {vec_rate:12,.0f} configurations/s (best of 5)")
-    print(
-        f"python loop     : {loop_time / subset * 1e6:8.1f} us/conf -> {loop_rate:12,.0f} configurations/s "
-        f"({subset} configurations, extrapolated to {n}: {n / loop_rate:.1f} s)"
-    )
-    print(f"speed-up        : {vec_rate / loop_rate:8.1f}x")
+    rates = {}
+    for clock, vec, lp in (("wall", min(wall), loop_wall), ("cpu", min(cpu), loop_cpu)):
+        vec_rate, loop_rate = n / vec, subset / lp
+        rates[clock] = (vec_rate, loop_rate)
+        print(
+            f"{clock:4s} time | vectorized: {vec * 1e3:6.1f} ms -> {vec_rate:10,.0f} conf/s (best of 5) | "
+            f"loop: {lp / subset * 1e6:5.1f} us/conf -> {loop_rate:7,.0f} conf/s ({subset} conf; "
+            f"{n / loop_rate:.1f} s for {n}) | ratio {vec_rate / loop_rate:5.1f}x"
+        )
     same_u = bool(np.all(u_loop == res.u[:subset]))
-    print(f"agreement       : max |F_loop / F_vec - 1| = {diff:.2e}, u equal: {same_u}")
-    print("paper (Sec. 5) : about 2 min for 100 configurations, i.e. about 0.8 configurations/s")
+    print(f"agreement: max |F_loop / F_vec - 1| = {diff:.2e}, u equal: {same_u}")
+    print("paper (Sec. 5): about 2 min for 100 configurations, i.e. about 0.8 configurations/s")
+    vec_rate, loop_rate = rates["cpu"]
     print(
-        f"targets         : >= 1e6 configurations/s: {'met' if vec_rate >= 1e6 else 'NOT met'}; "
+        f"targets (cpu time): >= 1e6 conf/s: {'met' if vec_rate >= 1e6 else 'NOT met'}; "
         f">= 20x the loop: {'met' if vec_rate >= 20 * loop_rate else 'NOT met'}"
     )
 
