@@ -169,6 +169,8 @@ class CanSourceSettings(StrictModel):
     frames: list[CanFrameSettings] = Field(default_factory=list)
     dbc: DbcSettings | None = None
     bus_options: dict[str, str | int | float | bool] = Field(default_factory=dict)  # more can.Bus kwargs
+    # slcan: read the adapter's port in bulk (python-can's slcan reads byte by byte); same protocol code
+    slcan_buffered_reads: bool = True
     profile: str | None = None
 
     @model_validator(mode="after")

@@ -12,6 +12,7 @@ import time
 
 import can
 from stemflex.config.sources import CanSourceSettings
+from stemflex.drivers import protocol_buffered
 from stemflex.drivers.records import CanFlags, RawRecord, RecordKind
 from stemflex.drivers.source import Source, SourceLost
 
@@ -49,8 +50,12 @@ class CanSource(Source):
             kwargs["bitrate"] = s.bitrate
         if s.filters is not None:
             kwargs["can_filters"] = [f.model_dump() for f in s.filters]
+        channel = s.channel
+        if s.interface == "slcan" and s.slcan_buffered_reads and "://" not in channel:
+            protocol_buffered.register()
+            channel = protocol_buffered.PREFIX + channel
         try:
-            self._bus = can.Bus(interface=s.interface, channel=s.channel, **kwargs)
+            self._bus = can.Bus(interface=s.interface, channel=channel, **kwargs)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
             raise SourceLost(f"{self.name}: cannot open {s.interface} {s.channel}: {exc}") from exc
 

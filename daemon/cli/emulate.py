@@ -66,7 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--channel", default="stemflex-emu", help="virtual: the bus channel name")
     parser.add_argument(
-        "--seconds", type=float, metavar="N", help="stop after N seconds (default: until Ctrl-C)"
+        "--seconds", type=float, metavar="N", help="stop after N seconds (default: Ctrl-C); SIGUSR1 mutes"
     )
 
 
@@ -111,7 +111,11 @@ def run(args: argparse.Namespace) -> int:
     def _on_signal(signum: int, frame: object) -> None:
         stop["now"] = True
 
+    def _on_usr1(signum: int, frame: object) -> None:
+        emulator.muted = True  # SIGUSR1: stop sending, keep the port (lets a reader drain cleanly)
+
     old = signal.signal(signal.SIGTERM, _on_signal)
+    old_usr1 = signal.signal(signal.SIGUSR1, _on_usr1)
     where = emulator.start()
     print(where, flush=True)
     sys.stderr.write(f"emulating {args.device} at {where}: Ctrl-C to stop\n")
@@ -135,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
         if monitor is not None:
             monitor.shutdown()
         signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGUSR1, old_usr1)
     sent = getattr(emulator, "lines_sent", None)
     if sent is None:
         sent = emulator.frames.frames_sent

@@ -36,6 +36,7 @@ class VirtualCanEmulator:
         self._stop = threading.Event()
         self.t0 = 0.0
         self.error: BaseException | None = None
+        self.muted = False  # send nothing (time goes on)
 
     @property
     def log(self) -> CanLog:
@@ -74,7 +75,7 @@ class VirtualCanEmulator:
         assert self._bus is not None
         try:
             while not self._stop.wait(self.tick_s):
-                for frame in self.frames.frames(time.monotonic() - self.t0):
+                for frame in self.frames.frames(time.monotonic() - self.t0, not self.muted):
                     self._bus.send(self._message(frame))
         except BaseException as exc:  # kept for the test that owns the emulator
             self.error = exc

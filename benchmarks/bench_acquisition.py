@@ -1,0 +1,171 @@
+"""Sustained acquisition: 2 kHz force + 2 kHz encoder through serial (socem lines) and SLCAN (frames).
+
+The emulator runs as a separate process (``stemflex emulate``), so the CPU time measured here is the
+acquisition's alone: reader thread, framing / python-can, queue, and (in the "decoded" runs) the
+signal chain. Each transport runs twice in the same session: transport only (the baseline) and with
+decoding, and the ratio is printed. Checks: records received = records sent (0 dropped), CPU time per
+second of data (target < 25 % of one core), resident memory flat over the run.
+
+    .venv/bin/python benchmarks/bench_acquisition.py            # 60 s per run
+    .venv/bin/python benchmarks/bench_acquisition.py --seconds 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from stemflex.config.sources import CalibrationSettings, can_settings, socem_settings
+from stemflex.drivers.acquisition import Acquisition, Gap
+from stemflex.drivers.chain import SignalChain
+from stemflex.drivers.records import Rejection
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def run(
+    transport: str, seconds: float, rate_hz: float, decode: bool, workdir: Path, buffered: bool = True
+) -> dict[str, float]:
+    link = workdir / f"tty-{transport}-{int(decode)}-{int(buffered)}"
+    cmd = [
+        sys.executable,
+        "-m",
+        "stemflex.daemon.cli",
+        "emulate",
+        "socem" if transport == "serial" else "slcan",
+        "--rate",
+        str(rate_hz),
+        "--speed",
+        "500",
+        "--pause",
+        "0.5",
+        "--noise",
+        "0.05",
+        "--loop",
+        "--link",
+        str(link),
+    ]
+    emu = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert emu.stdout is not None
+    port = emu.stdout.readline().strip()
+    if transport == "serial":
+        settings = socem_settings(port)
+    else:
+        settings = can_settings(port).model_copy(update={"slcan_buffered_reads": buffered})
+    chain = SignalChain([settings], CalibrationSettings()) if decode else None
+    acq = Acquisition([settings], max_queue=100_000).start()
+    records = data_records = samples = 0
+    rss: list[float] = []
+
+    def take(timeout: float) -> bool:
+        nonlocal records, data_records, samples
+        item = acq.get(timeout)
+        if item is None:
+            return False
+        if isinstance(item, Gap):
+            raise RuntimeError(f"gap during the benchmark: {item}")
+        records += 1
+        rec = item[1]
+        if transport == "serial":
+            data_records += rec.data.count(b"|") == 2 and not rec.flags
+        else:
+            data_records += 1
+        if chain is not None:
+            out = chain.feed(item[0], rec)
+            if not isinstance(out, Rejection):
+                samples += len(out)
+        return True
+
+    while not take(0.5):  # wait for the first record before the clock starts
+        pass
+    t0, cpu0 = time.monotonic(), time.process_time()
+    next_rss = t0
+    while (now := time.monotonic()) < t0 + seconds:
+        take(0.1)
+        if now >= next_rss:
+            rss.append(rss_mb())
+            next_rss += 1.0
+    emu.send_signal(signal.SIGUSR1)  # the emulator stops sending; drain what is in flight
+    quiet_since = time.monotonic()
+    while time.monotonic() - quiet_since < 0.5:
+        if take(0.1):
+            quiet_since = time.monotonic()
+    t1, cpu1 = time.monotonic(), time.process_time()
+    acq.close()
+    while take(0):
+        pass
+    emu.send_signal(signal.SIGTERM)
+    _, err = emu.communicate(timeout=20)
+    m = re.search(r"stopped: (\d+) records sent", err)
+    if m is None:
+        raise RuntimeError(f"emulator did not report: {err}")
+    sent = int(m.group(1))
+    st = acq.status()[settings.name]
+    warm = rss[min(len(rss) - 1, max(1, len(rss) // 5))]
+    return {
+        "sent": sent,
+        "received": data_records,
+        "dropped": st["dropped"],
+        "samples": samples,
+        "wall_s": t1 - t0,
+        "cpu_per_s": (cpu1 - cpu0) / (t1 - t0),
+        "rss_peak_mb": max(rss),
+        "rss_growth_mb": rss[-1] - warm,
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="seconds per run (default 60)")
+    parser.add_argument("--rate", type=float, default=2000.0, help="samples per second of each signal")
+    parser.add_argument("--transport", choices=["serial", "slcan", "both"], default="both")
+    args = parser.parse_args()
+    transports = ["serial", "slcan"] if args.transport == "both" else [args.transport]
+    print(f"{args.rate:g} Hz force + {args.rate:g} Hz encoder, {args.seconds:g} s per run, pid {os.getpid()}")
+    print(
+        f"{'transport':8} {'run':10} {'sent':>8} {'received':>8} {'dropped':>7} {'CPU/s':>7} "
+        f"{'peak RSS':>9} {'RSS growth':>10}"
+    )
+    ok = True
+    with tempfile.TemporaryDirectory(prefix="stemflex-bench-") as tmp:
+        for transport in transports:
+            res = {}
+            runs = [("transport", False, True), ("decoded", True, True)]
+            if transport == "slcan":
+                runs.insert(0, ("stock-port", False, False))  # python-can's own byte-by-byte port reads
+            for name, decode, buffered in runs:
+                r = run(transport, args.seconds, args.rate, decode, Path(tmp), buffered)
+                res[name] = r
+                print(
+                    f"{transport:8} {name:10} {r['sent']:8d} {r['received']:8d} {r['dropped']:7d} "
+                    f"{r['cpu_per_s']:7.1%} {r['rss_peak_mb']:7.1f}MB {r['rss_growth_mb']:+8.1f}MB",
+                    flush=True,
+                )
+                ok &= r["sent"] == r["received"] and r["dropped"] == 0
+            dec = res["decoded"]
+            per = "line" if transport == "serial" else "frame"
+            us = dec["cpu_per_s"] / (dec["sent"] / dec["wall_s"]) * 1e6
+            ratio = dec["cpu_per_s"] / res["transport"]["cpu_per_s"]
+            print(f"{transport:8} decoded / transport only: {ratio:.2f}x; {us:.1f} us CPU per {per}")
+            if "stock-port" in res:
+                gain = res["stock-port"]["cpu_per_s"] / res["transport"]["cpu_per_s"]
+                print(f"{transport:8} stock port reads / buffered reads: {gain:.2f}x the CPU")
+    print("frames received = frames sent:", "yes" if ok else "NO")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
