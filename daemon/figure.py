@@ -51,10 +51,10 @@ def plot_figure(paths: Sequence[Path], plot_id: str, out: Path, *, dpi: int = 12
     pf = np.asarray([v if v is not None else np.nan for v in peaks.get("fx_n") or []], dtype=float)
     used = int(peaks.get("used") or 0)
     fig, ax = plt.subplots(figsize=(9, 4.8))
-    ax.plot(samples.position_mm, samples.force_n, lw=0.8, color="0.35", label="measured Fx")
+    ax.plot(samples.position_mm, samples.force_n, lw=0.8, color="0.2", label="measured Fx", zorder=3)
     if px.size:
-        ax.plot(px, pf, "o", mfc="none", color="tab:blue", label=f"stem peaks ({px.size})")
-        ax.plot(px[:used], pf[:used], "o", color="tab:red", label=f"the m = {used} peaks used")
+        ax.plot(px, pf, "o", mfc="none", color="tab:blue", label=f"stem peaks ({px.size})", zorder=4)
+        ax.plot(px[:used], pf[:used], "o", color="tab:red", label=f"the m = {used} peaks used", zorder=5)
     ei = result.get("ei_n_mm2")
     note = ""
     drew_model = False
@@ -71,7 +71,9 @@ def plot_figure(paths: Sequence[Path], plot_id: str, out: Path, *, dpi: int = 12
                 height_factor=float(solver.get("height_factor", 1.0)),
             )  # fmt: skip
             shift = float(px[0] - curve.peak_x_mm[0])
-            ax.plot(curve.x_mm + shift, curve.fx_n, lw=1.4, color="tab:green", label="model, solved EI")
+            ax.plot(
+                curve.x_mm + shift, curve.fx_n, lw=2.5, color="tab:green", alpha=0.6, label="model, solved EI"
+            )
             drew_model = True
         except (ValueError, KeyError) as exc:
             note = f"no model curve: {exc}"

@@ -131,9 +131,15 @@ def format_text(info: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     info = summarize(args.file)
-    if args.json:
-        json.dump(info, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        print(format_text(info))
+    try:
+        if args.json:
+            json.dump(info, sys.stdout, indent=2)
+            sys.stdout.write("\n")
+        else:
+            print(format_text(info))
+        sys.stdout.flush()
+    except BrokenPipeError:  # `stemflex info --json f | head`: the reader left, not an error
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0

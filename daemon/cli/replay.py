@@ -186,7 +186,13 @@ def run(args: argparse.Namespace) -> int:
     if args.output is not None:
         write_rows_csv(rows, args.output)
     else:
-        _write_stdout_csv(rows)
+        try:
+            _write_stdout_csv(rows)
+            sys.stdout.flush()
+        except BrokenPipeError:  # piped into `head`: the reader left
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     summary = _summary(results, seconds)
     _print_summary(summary)
     if args.summary_json is not None:
