@@ -72,7 +72,7 @@ def plot_figure(paths: Sequence[Path], plot_id: str, out: Path, *, dpi: int = 12
             )  # fmt: skip
             shift = float(px[0] - curve.peak_x_mm[0])
             ax.plot(
-                curve.x_mm + shift, curve.fx_n, lw=2.5, color="tab:green", alpha=0.6, label="model, solved EI"
+                curve.x_mm + shift, curve.fx_n, lw=2.5, color="tab:green", label="model, solved EI"
             )
             drew_model = True
         except (ValueError, KeyError) as exc:
