@@ -67,7 +67,11 @@ class FinishedPlot:
         """Bar travel (mm) at each force sample, linear between position samples (held at the ends)."""
         if self.position_t_s.size == 0:
             return np.full(self.force_t_s.size, np.nan)
-        return np.interp(self.force_t_s, self.position_t_s, self.position_mm)
+        t, x = self.position_t_s, self.position_mm
+        if t.size > 1 and np.any(np.diff(t) < 0):  # interp needs rising times (a device clock reset)
+            order = np.argsort(t, kind="stable")
+            t, x = t[order], x[order]
+        return np.interp(self.force_t_s, t, x)
 
 
 class OpenPlot:
