@@ -57,7 +57,7 @@ class FieldSettings(StrictModel):
 class LineProtocolSettings(StrictModel):
     """How a text line splits into fields: a separator and column names, or a regex with named groups."""
 
-    separator: str | None = "|"
+    separator: str | None = None  # give exactly one of separator and regex
     regex: str | None = None
     columns: list[str] = Field(default_factory=list)  # column names in order (separator protocol)
     fields: dict[str, FieldSettings] = Field(default_factory=dict)  # column / group name -> meaning

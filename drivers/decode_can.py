@@ -99,7 +99,8 @@ class DbcDecoder:
             raise RuntimeError("a dbc file needs cantools: pip install 'stemflex[dbc]'") from exc
         self._db = cantools.database.load_file(str(settings.dbc.file))
         self._signals = {k: v for k, v in settings.dbc.signals.items() if v.role != "ignore"}
-        self._ids = {m.frame_id for m in self._db.messages}
+        self._lengths = {m.frame_id: m.length for m in self._db.messages}
+        self._ids = set(self._lengths)
 
     def decode(self, record: RawRecord) -> Reading | Rejection:
         bad = _common(record)
@@ -107,10 +108,12 @@ class DbcDecoder:
             return bad
         if record.can_id not in self._ids:
             return Rejection("unknown_id", f"{record.can_id:#x}")
+        if len(record.data) != self._lengths[record.can_id]:
+            return Rejection("wrong_dlc", f"id {record.can_id:#x}: {len(record.data)} bytes")
         try:
             decoded = self._db.decode_message(record.can_id, record.data, decode_choices=False)
-        except Exception as exc:  # cantools raises several types on short or bad data
-            return Rejection("wrong_dlc" if "too short" in str(exc).lower() else "dbc_decode", str(exc)[:80])
+        except Exception as exc:  # cantools raises several types on data it cannot take
+            return Rejection("dbc_decode", str(exc)[:80])
         values: dict[str, float] = {}
         for name, f in self._signals.items():
             if name not in decoded:
