@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from stemflex.solver import fits
+from stemflex.solver.errors import ERROR_MODES, CheckedInputs, check_inputs, raise_first
 from stemflex.solver.flags import Flag
 from stemflex.solver.result import SolveResult
 
@@ -351,22 +352,6 @@ def chain_geometry(
     return Geometry(columns, u, converged, outside, first.fail, too_long)
 
 
-def _as_float(name: str, value: ArrayLike) -> FloatArray:
-    try:
-        return np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number or an array of numbers, got {value!r}") from None
-
-
-def _first_errors(checks: list[tuple[NDArray[np.bool_], Callable[[int], str]]]) -> dict[int, str]:
-    """Row -> the message of its first failed check, for the rows that fail one."""
-    out: dict[int, str] = {}
-    for bad, message in checks:
-        for i in np.nonzero(bad)[0]:
-            out.setdefault(int(i), message(int(i)))
-    return out
-
-
 def solve(
     length_mm: ArrayLike,
     height_mm: ArrayLike,
@@ -391,126 +376,56 @@ def solve(
     """
     if force_direction not in FORCE_DIRECTIONS:
         raise ValueError(f"force_direction must be one of {FORCE_DIRECTIONS}, got {force_direction!r}")
-    if errors not in ("raise", "mark"):
+    if errors not in ERROR_MODES:
         raise ValueError(f"errors must be 'raise' or 'mark', got {errors!r}")
-    loads = {"ei_nmm2": ei_nmm2, "f_peak_n": f_peak_n, "fx_peak_n": fx_peak_n}
-    given = [k for k, v in loads.items() if v is not None]
-    if len(given) != 1:
-        raise ValueError(f"give exactly one of ei_nmm2, f_peak_n, fx_peak_n (got {given or 'none'})")
-    load_name = given[0]
-    arrays = {
-        "length_mm": _as_float("length_mm", length_mm),
-        "height_mm": _as_float("height_mm", height_mm),
-        "spacing_mm": _as_float("spacing_mm", spacing_mm),
-        "beams": _as_float("beams", np.nan if beams is None else beams),
-        "height_factor": _as_float("height_factor", height_factor),
-        load_name: _as_float(load_name, loads[load_name]),
-    }
-    try:
-        flat = [np.array(a, dtype=float).ravel() for a in np.broadcast_arrays(*arrays.values())]
-    except ValueError:
-        shapes = ", ".join(f"{k}{np.shape(v)}" for k, v in arrays.items())
-        raise ValueError(f"arguments do not broadcast together: {shapes}") from None
-    length, height, spacing, t_raw, hf, load = flat
-    size = length.shape[0]
-    h_eff = height * hf
+    inp = check_inputs(
+        length_mm, height_mm, spacing_mm, beams, height_factor,
+        {"ei_nmm2": ei_nmm2, "f_peak_n": f_peak_n, "fx_peak_n": fx_peak_n},
+    )  # fmt: skip
+    msgs = dict(inp.messages)
+    raise_first(msgs, inp.size, errors)
+    length, spacing, h_eff = inp.length_mm, inp.spacing_mm, inp.height_eff_mm
 
-    def bad(a: FloatArray) -> NDArray[np.bool_]:
-        return ~(np.isfinite(a) & (a > 0))
-
-    def v(x: float) -> str:
-        return f"{x:g}"
-
-    with np.errstate(invalid="ignore"):
-        t_unknown = np.isnan(t_raw) | (t_raw == 0)
-        t_bad = ~t_unknown & ~((t_raw >= 1) & (t_raw == np.floor(t_raw)) & np.isfinite(t_raw))
-        msgs = _first_errors(
-            [
-                (
-                    bad(length),
-                    lambda i: f"length_mm must be a positive finite number (length_mm={v(length[i])})",
-                ),
-                (
-                    bad(height),
-                    lambda i: f"height_mm must be a positive finite number (height_mm={v(height[i])})",
-                ),
-                (
-                    bad(spacing),
-                    lambda i: f"spacing_mm must be a positive finite number (spacing_mm={v(spacing[i])})",
-                ),
-                (
-                    bad(hf),
-                    lambda i: f"height_factor must be a positive finite number (height_factor={v(hf[i])})",
-                ),
-                (
-                    t_bad,
-                    lambda i: f"beams must be a whole number >= 1 (or empty / 0: unknown), got {v(t_raw[i])}",
-                ),
-                (
-                    bad(load),
-                    lambda i: f"{load_name} must be a positive finite number ({load_name}={v(load[i])})",
-                ),
-                (
-                    ~(h_eff < length),
-                    lambda i: (
-                        f"height_mm must be below length_mm (height_mm={v(height[i])}"
-                        + (f" x height_factor {v(hf[i])}" if hf[i] != 1 else "")
-                        + f", length_mm={v(length[i])})"
-                    ),
-                ),
-            ],
-        )
-    ok = np.ones(size, dtype=bool)
-    ok[list(msgs)] = False
-    _raise_first(msgs, size, errors)
-    beams_int = np.where(t_unknown | ~ok, 0, np.nan_to_num(t_raw)).astype(np.int64)
-
-    idx = np.nonzero(ok)[0]
+    idx = inp.valid_rows()
     drop = (length[idx] - h_eff[idx]) / length[idx]
     first = _iterate_first_stem(drop, _theta_from_height, _first_stem_start(drop))
-    cap = np.where(beams_int[idx] > 0, beams_int[idx], MAX_STEMS + 1)
+    cap = np.where(inp.beams[idx] > 0, inp.beams[idx], MAX_STEMS + 1)
     geo = chain_geometry(length[idx], spacing[idx], cap, first, force_direction)
+    msgs |= _no_solution_messages(inp, idx, geo, first.gamma)
+    raise_first(msgs, inp.size, errors)
+    return _assemble(inp, idx, geo, msgs, force_direction)
+
+
+def _no_solution_messages(
+    inp: CheckedInputs, idx: NDArray[np.intp], geo: Geometry, gamma1: FloatArray
+) -> dict[int, str]:
+    """Rows whose inputs were valid but that have no PRBM solution (stem 1 failed, chain too long);
+    gamma1 is stem 1's last gamma for every solved row."""
+    out: dict[int, str] = {}
+    h_eff, length, spacing = inp.height_eff_mm, inp.length_mm, inp.spacing_mm
     for k in np.nonzero((geo.fail != 0) | geo.too_long)[0]:
         i = int(idx[k])
         if geo.fail[k] == _FAIL_BELOW_PIVOT:
-            msgs[i] = (
-                f"height_mm={v(h_eff[i])} is at or below the PRBM pivot (1 - gamma) * length_mm "
-                f"= {v((1 - first.gamma[k]) * length[i])}: no solution"
+            out[i] = (
+                f"height_mm={h_eff[i]:g} is at or below the PRBM pivot (1 - gamma) * length_mm "
+                f"= {(1 - gamma1[k]) * length[i]:g}: no solution"
             )
         elif geo.fail[k] == _FAIL_END_ANGLE:
-            msgs[i] = (
-                f"height_mm={v(h_eff[i])} is too low for length_mm={v(length[i])}: the stem end would "
+            out[i] = (
+                f"height_mm={h_eff[i]:g} is too low for length_mm={length[i]:g}: the stem end would "
                 "turn past 90 deg (deflection outside the PRBM)"
             )
         else:
-            msgs[i] = f"spacing_mm={v(spacing[i])} is too small: more than {MAX_STEMS} stems in contact"
-    _raise_first(msgs, size, errors)
-    return _assemble(
-        length, height, spacing, hf, h_eff, beams_int, load_name, load, idx, geo, msgs, force_direction
-    )
-
-
-def _raise_first(msgs: dict[int, str], size: int, errors: str) -> None:
-    if errors == "raise" and msgs:
-        i = min(msgs)
-        raise ValueError(f"row {i}: {msgs[i]}" if size > 1 else msgs[i])
+            out[i] = f"spacing_mm={spacing[i]:g} is too small: more than {MAX_STEMS} stems in contact"
+    return out
 
 
 def _assemble(
-    length: FloatArray,
-    height: FloatArray,
-    spacing: FloatArray,
-    hf: FloatArray,
-    h_eff: FloatArray,
-    beams_int: NDArray[np.int64],
-    load_name: str,
-    load: FloatArray,
-    idx: NDArray[np.intp],
-    geo: Geometry,
-    msgs: dict[int, str],
-    force_direction: str,
+    inp: CheckedInputs, idx: NDArray[np.intp], geo: Geometry, msgs: dict[int, str], force_direction: str
 ) -> SolveResult:
-    size = length.shape[0]
+    """Scale F/K by K (from EI, F_peak or Fx_peak), set the flags, scatter into (N,) and (N, S) arrays."""
+    size, length, h_eff, load, load_name = inp.size, inp.length_mm, inp.height_eff_mm, inp.load, inp.load_name
+    beams_int = inp.beams
     good = np.ones(idx.size, dtype=bool)  # over the solved subset
     if msgs:
         good[np.isin(idx, np.fromiter(msgs, dtype=np.intp))] = False
@@ -577,10 +492,10 @@ def _assemble(
         error[i] = msg
     return SolveResult(
         length_mm=length,
-        height_mm=height,
-        spacing_mm=spacing,
+        height_mm=inp.height_mm,
+        spacing_mm=inp.spacing_mm,
         beams=beams_int,
-        height_factor=hf,
+        height_factor=inp.height_factor,
         force_direction=force_direction,
         u=u,
         m=m,
