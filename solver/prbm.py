@@ -33,7 +33,7 @@ from stemflex.solver.result import SolveResult
 FloatArray = NDArray[np.float64]
 
 FORCE_DIRECTIONS: tuple[str, ...] = ("beam_i", "beam_next", "mean")
-GAMMA_TOL = 1e-12  # convergence of gamma and n between two iterations (absolute; n relative to 1 + n)
+GAMMA_TOL = 1e-12  # iteration stops when n changes by less than GAMMA_TOL * (1 + |n|); gamma = gamma(n)
 MAX_ITER = 200
 MAX_STEMS = 5000  # a chain longer than this is reported as an error (spacing far too small)
 DEFLECTION_LIMIT_RAD = math.radians(50.0)
