@@ -76,7 +76,8 @@ class Sample:
     """One calibrated value on the host timeline.
 
     ``t_s`` is the host monotonic time in seconds of the record that carried it (the common
-    timeline); ``device_t_s`` is the device's own clock where the protocol has one.
+    timeline; where the protocol has a device clock, the sampling time mapped onto the host clock
+    by the chain's offset/drift estimate); ``device_t_s`` is the device's own clock where there is one.
     """
 
     signal: Signal
