@@ -133,6 +133,7 @@ class Service:
         self.config_file = config_file
         self._stop = threading.Event()
         self._stop_reason = ""
+        self._deadline: threading.Timer | None = None
         self._commands: queue.Queue[_Pending] = queue.Queue()
         self._started_mono = time.monotonic()
         self.state = "starting"
@@ -157,8 +158,16 @@ class Service:
 
     # -- public -------------------------------------------------------------------------------
     def stop(self, reason: str = "stop requested") -> None:
-        """Ask the loop to end (thread-safe, also from a signal handler)."""
+        """Ask the loop to end (thread-safe, also from a signal handler).
+
+        From here the stop has ``service.stop_timeout_s``: a loop that hangs (and so never gets to
+        its orderly shutdown) is ended by a timer with exit status 1, long before systemd's SIGKILL.
+        """
         self._stop_reason = self._stop_reason or reason
+        if not self._stop.is_set() and self._deadline is None:
+            self._deadline = threading.Timer(self.settings.service.stop_timeout_s, _stop_took_too_long)
+            self._deadline.daemon = True
+            self._deadline.start()
         self._stop.set()
 
     def run(self) -> int:
@@ -195,6 +204,9 @@ class Service:
         }
         self.writer = LogWriter(s.recording, s.data_dir, metadata)
         self._log_handler = self.writer.log_handler(logging.INFO)
+        # the writer logs while holding its own lock (e.g. on rotation): its records must not come
+        # back into it through this handler, or the loop deadlocks; they still reach the journal
+        self._log_handler.addFilter(lambda record: not record.name.startswith("stemflex.daemon.mcap_writer"))
         logging.getLogger("stemflex").addHandler(self._log_handler)
         self.sink = LiveSink(self.writer, plots)
         from stemflex.daemon.pipeline import Pipeline
@@ -529,9 +541,10 @@ class Service:
         previous = self.state
         self.state = "stopping"
         self.notifier.stopping(f"stopping: {self._stop_reason or 'exit'}")
-        timer = threading.Timer(self.settings.service.stop_timeout_s, _stop_took_too_long)
-        timer.daemon = True
-        timer.start()
+        if self._deadline is None:
+            self._deadline = threading.Timer(self.settings.service.stop_timeout_s, _stop_took_too_long)
+            self._deadline.daemon = True
+            self._deadline.start()
         try:
             if self.control is not None:
                 self.control.close()
@@ -555,7 +568,7 @@ class Service:
                 logging.getLogger("stemflex").removeHandler(self._log_handler)
                 self.writer.close()
         finally:
-            timer.cancel()
+            self._deadline.cancel()
             self.state = "stopped"
             log.info("stopped (%s)", self._stop_reason or "exit")
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import socket
 import threading
 import time
@@ -166,3 +167,23 @@ def test_no_network_listener_unless_asked(tmp_path: Path, emulator: SocemEmulato
         assert running.service.control is not None
         assert running.service.control.tcp_address == ("127.0.0.1", port)
         assert request(f"tcp://127.0.0.1:{port}", "status")["state"] == "running"
+
+
+def test_rotation_under_load_keeps_the_loop_and_the_log_running(
+    tmp_path: Path, emulator: SocemEmulator, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO, logger="stemflex")  # as `stemflex run` has it
+    # rotation logs from inside the writer (its lock held); that must not come back through the
+    # service's /log handler into the same writer (it once deadlocked the loop)
+    settings = _settings(tmp_path, emulator.path).model_copy(
+        update={"recording": RecordingSettings(rotate_s=0.3)}
+    )
+    with _Running(settings, tmp_path) as running:
+        for i in range(5):
+            request(settings.control.socket_path, "plot_start", plot_id=f"R{i}")
+            time.sleep(0.25)
+        status = request(settings.control.socket_path, "status")
+        assert status["recording"]["healthy"] is True
+        assert running.service.writer is not None
+        assert len(running.service.writer.files) >= 3
+    assert [r["plot_id"] for r in read_rows(tmp_path / "data" / "plots.csv")] == [f"R{i}" for i in range(5)]
