@@ -29,22 +29,34 @@ log = logging.getLogger(__name__)
 class ReplayClock:
     """Recorded monotonic ns -> the monotonic second at which to hand the record on."""
 
-    def __init__(self, first_mono_ns: int, rate: float = 1.0) -> None:
+    def __init__(self, first_mono_ns: int, rate: float = 1.0, *, held: bool = False) -> None:
         if rate <= 0:
             raise ValueError(f"rate must be positive, got {rate}")
         self.first_mono_ns = first_mono_ns
         self.rate = rate
         self._start: float | None = None
         self._lock = threading.Lock()
+        self._released = threading.Event()
+        if not held:
+            self._released.set()
+
+    def release(self) -> None:
+        """Start the playback of a clock made ``held`` (e.g. once the service's socket listens)."""
+        self._released.set()
+
+    def wait_released(self, timeout_s: float) -> bool:
+        return self._released.wait(timeout_s)
 
     def start(self) -> None:
         with self._lock:
-            if self._start is None:
+            if self._start is None and self._released.is_set():
                 self._start = time.monotonic()
 
     def due_s(self, recorded_mono_ns: int) -> float:
+        """When to hand on a record (monotonic s); +inf while the clock is held."""
         self.start()
-        assert self._start is not None
+        if self._start is None:
+            return float("inf")
         return self._start + (recorded_mono_ns - self.first_mono_ns) / 1e9 / self.rate
 
 
@@ -105,6 +117,8 @@ class ReplaySource(Source):
                         self.on_end(self.name)
                 time.sleep(timeout_s)
                 return None
+        if not self.clock.wait_released(timeout_s):
+            return None
         wait = self.clock.due_s(self._next.host_mono_ns) - time.monotonic()
         if wait > timeout_s:
             time.sleep(max(timeout_s, 0.0))
@@ -138,13 +152,14 @@ def recorded_sources(path: Path | str) -> tuple[list[str], int | None]:
 
 
 def replay_sources(
-    path: Path | str, rate: float = 1.0, on_end: Callable[[str], None] | None = None
+    path: Path | str, rate: float = 1.0, on_end: Callable[[str], None] | None = None, *, held: bool = False
 ) -> list[ReplaySource]:
-    """One paced ``ReplaySource`` per source recorded in ``path``, sharing one clock."""
+    """One paced ``ReplaySource`` per source recorded in ``path``, sharing one clock (``held``: the
+    playback starts at ``clock.release()``)."""
     names, first = recorded_sources(path)
     if not names or first is None:
         raise ValueError(f"{path} holds no raw records")
-    clock = ReplayClock(first, rate)
+    clock = ReplayClock(first, rate, held=held)
     return [ReplaySource(path, name, clock, on_end=on_end) for name in names]
 
 
@@ -164,6 +179,13 @@ class ControlPlayer(threading.Thread):
     def run(self) -> None:
         from stemflex.daemon.control_socket import ControlError, request
 
+        deadline = time.monotonic() + 30.0
+        while not Path(self.socket_path).exists():  # the service is still starting
+            if self._stop.wait(0.05) or time.monotonic() > deadline:
+                self.errors.append(f"no control socket at {self.socket_path}")
+                self.clock.release()
+                return
+        self.clock.release()
         for msg in McapScan(self.path).messages([topics.CONTROL.name]):
             try:
                 event = ControlEvent.from_json(msg.data)

@@ -6,7 +6,6 @@ import argparse
 import csv
 import json
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
@@ -232,7 +231,7 @@ def _realtime(args: argparse.Namespace, change: SettingsChange) -> int:
         if ended >= {s.name for s in sources} and "service" in holder:
             holder["service"].stop("end of the recording")
 
-    sources = replay_sources(path, rate=args.rate, on_end=on_end)
+    sources = replay_sources(path, rate=args.rate, on_end=on_end, held=not args.no_control)
     service = holder["service"] = Service(settings, sources=sources)
     player = None if args.no_control else ControlPlayer(path, settings.control.socket_path, sources[0].clock)
     print(
@@ -241,7 +240,7 @@ def _realtime(args: argparse.Namespace, change: SettingsChange) -> int:
         file=sys.stderr,
     )
     if player is not None:
-        threading.Timer(0.5, player.start).start()  # once the control socket listens
+        player.start()  # waits for the control socket, then starts the clock
     try:
         return service.run()
     finally:
