@@ -81,51 +81,49 @@ def _iterate_first_stem(
     else:
         n_out, gam_out = (np.array(a, dtype=float) for a in start)
     conv_out = np.zeros(size, dtype=bool)
-    bad_out = np.zeros(size, dtype=bool)
     act = np.arange(size)
     prm = param
     g, nn = gam_out.copy(), n_out.copy()
     conv = np.zeros(size, dtype=bool)
-    bad = np.zeros(size, dtype=bool)
+    fail = np.zeros(size, dtype=np.int8)  # set once, when the row first goes out of the model
     back1, back2 = nn, nn  # n one and two steps ago, for the Aitken extrapolation
+    fail_out = np.zeros(size, dtype=np.int8)
     for it in range(MAX_ITER + 1):
         last = it == MAX_ITER
         if not last:
             with np.errstate(invalid="ignore", divide="ignore"):
-                tho = fits.c_theta(nn) * theta_of(g, prm)
+                th = theta_of(g, prm)
+                tho = fits.c_theta(nn) * th
                 n_new = np.tan(tho)
-                bad |= ~(tho < _THETA_O_MAX)  # also NaN
+                newly = ~(tho < _THETA_O_MAX) & (fail == 0)  # also NaN
+                if newly.any():
+                    fail[newly] = np.where(th[newly] < _HALF_PI, _FAIL_END_ANGLE, _FAIL_BELOW_PIVOT)
                 conv |= np.abs(n_new - nn) <= GAMMA_TOL * (1.0 + np.abs(n_new))
             back2, back1 = back1, nn
             g, nn = fits.gamma(n_new), n_new
-            conv &= ~bad
+            conv &= fail == 0
             if it % 3 == 2:
-                nn, g = _aitken(back2, back1, nn, g, conv | bad)
-        finished = conv | bad
+                nn, g = _aitken(back2, back1, nn, g, conv | (fail != 0))
+        finished = conv | (fail != 0)
         count = int(np.count_nonzero(finished))
         if last or count == act.size or count > 0.3 * act.size:
             take = np.ones(act.size, dtype=bool) if last else finished
             rows = act[take]
-            gam_out[rows], n_out[rows], conv_out[rows], bad_out[rows] = (
+            gam_out[rows], n_out[rows], conv_out[rows], fail_out[rows] = (
                 g[take],
                 nn[take],
                 conv[take],
-                bad[take],
+                fail[take],
             )
             keep = ~take
             if not keep.any():
                 break
-            act, prm, g, nn, conv, bad = act[keep], prm[keep], g[keep], nn[keep], conv[keep], bad[keep]
+            act, prm, g, nn, conv, fail = act[keep], prm[keep], g[keep], nn[keep], conv[keep], fail[keep]
             back1, back2 = back1[keep], back2[keep]
     with np.errstate(invalid="ignore"):
         theta = theta_of(gam_out, param)
         theta_o = fits.c_theta(n_out) * theta
-    fail = np.zeros(size, dtype=np.int8)
-    if bad_out.any():
-        below = bad_out & ~(theta < _HALF_PI)
-        fail[bad_out] = _FAIL_END_ANGLE
-        fail[below] = _FAIL_BELOW_PIVOT
-    return StemState(theta, theta_o, n_out, gam_out, conv_out, fail)
+    return StemState(theta, theta_o, n_out, gam_out, conv_out, fail_out)
 
 
 def _aitken(
@@ -202,12 +200,13 @@ def _first_stem_table() -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
 
 
 def _first_stem_start(drop: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Starting (n, gamma) for stem 1 from the table, interpolated between two converged nodes on the
-    same side of gamma's jump at n = 0.5 (so the iteration ends at the fixed point the paper's start
-    leads to); elsewhere the paper's start n = 0, gamma = 0.8517."""
+    """Starting (n, gamma) for stem 1 from the table, interpolated between two converged nodes inside
+    the fits' range (n <= 10) on the same side of gamma's jump at n = 0.5, so the iteration ends at the
+    fixed point the paper's start leads to; elsewhere the paper's start n = 0, gamma = 0.8517."""
     _, roots, ok = _first_stem_table()
     n, lo = _table_lookup(roots, _FIRST_TABLE_MAX_DROP, drop)
     usable = ok[lo] & ok[lo + 1] & ((roots[lo] > 0.5) == (roots[lo + 1] > 0.5)) & (drop > 0)
+    usable &= (roots[lo] <= fits.N_FIT_MAX) & (roots[lo + 1] <= fits.N_FIT_MAX)  # beyond: erratic fits
     usable &= drop <= _FIRST_TABLE_MAX_DROP
     n = np.where(usable, n, 0.0)
     return n, np.where(usable, fits.gamma(n), fits.GAMMA_START)
@@ -391,24 +390,21 @@ def solve(
     first = _iterate_first_stem(drop, _theta_from_height, _first_stem_start(drop))
     cap = np.where(inp.beams[idx] > 0, inp.beams[idx], MAX_STEMS + 1)
     geo = chain_geometry(length[idx], spacing[idx], cap, first, force_direction)
-    msgs |= _no_solution_messages(inp, idx, geo, first.gamma)
+    msgs |= _no_solution_messages(inp, idx, geo)
     raise_first(msgs, inp.size, errors)
     return _assemble(inp, idx, geo, msgs, force_direction)
 
 
-def _no_solution_messages(
-    inp: CheckedInputs, idx: NDArray[np.intp], geo: Geometry, gamma1: FloatArray
-) -> dict[int, str]:
-    """Rows whose inputs were valid but that have no PRBM solution (stem 1 failed, chain too long);
-    gamma1 is stem 1's last gamma for every solved row."""
+def _no_solution_messages(inp: CheckedInputs, idx: NDArray[np.intp], geo: Geometry) -> dict[int, str]:
+    """Rows whose inputs were valid but that have no PRBM solution (stem 1 failed, chain too long)."""
     out: dict[int, str] = {}
     h_eff, length, spacing = inp.height_eff_mm, inp.length_mm, inp.spacing_mm
     for k in np.nonzero((geo.fail != 0) | geo.too_long)[0]:
         i = int(idx[k])
         if geo.fail[k] == _FAIL_BELOW_PIVOT:
             out[i] = (
-                f"height_mm={h_eff[i]:g} is at or below the PRBM pivot (1 - gamma) * length_mm "
-                f"= {(1 - gamma1[k]) * length[i]:g}: no solution"
+                f"height_mm={h_eff[i]:g} is at or below the PRBM pivot height (1 - gamma) * length_mm "
+                f"(about {(1 - fits.GAMMA_START) * length[i]:.3g} mm): no solution"
             )
         elif geo.fail[k] == _FAIL_END_ANGLE:
             out[i] = (

@@ -13,7 +13,7 @@ GOOD = {"length_mm": 180.0, "height_mm": 165.0, "spacing_mm": 24.9, "ei_nmm2": 6
     [
         ({"height_mm": 180.0}, "height_mm must be below length_mm"),
         ({"height_mm": 200.0}, "height_mm must be below length_mm"),
-        ({"height_mm": 20.0}, r"height_mm=20 is at or below the PRBM pivot \(1 - gamma\) \* length_mm = \d"),
+        ({"height_mm": 20.0}, r"height_mm=20 is at or below the PRBM pivot height .* \(about 26.7 mm\)"),
         ({"height_mm": 60.0}, "height_mm=60 is too low"),
         ({"spacing_mm": 0.0}, "spacing_mm must be a positive"),
         ({"spacing_mm": -3.0}, "spacing_mm must be a positive"),
