@@ -7,6 +7,7 @@ component of the bar force perpendicular to the PRBM link), not the solver's mom
 
 import math
 
+import numpy as np
 import pytest
 from stemflex.solver import prbm
 
@@ -80,3 +81,17 @@ def test_single_stem_force_to_ei_by_hand_and_wide_spacing_is_the_same_as_one_ste
     assert far.u[0] == 1 and far.m[0] == -1
     assert far.row(0)["flags"] == ["no_contact"]
     assert one.row(0)["flags"] == []  # 24.9 mm: a second stem would be touched, but t = 1
+
+
+def test_stem_1_matches_the_hand_iteration_across_h_over_l() -> None:
+    # a sweep through gamma's jump at n = 0.5 (h/l near 0.86) and down to n near 10 (h/l near 0.5)
+    length = 200.0
+    heights = length * np.linspace(0.5, 0.995, 300)
+    r = prbm.solve(length, heights, 1e4, ei_nmm2=1.0)
+    for i, h in enumerate(heights):
+        theta, theta_o, gamma, n = hand_single_stem(length, float(h))
+        assert r.theta_rad[i, 0] == pytest.approx(theta, rel=1e-9), h
+        assert r.theta_o_rad[i, 0] == pytest.approx(theta_o, rel=1e-9), h
+        assert r.n[i, 0] == pytest.approx(n, rel=1e-9, abs=1e-12), h
+        assert r.gamma[i, 0] == pytest.approx(gamma, rel=1e-12), h
+    assert np.any(r.n[:, 0] > 0.5) and np.any(r.n[:, 0] < 0.5)
