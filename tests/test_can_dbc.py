@@ -7,9 +7,12 @@ from pathlib import Path
 import can
 import cantools
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from stemflex.config.sources import CalibrationSettings, CanSourceSettings, DbcSettings, FieldSettings
 from stemflex.drivers.chain import SignalChain
-from stemflex.drivers.records import Rejection, Signal
+from stemflex.drivers.decode_can import DbcDecoder
+from stemflex.drivers.records import CanFlags, RawRecord, RecordKind, Rejection, Signal
 from stemflex.drivers.source import make_source
 
 DBC = """VERSION ""
@@ -48,3 +51,19 @@ def test_dbc_layout_decodes_and_rejects(tmp_path: Path):
         [(Signal.POSITION, pytest.approx(20.5)), (Signal.FORCE, pytest.approx(2.25))],
     ]
     assert chain.counters() == {"out_of_range": 1, "wrong_dlc": 1, "unknown_id": 1}
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from([1280, 1281, 0x7FF]), st.binary(max_size=12), st.booleans())
+def test_dbc_decoder_never_raises_on_arbitrary_frames(tmp_path_factory, can_id: int, data: bytes, err: bool):
+    dbc = tmp_path_factory.getbasetemp() / "prop.dbc"
+    if not dbc.exists():
+        dbc.write_text(DBC)
+    force = FieldSettings(role="force", unit="N", min=-400.0, max=400.0)
+    cfg = CanSourceSettings(name="dbc", interface="virtual", channel="unused",
+                            dbc=DbcSettings(file=dbc, signals={"Force": force}))
+    flags = CanFlags.ERROR_FRAME if err else CanFlags.NONE
+    out = DbcDecoder(cfg).decode(RawRecord(RecordKind.CAN_FRAME, 1, 1, data, can_id, len(data), flags))
+    if not isinstance(out, Rejection):
+        assert can_id == 1280 and len(data) == 8 and not err
+        assert out.force == int.from_bytes(data[:4], "little", signed=True) * 0.001 and abs(out.force) <= 400
