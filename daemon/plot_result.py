@@ -206,9 +206,11 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
         result.flag(TOO_FEW_PEAKS)
         return result
 
+    if plot.position_mm.size == 0:  # stems are placed by travel: without it there are no peaks
+        result.flag(TOO_FEW_PEAKS)
+        result.error = "no bar travel samples in the plot"
+        return result
     x = plot.position_at_force()
-    if not np.all(np.isfinite(x)):  # no travel: peaks in sample order, travel unknown
-        x = np.zeros(plot.force_n.size)
     peaks = find_stem_peaks(x, plot.force_n, plot.force_t_s, g.spacing_mm, settings.peaks)
     result.peaks = peaks
     found = len(peaks)
@@ -244,7 +246,7 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
             result.flag(PEAK_SPREAD_HIGH)
     if not _fits_pattern(settings, plot, peaks.fx_n[:beams], mean, beams):
         result.flag(PEAK_PATTERN_MISMATCH)
-    if found >= 2 and not result.flags.count(NO_POSITION):
+    if found >= 2:
         result.spacing_estimated_mm = float(np.median(np.diff(peaks.x_mm)))
         if abs(result.spacing_estimated_mm / g.spacing_mm - 1.0) > q.spacing_tolerance:
             result.flag(SPACING_MISMATCH)
