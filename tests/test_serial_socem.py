@@ -167,3 +167,45 @@ def test_unplug_raises_source_lost_and_the_same_path_comes_back():
         src.close()
     finally:
         emu.stop()
+
+
+def test_serial_source_cuts_partial_and_overlong_lines_on_a_pty():
+    import os
+    import tty
+
+    from stemflex.drivers.records import RecordFlags
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    settings = socem_settings(os.ttyname(slave)).model_copy(update={"line_timeout_s": 0.2})
+    src = make_source(settings)
+    try:
+        src.open()
+        assert os.read(master, 10) == b"s"  # the start command
+        os.write(master, b"0.00|0.000|0\r\n")  # first line after open: its start may have been missed
+        first = src.recv(1.0)
+        assert first.flags == RecordFlags.LINE_PARTIAL and first.data == b"0.00|0.000|0"
+        os.write(master, b"12.3")
+        t0 = time.monotonic()
+        cut = src.recv(1.0)
+        assert cut.flags == RecordFlags.LINE_PARTIAL and cut.data == b"12.3"
+        assert 0.18 <= time.monotonic() - t0 < 0.6
+        os.write(master, b"4|1.000|5\r\n1.00|2.000|3\r\n" + b"9" * 300 + b"\r\n")
+        rest, good, long1, long2 = (src.recv(1.0) for _ in range(4))
+        assert rest.flags == RecordFlags.LINE_PARTIAL and rest.data == b"4|1.000|5"  # the cut line's end
+        assert good.flags == RecordFlags.NONE and good.data == b"1.00|2.000|3"
+        assert long1.flags == long2.flags == RecordFlags.LINE_OVERLONG
+        assert (len(long1.data), len(long2.data)) == (256, 44)
+        chain = SignalChain([settings], CalibrationSettings(tare_at_start=False))
+        out = [chain.feed("socem", r) for r in (first, cut, rest, good, long1, long2)]
+        assert [o.reason if isinstance(o, Rejection) else "ok" for o in out] == [
+            "partial_line", "partial_line", "partial_line", "ok", "overlong_line", "overlong_line"]
+        os.close(master)  # the device goes away
+        master = -1
+        with pytest.raises(SourceLost):
+            src.recv(1.0)
+    finally:
+        src.close()
+        for fd in (master, slave):
+            if fd >= 0:
+                os.close(fd)
