@@ -53,7 +53,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="chance per sample of a garbage record after it",
     )
     parser.add_argument(
-        "--garbage", metavar="KIND,...", default="", help="garbage kinds (default all the device knows)"
+        "--garbage",
+        metavar="KIND,...",
+        default="",
+        help="garbage kinds (default: all the device knows). socem: encoding, field_count, number_format, "
+        "not_finite, out_of_range, status, overlong; slcan: unknown_id, wrong_dlc, out_of_range, remote; "
+        "virtual: those and error_frame",
     )
     parser.add_argument("--seed", type=int, default=1, help="random seed (noise, dropouts, garbage)")
     parser.add_argument("--loop", action="store_true", help="start the sequence over after the last plot")
