@@ -267,3 +267,16 @@ def test_peaks_off_the_model_pattern_are_flagged() -> None:
     assert "peak_pattern_mismatch" not in _flags(right)
     assert "peak_pattern_mismatch" in _flags(wrong)
     assert (wrong["u"], wrong["m"]) == ("5", "3")
+
+
+def test_deflection_over_50_deg_carries_the_solver_flag() -> None:
+    # a low bar (h/l = 0.67): the first stem bends by 53 deg, beyond the paper's accuracy limit
+    session = Session(sigma_n=SIGMA, seed=8)
+    session.still(0.5)
+    curve = force_curve(180.0, 120.0, 30.0, 8, 40000.0)
+    session.plot("low_bar", curve, overrides={"height_mm": 120.0, "spacing_mm": 30.0})
+    _, sink = session.run()
+    row = sink.rows[0]
+    assert "deflection_over_50deg" in _flags(row)
+    assert (int(row["u"]), int(row["m"])) == (curve.u, curve.m)
+    assert float(row["ei_n_mm2"]) == pytest.approx(40000.0, rel=0.02)
