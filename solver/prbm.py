@@ -465,19 +465,17 @@ def _assemble(
         return out
 
     # stored stem-major (S, N) so each column is one contiguous write; returned as (N, S) views
-    per_stem = {
-        name: np.full((stems, size), np.nan)
-        for name in ("theta", "theta_o", "gamma", "n", "x", "d", "force_over_k")
-    }
+    names = ("theta", "theta_o", "gamma", "n", "x", "d")
+    per_stem = {name: np.full((stems, size), np.nan) for name in (*names, "force")}
     for j, col in enumerate(geo.columns[:stems]):
         if identity:
             target, keep = col.rows, slice(None)
         else:
             keep = good[col.rows]
             target = idx[col.rows[keep]]
-        for name, out in per_stem.items():
-            out[j, target] = getattr(col, name)[keep]
-    per_stem["force_over_k"] *= per_row(k)
+        for name in names:
+            per_stem[name][j, target] = getattr(col, name)[keep]
+        per_stem["force"][j, target] = col.force_over_k[keep] * k[col.rows[keep]]  # F = K * (F / K)
     per_stem = {name: a.T for name, a in per_stem.items()}
 
     u = per_row(geo.u, 0)
@@ -507,7 +505,7 @@ def _assemble(
         n=per_stem["n"],
         x_mm=per_stem["x"],
         d_mm=per_stem["d"],
-        contact_force_n=per_stem["force_over_k"],
+        contact_force_n=per_stem["force"],
     )
 
 
