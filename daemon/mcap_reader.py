@@ -14,6 +14,7 @@ replay reproduce the live results exactly.
 from __future__ import annotations
 
 import fnmatch
+import json
 import mmap
 import struct
 import zlib
@@ -278,7 +279,7 @@ class McapScan:
                     try:
                         conv = selected[ch]
                     except KeyError:
-                        info = channels.get(ch)
+                        info = channels.get(ch) or self._channel_from_table(ch)
                         if info is None:
                             report.unknown_channel += 1
                             p = end
@@ -306,6 +307,22 @@ class McapScan:
                 p = end
         finally:
             report.start_ns, report.end_ns, report.messages = start_ns, end_ns, count
+
+    def _channel_from_table(self, channel_id: int) -> ChannelInfo | None:
+        """A channel whose definition was in a lost chunk, from the writer's channel table record."""
+        entry = self.metadata.get(topics.METADATA_CHANNELS, {}).get(str(channel_id))
+        if entry is None:
+            return None
+        try:
+            d = json.loads(entry)
+            info = ChannelInfo(
+                channel_id, d["topic"], d["message_encoding"], d["schema_name"], d["schema_encoding"],
+                d["schema"].encode(), {},
+            )  # fmt: skip
+        except (ValueError, KeyError, TypeError, AttributeError):
+            return None
+        self.channels[channel_id] = info
+        return info
 
     def _add_channel(self, channel: Channel) -> None:
         schema = self._schemas.get(channel.schema_id)
@@ -422,8 +439,6 @@ def read_metadata(path: Path | str) -> dict[str, dict[str, str]]:
 
 def read_settings_json(path: Path | str) -> dict[str, Any] | None:
     """The recorded effective settings (metadata ``settings``), None if the file has none."""
-    import json
-
     record = read_metadata(path).get(topics.METADATA_SETTINGS)
     if not record or "json" not in record:
         return None

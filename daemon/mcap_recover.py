@@ -100,6 +100,8 @@ def recover(path: Path | str, out: Path | str) -> RecoveryReport:
 
         def sync_metadata() -> None:
             for name, values in scan.metadata.items():
+                if name == topics.METADATA_CHANNELS:  # ids of the old file; the new one has a summary
+                    continue
                 if written_metadata.get(name) != values:
                     writer.add_metadata(name, values)
                     written_metadata[name] = dict(values)
@@ -115,7 +117,7 @@ def recover(path: Path | str, out: Path | str) -> RecoveryReport:
             return cid
 
         for msg in scan.messages():
-            if len(written_metadata) != len(scan.metadata):
+            if len(written_metadata) + (topics.METADATA_CHANNELS in scan.metadata) != len(scan.metadata):
                 sync_metadata()
             cid = channel_ids.get(msg.channel.id)
             if cid is None:

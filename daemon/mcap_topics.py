@@ -34,6 +34,24 @@ METADATA_SOFTWARE = "software"  # {"version": ..., "host": ..., "python": ...}
 METADATA_CALIBRATION = "calibration"  # {"json": <SignalChain.calibration() as JSON>}
 # {"wall_minus_mono_ns", "started_wall_ns", "file_index", "file_name" (as written), "previous_file"}
 METADATA_CLOCK = "clock"
+# {channel id: JSON of topic, message_encoding, schema_name, schema_encoding, schema}: the channel
+# table outside the chunks (rewritten as channels appear), so losing a chunk never loses the names
+METADATA_CHANNELS = "channels"
+
+
+def encode_channel_entry(
+    topic: str, message_encoding: str, schema_name: str, schema_encoding: str, schema: bytes
+) -> str:
+    return json.dumps(
+        {
+            "topic": topic,
+            "message_encoding": message_encoding,
+            "schema_name": schema_name,
+            "schema_encoding": schema_encoding,
+            "schema": schema.decode(),
+        },
+        separators=(",", ":"),
+    )
 
 
 def raw_topic(source_name: str) -> str:

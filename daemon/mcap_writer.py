@@ -71,6 +71,7 @@ class LogWriter:
         self._healthy = True
         self._stop_reason: str | None = None
         self._channels: dict[str, int] = {}  # topic -> channel id in the current file
+        self._channel_table: dict[str, str] = {}  # channel id -> its definition (METADATA_CHANNELS)
         self._file_opened_mono = 0.0
         self._pending_bytes = 0  # uncompressed bytes added since the last flush
         self._file_bytes = 0  # bytes in the file at the last flush or chunk close
@@ -249,14 +250,30 @@ class LogWriter:
             topic, topics.RAW_ENCODING, 0, {"layout": topics.RAW_LAYOUT, "source": source_name}
         )
         self._channels[source_name] = channel
+        self._note_channel(channel, topic, topics.RAW_ENCODING, "", "", b"")
         return channel
 
     def _json_channel(self, topic: JsonTopic) -> int:
         assert self._writer is not None
-        schema = self._writer.register_schema(topic.schema_name, topics.SCHEMA_ENCODING, topic.schema_bytes())
+        schema_bytes = topic.schema_bytes()
+        schema = self._writer.register_schema(topic.schema_name, topics.SCHEMA_ENCODING, schema_bytes)
         channel = self._writer.register_channel(topic.name, topics.JSON_ENCODING, schema)
         self._channels[topic.name] = channel
+        self._note_channel(
+            channel, topic.name, topics.JSON_ENCODING, topic.schema_name, topics.SCHEMA_ENCODING, schema_bytes
+        )
         return channel
+
+    def _note_channel(
+        self, channel: int, topic: str, encoding: str, schema_name: str, schema_encoding: str, schema: bytes
+    ) -> None:
+        """The channel table as a metadata record outside the chunks, so a reader can still name the
+        messages of later chunks when the chunk holding a channel's definition is lost."""
+        assert self._writer is not None
+        self._channel_table[str(channel)] = topics.encode_channel_entry(
+            topic, encoding, schema_name, schema_encoding, schema
+        )
+        self._writer.add_metadata(topics.METADATA_CHANNELS, dict(self._channel_table))
 
     def _new_path(self) -> Path:
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -313,6 +330,7 @@ class LogWriter:
         self._fh, self._writer, self._path = fh, writer, path
         self._files.append(path)
         self._channels = {}
+        self._channel_table: dict[str, str] = {}
         self._sequence += 1
         self._file_opened_mono = time.monotonic()
         self._pending_bytes = 0

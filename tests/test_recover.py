@@ -157,3 +157,20 @@ def test_recover_and_info_commands(tmp_path: Path, capsys) -> None:
     assert cli_main(["recover", str(torn)]) == 0
     assert "nothing to do" in capsys.readouterr().out
     assert cli_main(["recover", str(tmp_path / "missing.mcap")]) == 2
+
+
+def test_losing_the_chunk_that_defined_the_channels_loses_no_names(tmp_path: Path) -> None:
+    path = _log(tmp_path)
+    with open(path, "rb") as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
+    first = chunks[0]  # holds the schema and channel records of /raw/can0
+    data = bytearray(path.read_bytes())
+    data[first.chunk_start_offset + first.chunk_length - 100] ^= 0xFF
+    broken = tmp_path / "first.mcap"
+    broken.write_bytes(bytes(data))
+    out = tmp_path / "fixed.mcap"
+    report = recover(broken, out)
+    assert report.unknown_channel == 0 and [d.kind for d in report.damage] == ["bad_chunk"]
+    got = _indices(out)
+    assert got == list(range(20_000 - len(got), 20_000))  # everything after the first chunk, named
+    assert {m.topic for m in McapScan(out).messages()} == {"/raw/can0"}
