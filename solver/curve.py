@@ -81,7 +81,8 @@ def force_curve(
     npts = int(n_points_per_stem)
     overlap = x1h - spacing  # > 0: stem k+1 is already bent when stem k slips under
     first_seg = np.linspace(0.0, x1h, npts + 1)[:-1]
-    later_start = overlap + DROP_DX_MM if overlap > 0 else 0.0
+    touching = overlap > -DROP_DX_MM  # (also when the tip just reaches the next stem's base)
+    later_start = max(overlap, 0.0) + DROP_DX_MM if touching else 0.0
     later_seg = np.linspace(later_start, x1h, npts + 1)[:-1]
     tip = np.concatenate([first_seg, *([later_seg] * (t - 1))])
     seg_stem = np.repeat(np.arange(1, t + 1), npts)
@@ -93,7 +94,7 @@ def force_curve(
     fs, fxs = [f, peaks.f_peak_n], [fx, peaks.fx_peak_n]
     stems, contact = [seg_stem, np.arange(1, t + 1)], [in_contact, peaks.u]
     # zero force just after a release when the next stem is not yet touched (gap) and after the last
-    gap_after = peak_x[:-1] if overlap <= 0 else np.empty(0)
+    gap_after = np.empty(0) if touching else peak_x[:-1]
     zeros_x = np.concatenate([gap_after + DROP_DX_MM, [peak_x[-1] + DROP_DX_MM, peak_x[-1] + 0.5 * spacing]])
     xs.append(zeros_x)
     fs.append(np.zeros(zeros_x.size))

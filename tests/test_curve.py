@@ -99,3 +99,10 @@ def test_inverse_curve_from_the_peak_and_bad_input() -> None:
     )
     assert c.fx_peak_n == ref.fx_peak_n[0]
     assert c.value_at(c.peak_x_mm[0]) == pytest.approx(c.fx_peak_n, rel=1e-12)
+
+
+@pytest.mark.parametrize("offset", [0.0, -1e-7, 1e-7, 1e-5])
+def test_tip_just_reaching_the_next_stem_keeps_x_strictly_increasing(offset: float) -> None:
+    x1 = float(prbm.solve(180.0, 165.0, 24.9, beams=1, ei_nmm2=1.0).x_mm[0, 0])
+    c = force_curve(180.0, 165.0, x1 + offset, 4, 63_000.0, n_points_per_stem=10)
+    assert np.all(np.diff(c.x_mm) > 0) and len(c.peak_x_mm) == 4
