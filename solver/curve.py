@@ -64,7 +64,7 @@ def force_curve(
     checks of `prbm.solve`); n_points_per_stem >= 2 samples per frontmost-stem segment."""
     if int(n_points_per_stem) < 2:
         raise ValueError(f"n_points_per_stem must be at least 2, got {n_points_per_stem}")
-    if beams is None or not float(beams) >= 1:
+    if beams is None or not float(beams) >= 1 or float(beams) != int(beams):
         raise ValueError(f"beams must be a whole number >= 1 for a force curve, got {beams!r}")
     t = int(beams)
     ahead = np.arange(t, 0, -1)  # stems available when stem k is frontmost: t - k + 1

@@ -91,6 +91,8 @@ def test_inverse_curve_from_the_peak_and_bad_input() -> None:
         force_curve(180.0, 185.0, 24.9, 6, 63_000.0)
     with pytest.raises(ValueError, match="beams"):
         force_curve(180.0, 165.0, 24.9, 0, 63_000.0)
+    with pytest.raises(ValueError, match="beams must be a whole number"):
+        force_curve(180.0, 165.0, 24.9, 2.5, 63_000.0)
     with pytest.raises(ValueError, match="n_points_per_stem"):
         force_curve(180.0, 165.0, 24.9, 6, 63_000.0, n_points_per_stem=1)
     c = force_curve(180.0, 165.0, 24.9, 6, 63_000.0, force_direction="mean", height_factor=1.0085)
