@@ -10,6 +10,7 @@ tool could read from the original, so then it is not kept).
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
 from dataclasses import dataclass, field
@@ -79,9 +80,34 @@ def is_complete(path: Path | str) -> bool:
     return tail[-len(MAGIC) :] == MAGIC and tail[0] == 0x02
 
 
+class FileInUse(OSError):
+    """The file is still being written (a running writer holds its lock): repairing it would lose
+    whatever the writer adds after the copy."""
+
+
+def being_written(path: Path | str) -> bool:
+    """True while a LogWriter holds the file's advisory lock."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    except OSError:
+        return False
+    finally:
+        os.close(fd)  # closing drops the lock we may have taken
+    return False
+
+
 def unfinished_files(data_dir: Path | str, pattern: str = "*.mcap") -> list[Path]:
-    """MCAP files in ``data_dir`` left without a footer (what the service repairs at start)."""
-    return sorted(p for p in Path(data_dir).glob(pattern) if p.is_file() and not is_complete(p))
+    """MCAP files in ``data_dir`` left without a footer (what the service repairs at start); files
+    that a running writer still holds are not unfinished, they are live."""
+    return sorted(
+        p for p in Path(data_dir).glob(pattern) if p.is_file() and not is_complete(p) and not being_written(p)
+    )
 
 
 def recover(path: Path | str, out: Path | str) -> RecoveryReport:
@@ -140,6 +166,8 @@ def repair_in_place(path: Path | str, keep_damaged: bool | None = None) -> Recov
     the damage is inside the file (see ``RecoveryReport.damaged_inside``).
     """
     src = Path(path)
+    if being_written(src):
+        raise FileInUse(f"{src} is being written by a running stemflex (recover a copy, or stop it first)")
     tmp = src.with_name(src.name + ".recovering")
     try:
         report = recover(src, tmp)

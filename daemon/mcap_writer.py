@@ -13,6 +13,7 @@ later messages are counted in ``dropped``.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import logging
 import os
 import socket
@@ -303,6 +304,8 @@ class LogWriter:
         path = self._new_path()
         try:
             fh = open(path, "xb", buffering=256 * 1024)  # noqa: SIM115 (lives as long as the file)
+            # advisory lock while writing: `stemflex recover` refuses a file that is still being written
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
             writer = Writer(
                 fh,
                 chunk_size=self.settings.chunk_bytes,

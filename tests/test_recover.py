@@ -174,3 +174,19 @@ def test_losing_the_chunk_that_defined_the_channels_loses_no_names(tmp_path: Pat
     got = _indices(out)
     assert got == list(range(20_000 - len(got), 20_000))  # everything after the first chunk, named
     assert {m.topic for m in McapScan(out).messages()} == {"/raw/can0"}
+
+
+def test_a_file_still_being_written_is_not_repaired_under_its_writer(tmp_path: Path, capsys) -> None:
+    w = LogWriter(RecordingSettings(), tmp_path, META)
+    try:
+        w.write_raw("can0", can_record(0))
+        w.flush()
+        live = w.current_path
+        assert live is not None and not is_complete(live)
+        assert unfinished_files(tmp_path) == []  # live, not unfinished: the service leaves it alone
+        assert cli_main(["recover", str(live)]) == 2
+        assert "being written" in capsys.readouterr().err
+        assert cli_main(["recover", str(live), "-o", str(tmp_path / "copy.mcap")]) == 0  # a copy is fine
+    finally:
+        w.close()
+    assert is_complete(live) and _indices(tmp_path / "copy.mcap") == [0]

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from stemflex.daemon.cli import CommandError
-from stemflex.daemon.mcap_recover import is_complete, recover, repair_in_place
+from stemflex.daemon.mcap_recover import FileInUse, is_complete, recover, repair_in_place
 
 HELP = "repair an MCAP log whose writer died or whose chunks are damaged"
 
@@ -39,6 +39,8 @@ def run(args: argparse.Namespace) -> int:
             report = recover(src, args.output)
         else:
             report = repair_in_place(src, keep_damaged=args.keep)
+    except FileInUse as exc:
+        raise CommandError(str(exc)) from None
     except OSError as exc:
         raise CommandError(f"cannot recover {src}: {exc}") from exc
     print(report.summary())
