@@ -15,30 +15,39 @@ PREFIX = "buffered://"
 
 
 class BufferedSerial(serial.Serial):
-    """A ``serial.Serial`` whose reads are served from a buffer filled by bulk reads."""
+    """A ``serial.Serial`` whose reads are served from a buffer filled by bulk reads.
+
+    ``read(n)`` waits (up to the timeout) only when nothing is buffered or waiting; otherwise it
+    returns what there is, up to n bytes, at once (python-can's slcan reads one byte at a time).
+    """
 
     def __init__(self, *args: object, **kwargs: object) -> None:
-        self._rbuf = bytearray()
+        self._rbuf = b""
+        self._rpos = 0
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
 
     @property
     def in_waiting(self) -> int:
-        return len(self._rbuf) + super().in_waiting
+        buffered = len(self._rbuf) - self._rpos
+        return buffered if buffered else super().in_waiting  # no system call while bytes are buffered
 
     def read(self, size: int = 1) -> bytes:
-        if len(self._rbuf) < size:
+        pos, buf = self._rpos, self._rbuf
+        if len(buf) - pos < size:
+            rest = buf[pos:]
             waiting = super().in_waiting
-            if not waiting and not self._rbuf:
-                self._rbuf += super().read(1)  # nothing at all: wait up to the port's timeout
-                waiting = super().in_waiting if self._rbuf else 0
+            if not waiting and not rest:
+                rest = super().read(1)  # nothing at all: wait up to the port's timeout
+                waiting = super().in_waiting if rest else 0
             if waiting:
-                self._rbuf += super().read(waiting)
-        out = bytes(self._rbuf[:size])
-        del self._rbuf[:size]
+                rest += super().read(waiting)
+            buf, pos = rest, 0
+        out = buf[pos : pos + size]
+        self._rbuf, self._rpos = buf, pos + len(out)
         return out
 
     def reset_input_buffer(self) -> None:
-        self._rbuf.clear()
+        self._rbuf, self._rpos = b"", 0
         super().reset_input_buffer()
 
 

@@ -115,3 +115,28 @@ def test_virtual_bus_emulator_with_error_frames():
     assert emu.injected["error_frame"] + emu.injected["remote"] > 0 or sum(emu.injected.values()) >= 4
     _check_values(SignalChain([settings], profile_calibration("can")), "can", records, emu.log.arrays(),
                   VIRTUAL_GARBAGE, emu.injected)
+
+
+def test_buffered_port_serves_bytes_in_order_and_times_out():
+    import os
+    import tty
+
+    import serial
+    from stemflex.drivers import protocol_buffered
+
+    protocol_buffered.register()
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    port = serial.serial_for_url("buffered://" + os.ttyname(slave), timeout=0.1)
+    try:
+        assert isinstance(port, protocol_buffered.BufferedSerial)
+        os.write(master, b"t1018" + b"00" * 8 + b"\r")
+        time.sleep(0.05)
+        assert port.read(1) == b"t" and port.in_waiting == 21  # the rest came in with the first read
+        assert b"".join(port.read(1) for _ in range(21)) == b"1018" + b"00" * 8 + b"\r"
+        t0 = time.monotonic()
+        assert port.read(1) == b"" and time.monotonic() - t0 >= 0.09  # nothing: the port's timeout
+    finally:
+        port.close()
+        os.close(master)
+        os.close(slave)
