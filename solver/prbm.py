@@ -22,6 +22,7 @@ import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -60,16 +61,26 @@ class StemState:
     gamma: FloatArray
     converged: NDArray[np.bool_]
     fail: NDArray[np.int8]
+    sin_theta: FloatArray
+    cos_theta: FloatArray
+
+
+class Stem1Parametrization(NamedTuple):
+    """How stem 1's state is pinned: Theta(gamma, param) and (sin Theta, cos Theta)(gamma, param),
+    the latter algebraically (no sin/cos calls, which cost 5-10 times an arithmetic pass)."""
+
+    theta: Callable[[FloatArray, FloatArray], FloatArray]
+    trig: Callable[[FloatArray, FloatArray], tuple[FloatArray, FloatArray]]
 
 
 def _iterate_first_stem(
     param: FloatArray,
-    theta_of: Callable[[FloatArray, FloatArray], FloatArray],
+    mode: Stem1Parametrization,
     start: tuple[FloatArray, FloatArray] | None = None,
 ) -> StemState:
     """Fig. 4: start at n = 0, gamma = 0.8517; Theta from gamma, theta_o = c(n) Theta, n = tan theta_o,
-    gamma = gamma(n); repeat until n (and so gamma = gamma(n)) stops changing. `theta_of(gamma, param)`
-    is Eq. 2 (param = (l - h) / l) or its x-form (param = tip x / l).
+    gamma = gamma(n); repeat until n (and so gamma = gamma(n)) stops changing. `mode.theta(gamma, param)`
+    is Eq. 2 (BY_HEIGHT: param = (l - h) / l) or its x-form (BY_TIP_X: param = tip x / l).
 
     Finished rows are dropped from the working set once enough of them have accumulated (dropping
     costs a gather per array; a finished row iterated once more stays at its fixed point). A row whose
@@ -92,7 +103,7 @@ def _iterate_first_stem(
         last = it == MAX_ITER
         if not last:
             with np.errstate(invalid="ignore", divide="ignore"):
-                th = theta_of(g, prm)
+                th = mode.theta(g, prm)
                 tho = fits.c_theta(nn) * th
                 n_new = np.tan(tho)
                 newly = ~(tho < _THETA_O_MAX) & (fail == 0)  # also NaN
@@ -121,9 +132,10 @@ def _iterate_first_stem(
             act, prm, g, nn, conv, fail = act[keep], prm[keep], g[keep], nn[keep], conv[keep], fail[keep]
             back1, back2 = back1[keep], back2[keep]
     with np.errstate(invalid="ignore"):
-        theta = theta_of(gam_out, param)
+        theta = mode.theta(gam_out, param)
         theta_o = fits.c_theta(n_out) * theta
-    return StemState(theta, theta_o, n_out, gam_out, conv_out, fail_out)
+        sin_theta, cos_theta = mode.trig(gam_out, param)
+    return StemState(theta, theta_o, n_out, gam_out, conv_out, fail_out, sin_theta, cos_theta)
 
 
 def _aitken(
@@ -148,9 +160,31 @@ def _theta_from_height(g: FloatArray, drop: FloatArray) -> FloatArray:
     return np.arccos(1.0 - drop / g)
 
 
+def _trig_from_height(g: FloatArray, drop: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """sin and cos of Eq. 2's Theta_1: cos = 1 - q with q = drop / gamma, sin = sqrt(q (2 - q))."""
+    q = drop / g
+    return np.sqrt(q * (2.0 - q)), 1.0 - q
+
+
 def _theta_from_tip_x(g: FloatArray, reach: FloatArray) -> FloatArray:
     """Eq. 4 inverted: x_1 = gamma l sin Theta_1 with reach = x_1 / l."""
     return np.arcsin(np.minimum(reach / g, 1.0))
+
+
+def _trig_from_tip_x(g: FloatArray, reach: FloatArray) -> tuple[FloatArray, FloatArray]:
+    sin = np.minimum(reach / g, 1.0)
+    return sin, np.sqrt((1.0 - sin) * (1.0 + sin))
+
+
+BY_HEIGHT = Stem1Parametrization(_theta_from_height, _trig_from_height)
+BY_TIP_X = Stem1Parametrization(_theta_from_tip_x, _trig_from_tip_x)
+
+
+def _angle_trig(angle: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(sin, cos) of angles in [0, 90 deg) from one tan call: cos = 1 / sqrt(1 + tan^2)."""
+    t = np.tan(angle)
+    c = 1.0 / np.sqrt(1.0 + t * t)
+    return t * c, c
 
 
 def _iterate_follower(theta: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
@@ -195,7 +229,7 @@ def _first_stem_table() -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """Stem 1's fixed point n as the paper's iteration (from n = 0) finds it, on a fine grid of the only
     parameter it depends on, drop = (l - h) / l; `ok` where it converged."""
     grid = np.linspace(0.0, _FIRST_TABLE_MAX_DROP, _TABLE_POINTS)
-    state = _iterate_first_stem(grid, _theta_from_height)
+    state = _iterate_first_stem(grid, BY_HEIGHT)
     return grid, state.n, state.converged & (state.fail == 0)
 
 
@@ -238,7 +272,8 @@ class StemColumn:
     x: FloatArray  # tip x from the stem's own base
     tip_h: FloatArray  # gamma l sin(beta): tip height above the pivot
     d: FloatArray  # x - s
-    phi: FloatArray  # direction of F_{i,i-1} from the vertical
+    sin_end: FloatArray  # sin(theta_o)
+    cos_end: FloatArray  # cos(theta_o); for stem 1 also sin(phi_10), Fx = F cos(theta_o,1)
     arm_in: FloatArray  # moment arm of F_{i,i-1} about this stem's pivot
     arm_back: FloatArray  # moment arm of the reaction of F_{i,i-1} about the previous stem's pivot
     force_over_k: FloatArray | None = None  # |F_{i,i-1}| / K, 1/mm
@@ -280,11 +315,12 @@ def chain_geometry(
     rows = np.nonzero(first.fail == 0)[0]
     ln, sp, cap = length[rows], spacing[rows], beams_cap[rows]
     th, tho, g = first.theta[rows], first.theta_o[rows], first.gamma[rows]
-    x, tip_h = g * ln * np.sin(th), g * ln * np.cos(th)
-    phi = _HALF_PI - tho  # the bar pushes perpendicular to stem 1's end
+    x, tip_h = g * ln * first.sin_theta[rows], g * ln * first.cos_theta[rows]
+    sin_end, cos_end = _angle_trig(tho)
+    # the bar pushes perpendicular to stem 1's end: phi_10 = 90 deg - theta_o,1
     col = StemColumn(
-        rows, rows, th, tho, first.n[rows], g, x, tip_h, x - sp, phi,
-        np.cos(phi) * x + np.sin(phi) * tip_h, np.zeros(rows.size),
+        rows, rows, th, tho, first.n[rows], g, x, tip_h, x - sp, sin_end, cos_end,
+        sin_end * x + cos_end * tip_h, np.zeros(rows.size),
     )  # fmt: skip
     columns = [col]
     converged = first.converged.copy()
@@ -306,21 +342,22 @@ def chain_geometry(
         in_prev = np.nonzero(cont)[0]
         rows = prev.rows[in_prev]
         ln, sp, cap = ln[in_prev], sp[in_prev], cap[in_prev]
-        d_prev, h_prev, tho_prev = prev.d[in_prev], prev.tip_h[in_prev], prev.theta_o[in_prev]
+        d_prev, h_prev = prev.d[in_prev], prev.tip_h[in_prev]
         # Eq. 6: stem i's link passes through stem i-1's tip at (d_{i-1}, gamma_{i-1} l sin(beta_{i-1}))
-        reach = np.hypot(d_prev, h_prev)
+        reach = np.sqrt(d_prev * d_prev + h_prev * h_prev)
         th = np.arctan2(d_prev, h_prev)
         n_i, tho, conv = _iterate_follower(th)
         g = fits.gamma(n_i)
         scale = g * ln / reach  # gamma_i l sin(Theta_i) = gamma_i l d / reach, cos likewise
         x, tip_h = d_prev * scale, h_prev * scale
+        sin_end, cos_end = _angle_trig(tho)
+        # phi = 90 deg - (the end angle the contact force is perpendicular to): cos phi = sin(that angle)
         if force_direction == "beam_i":
-            phi = _HALF_PI - tho_prev
+            cos_phi, sin_phi = prev.sin_end[in_prev], prev.cos_end[in_prev]
         elif force_direction == "beam_next":
-            phi = _HALF_PI - tho
+            cos_phi, sin_phi = sin_end, cos_end
         else:
-            phi = _HALF_PI - 0.5 * (tho_prev + tho)
-        cos_phi, sin_phi = np.cos(phi), np.sin(phi)
+            cos_phi, sin_phi = _angle_trig(0.5 * (prev.theta_o[in_prev] + tho))
         columns.append(
             StemColumn(
                 rows,
@@ -332,7 +369,8 @@ def chain_geometry(
                 x,
                 tip_h,
                 x - sp,
-                phi,
+                sin_end,
+                cos_end,
                 cos_phi * d_prev + sin_phi * h_prev,  # Eqs. 11/14 denominators
                 cos_phi * prev.x[in_prev] + sin_phi * h_prev,  # Eqs. 14/15 numerators
             )
@@ -387,7 +425,7 @@ def solve(
 
     idx = inp.valid_rows()
     drop = (length[idx] - h_eff[idx]) / length[idx]
-    first = _iterate_first_stem(drop, _theta_from_height, _first_stem_start(drop))
+    first = _iterate_first_stem(drop, BY_HEIGHT, _first_stem_start(drop))
     cap = np.where(inp.beams[idx] > 0, inp.beams[idx], MAX_STEMS + 1)
     geo = chain_geometry(length[idx], spacing[idx], cap, first, force_direction)
     msgs |= _no_solution_messages(inp, idx, geo)
@@ -427,9 +465,9 @@ def _assemble(
         good[np.isin(idx, np.fromiter(msgs, dtype=np.intp))] = False
     stems = max(1, int(geo.u[good].max()) if good.any() else 1)
 
-    f1, phi1 = geo.first("force_over_k"), geo.first("phi")
+    f1 = geo.first("force_over_k")
     g1, n1 = geo.first("gamma"), geo.first("n")
-    sin_phi10 = np.sin(phi1)
+    sin_phi10 = geo.first("cos_end")  # phi_10 = 90 deg - theta_o,1
     l_sub = length[idx]
     kt1 = fits.k_theta(np.nan_to_num(n1))
     x = load[idx]
@@ -521,10 +559,10 @@ def bar_force_at_tip_x(
     tip: (F, Fx, virtual bar height, u) per element. Used to sweep the force curve (Sec. 2): the same
     equations as `solve`, with Eq. 2 replaced by x_1 = gamma l sin(Theta_1). Inputs are assumed valid
     1-D arrays of equal length (beams >= 1); no flags, no error text."""
-    first = _iterate_first_stem(tip_x_mm / length_mm, _theta_from_tip_x)
+    first = _iterate_first_stem(tip_x_mm / length_mm, BY_TIP_X)
     geo = chain_geometry(length_mm, spacing_mm, beams, first, force_direction)
     g1, n1, th1 = geo.first("gamma"), geo.first("n"), geo.first("theta")
     k = g1 * fits.k_theta(n1) * ei_nmm2 / length_mm
     force = k * geo.first("force_over_k")
     height = (1.0 - g1) * length_mm + g1 * length_mm * np.cos(th1)
-    return force, force * np.sin(geo.first("phi")), height, geo.u
+    return force, force * geo.first("cos_end"), height, geo.u
