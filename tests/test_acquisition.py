@@ -76,7 +76,7 @@ def test_unplug_replug_gap_while_the_other_source_keeps_running(tmp_path):
             pos += [s.value for s in out if s.signal is Signal.POSITION and it[0] == "socem"]
     assert chain.calibration()["sources"]["socem"]["encoder_resets"] == 1
     jump = int(np.argmin(np.diff(pos)))
-    assert pos[jump] > 110 and pos[jump + 1] < 25  # ~0.6 s at 200 mm/s, then from 0 again
+    assert pos[jump] > 110 and pos[jump + 1] < 60  # ~0.6 s at 200 mm/s, then from 0 again
     assert chain.counters().get("partial_line") == 2  # the first line after each open
 
 

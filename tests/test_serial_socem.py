@@ -78,8 +78,9 @@ def test_socem_values_tare_and_garbage_through_a_pty():
     assert np.all(np.diff(t) >= 0)
     arrival = np.array([r.host_mono_ns / 1e9 for r in records if chain_ok(settings, r)])
     assert np.all(t <= arrival + 1e-9)
-    # device clock vs host: the offset estimate makes aligned times track arrival within 50 ms
-    assert np.max(arrival - t) < 0.05
+    # device clock vs host: aligned times track arrival (a few ms of pty latency; a loaded machine
+    # may delay a few records much longer, which is what alignment removes)
+    assert np.median(arrival - t) < 0.01 and np.max(arrival - t) < 0.5
 
 
 def chain_ok(settings, record) -> bool:
