@@ -37,10 +37,13 @@ FLAG_NAMES: dict[Flag, str] = {
 _BY_NAME = {name: flag for flag, name in FLAG_NAMES.items()}
 
 
+_BITS = [(int(flag), name) for flag, name in FLAG_NAMES.items()]
+
+
 def flag_names(mask: int) -> list[str]:
     """The names of the flags set in `mask`, in bit order."""
     mask = int(mask)
-    return [name for flag, name in FLAG_NAMES.items() if mask & flag]
+    return [name for bit, name in _BITS if mask & bit] if mask else []
 
 
 def flags_from_names(names: list[str] | str) -> Flag:

@@ -55,17 +55,7 @@ class SolveResult:
     def phi_rad(self) -> FloatArray:
         """(N, S) direction of F_{i,i-1} from the vertical (Eqs. 8-9), from the end angles and the
         Table 3 assumption; column 0 is the bar force, perpendicular to stem 1's end (Sec. 5.1)."""
-        tho = self.theta_o_rad
-        phi = np.full_like(tho, np.nan)
-        phi[:, :1] = np.pi / 2 - tho[:, :1]
-        if self.force_direction == "beam_next":
-            phi[:, 1:] = np.pi / 2 - tho[:, 1:]
-        elif self.force_direction == "mean":
-            phi[:, 1:] = np.pi / 2 - 0.5 * (tho[:, :-1] + tho[:, 1:])
-        else:  # beam_i, the paper's default
-            phi[:, 1:] = np.pi / 2 - tho[:, :-1]
-        phi[np.isnan(tho)] = np.nan  # no stem there
-        return phi
+        return contact_directions(self.theta_o_rad, self.force_direction)
 
     @property
     def ok(self) -> NDArray[np.bool_]:
@@ -75,34 +65,48 @@ class SolveResult:
     def row(self, i: int) -> dict[str, Any]:
         """Row i as the JSON object of `stemflex solve --json` (NaN -> None, angles in degrees)."""
         u = int(self.u[i])
-
-        def per_stem(a: FloatArray, scale: float = 1.0) -> list[float]:
-            return [_num(v * scale) for v in a[i, :u]]
-
         deg = 180.0 / math.pi
+
+        def per_stem(a: FloatArray, scale: float = 1.0) -> list[float | None]:
+            return _nan_to_none((a[i, :u] * scale).tolist())
+
+        failed = bool(self.error[i])
+        scalars = _nan_to_none(
+            [
+                self.length_mm[i],
+                self.height_mm[i],
+                self.spacing_mm[i],
+                self.height_factor[i],
+                self.f_peak_n[i],
+                self.fx_peak_n[i],
+                self.ei_nmm2[i],
+                self.k_nmm[i],
+            ]
+        )
+        phi = contact_directions(self.theta_o_rad[i : i + 1, :u], self.force_direction)[0]
         return {
-            "length": _num(self.length_mm[i]),
-            "height": _num(self.height_mm[i]),
-            "spacing": _num(self.spacing_mm[i]),
+            "length": scalars[0],
+            "height": scalars[1],
+            "spacing": scalars[2],
             "beams": int(self.beams[i]) or None,
             "force_direction": self.force_direction,
-            "height_factor": _num(self.height_factor[i]),
-            "u": u if not self.error[i] else None,
-            "m": int(self.m[i]) if self.m[i] >= 0 and not self.error[i] else None,
-            "f_peak": _num(self.f_peak_n[i]),
-            "fx_peak": _num(self.fx_peak_n[i]),
-            "ei": _num(self.ei_nmm2[i]),
-            "k": _num(self.k_nmm[i]),
+            "height_factor": scalars[3],
+            "u": None if failed else u,
+            "m": int(self.m[i]) if self.m[i] >= 0 and not failed else None,
+            "f_peak": scalars[4],
+            "fx_peak": scalars[5],
+            "ei": scalars[6],
+            "k": scalars[7],
             "theta_deg": per_stem(self.theta_rad, deg),
             "theta_o_deg": per_stem(self.theta_o_rad, deg),
             "gamma": per_stem(self.gamma),
             "n": per_stem(self.n),
             "x_mm": per_stem(self.x_mm),
             "d_mm": per_stem(self.d_mm),
-            "phi_deg": per_stem(self.phi_rad, deg),
+            "phi_deg": _nan_to_none((phi * deg).tolist()),
             "contact_force": per_stem(self.contact_force_n),
             "flags": flag_names(int(self.flags[i])),
-            "error": str(self.error[i]) or None,
+            "error": str(self.error[i]) if failed else None,
         }
 
     def rows(self) -> list[dict[str, Any]]:
@@ -117,6 +121,21 @@ class SolveResult:
         return SolveResult(**values)
 
 
-def _num(v: float) -> float | None:
-    v = float(v)
-    return None if math.isnan(v) else v
+def contact_directions(theta_o_rad: FloatArray, force_direction: str) -> FloatArray:
+    """phi (rad from the vertical) of the force on each stem from the bar / the stem behind it."""
+    tho = theta_o_rad
+    phi = np.full_like(tho, np.nan)
+    phi[:, :1] = np.pi / 2 - tho[:, :1]
+    if force_direction == "beam_next":
+        phi[:, 1:] = np.pi / 2 - tho[:, 1:]
+    elif force_direction == "mean":
+        phi[:, 1:] = np.pi / 2 - 0.5 * (tho[:, :-1] + tho[:, 1:])
+    else:  # beam_i, the paper's default
+        phi[:, 1:] = np.pi / 2 - tho[:, :-1]
+    phi[np.isnan(tho)] = np.nan  # no stem there
+    return phi
+
+
+def _nan_to_none(values: list[Any]) -> list[float | None]:
+    out = [float(v) for v in values]
+    return [None if v != v else v for v in out]  # NaN is the only value unequal to itself

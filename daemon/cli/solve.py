@@ -5,12 +5,11 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TextIO
 
 import numpy as np
 from stemflex.daemon.cli import CommandError
@@ -130,14 +129,6 @@ def _fmt(value: float | None, spec: str = ".4g") -> str:
     return "nan" if value is None else format(value, spec)
 
 
-def _cell(value: Any) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        return "" if math.isnan(value) else f"{value:.12g}"
-    return str(value)
-
-
 @contextmanager
 def _open_output(path: Path | None) -> Iterator[TextIO]:
     if path is None or str(path) == "-":
@@ -164,6 +155,36 @@ def _parse_column(rows: list[dict[str, str]], name: str, errors: list[str], *, b
             if not errors[i]:
                 errors[i] = f"{name}: not a number: {text!r}"
     return out
+
+
+def _result_columns(
+    result: SolveResult, bad_parse: np.ndarray, parse_errors: list[str]
+) -> dict[str, list[str]]:
+    """CSV text of every result column, built from the arrays (not row by row through `row()`)."""
+    n = len(result)
+    failed = ~result.ok | bad_parse
+    columns: dict[str, list[str]] = {}
+    for name, values in (
+        ("f_peak", result.f_peak_n),
+        ("fx_peak", result.fx_peak_n),
+        ("ei", result.ei_nmm2),
+        ("k", result.k_nmm),
+    ):
+        columns[name] = [
+            "" if bad or v != v else f"{v:.12g}" for v, bad in zip(values.tolist(), failed, strict=True)
+        ]
+    columns["u"] = ["" if bad else str(v) for v, bad in zip(result.u.tolist(), failed, strict=True)]
+    columns["m"] = ["" if bad or v < 0 else str(v) for v, bad in zip(result.m.tolist(), failed, strict=True)]
+    degrees = np.degrees(result.theta_rad).tolist()
+    columns["theta_deg"] = [
+        "" if failed[i] else ";".join(f"{v:.6g}" for v in degrees[i][: result.u[i]]) for i in range(n)
+    ]
+    texts: dict[int, str] = {}
+    columns["flags"] = [
+        "" if failed[i] else texts.setdefault(f, flags_text(f)) for i, f in enumerate(result.flags.tolist())
+    ]
+    columns["error"] = [parse_errors[i] if bad_parse[i] else str(result.error[i]) for i in range(n)]
+    return columns
 
 
 def _run_batch(args: argparse.Namespace) -> int:
@@ -214,18 +235,13 @@ def _run_batch(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise CommandError(str(exc)) from None
     extra = [c for c in RESULT_COLUMNS if c not in header]
-    failed = 0
+    columns = _result_columns(result, bad_parse, errors) if rows else {}
+    failed = sum(bool(e) for e in columns.get("error", []))
     with _open_output(args.output) as out:
         writer = csv.writer(out, lineterminator="\n")
         writer.writerow([*header, *extra])
         for i, src in enumerate(rows):
-            res = result.row(i)
-            res["flags"] = flags_text(int(result.flags[i]))
-            res["theta_deg"] = ";".join(f"{v:.6g}" for v in res["theta_deg"])
-            if bad_parse[i]:  # the parse error is the reason, not the NaN it left behind
-                res = dict.fromkeys(RESULT_COLUMNS, "") | {"error": errors[i]}
-            failed += bool(res["error"])
-            writer.writerow([src.get(c, "") for c in header] + [_cell(res[c]) for c in extra])
+            writer.writerow([src.get(c, "") for c in header] + [columns[c][i] for c in extra])
     if failed:
         print(
             f"stemflex solve: {failed} of {len(rows)} row(s) not solved (see the error column)",
