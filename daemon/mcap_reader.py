@@ -35,7 +35,7 @@ _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 
 _OP_MESSAGE_INDEX, _OP_METADATA, _OP_DATA_END = 7, 0x0C, 0x0F
 _KNOWN_OPS = frozenset(range(1, 0x10))
 _REC = struct.Struct("<BQ")
-_MSG = struct.Struct("<HIQQ")
+_RECMSG = struct.Struct("<BQHIQQ")  # a record header and, for a message, its fixed fields
 _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
 _U64 = struct.Struct("<Q")
 _MAX_COMPRESSION_NAME = 16
@@ -266,16 +266,20 @@ class McapScan:
         selected: dict[int, Converter | None],
     ) -> Iterator[Any]:
         p, n = 0, len(records)
-        rec_unpack, msg_unpack = _REC.unpack_from, _MSG.unpack_from
+        rec_unpack, recmsg_unpack = _REC.unpack_from, _RECMSG.unpack_from
         channels = self.channels
         report = self.report
         start_ns, end_ns, count = report.start_ns, report.end_ns, report.messages
+        if start_ns is None:
+            start_ns, end_ns = 2**64, -1
         try:
             while p + 9 <= n:
-                op, length = rec_unpack(records, p)
+                if p + 31 <= n:
+                    op, length, ch, _seq, log_time, publish_time = recmsg_unpack(records, p)
+                else:
+                    op, length = rec_unpack(records, p)
                 end = p + 9 + length
                 if op == _OP_MESSAGE:
-                    ch, _seq, log_time, publish_time = msg_unpack(records, p + 9)
                     try:
                         conv = selected[ch]
                     except KeyError:
@@ -287,9 +291,9 @@ class McapScan:
                         conv = selected[ch] = wanted(info)
                     if conv is not None:
                         count += 1
-                        if start_ns is None or log_time < start_ns:
+                        if log_time < start_ns:
                             start_ns = log_time
-                        if end_ns is None or log_time > end_ns:
+                        if log_time > end_ns:
                             end_ns = log_time
                         try:
                             item = conv(records, p + 31, end, log_time, publish_time)
@@ -297,7 +301,6 @@ class McapScan:
                             key = f"{channels[ch].topic}: {type(exc).__name__}"
                             report.rejected_inputs[key] = report.rejected_inputs.get(key, 0) + 1
                         else:
-                            report.start_ns, report.end_ns, report.messages = start_ns, end_ns, count
                             yield item
                 elif op == _OP_SCHEMA:
                     schema = Schema.read(ReadDataStream(BytesIO(records[p + 9 : end])))
@@ -305,8 +308,10 @@ class McapScan:
                 elif op == _OP_CHANNEL:
                     self._add_channel(Channel.read(ReadDataStream(BytesIO(records[p + 9 : end]))))
                 p = end
-        finally:
-            report.start_ns, report.end_ns, report.messages = start_ns, end_ns, count
+        finally:  # the report is complete when the iteration ends (or is left early)
+            report.messages = count
+            if end_ns >= 0:
+                report.start_ns, report.end_ns = start_ns, end_ns
 
     def _channel_from_table(self, channel_id: int) -> ChannelInfo | None:
         """A channel whose definition was in a lost chunk, from the writer's channel table record."""

@@ -140,13 +140,13 @@ def recorded_sources(path: Path | str) -> tuple[list[str], int | None]:
     names: list[str] = []
     first: int | None = None
     scan = McapScan(path)
-    for msg in scan.messages(["/raw/*"]):
+    for seen, msg in enumerate(scan.messages(["/raw/*"])):
         first = msg.log_time_ns if first is None else min(first, msg.log_time_ns)
         name = topics.source_of(msg.channel.topic)
         if name is not None and name not in names:
             names.append(name)
         raw_channels = sum(1 for c in scan.channels.values() if c.topic.startswith(topics.RAW_TOPIC_PREFIX))
-        if scan.report.messages > 1000 and raw_channels == len(names):
+        if seen > 1000 and raw_channels == len(names):
             break
     return names, first
 
