@@ -155,8 +155,11 @@ def override_event(event: Any, overrides: list[tuple[str | None, str, float | in
 
 def replay_settings(recorded: dict[str, Any] | None, change: SettingsChange = SettingsChange()) -> Settings:
     """The recorded settings (defaults if the log has none), the TOML file merged over them, then
-    the --set items; validated like the daemon's (unknown keys are errors)."""
+    the --set items; validated like the daemon's (unknown keys are errors). Recorded keys that
+    this version no longer knows (a log from an older release) are dropped with a warning."""
     tree = json.loads(json.dumps(recorded)) if recorded is not None else {}
+    for dropped in drop_unknown_recorded_keys(tree):
+        log.warning("recorded setting %s is unknown to this version: ignored in the replay", dropped)
     if change.config is not None:
         try:
             tree = merge(tree, read_toml(change.config))
@@ -173,6 +176,29 @@ def replay_settings(recorded: dict[str, Any] | None, change: SettingsChange = Se
             what = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
             problems.append(f"{key}: {what}")
         raise ReplaySettingsError("settings for the replay: " + "; ".join(problems)) from None
+
+
+def drop_unknown_recorded_keys(tree: dict[str, Any]) -> list[str]:
+    """Remove (in place) the keys of ``tree`` that the settings model refuses as unknown; their
+    dotted names."""
+    try:
+        RecordedSettings(**tree)
+        return []
+    except ValidationError as exc:
+        unknown = [err["loc"] for err in exc.errors() if err["type"] == "extra_forbidden"]
+    dropped = []
+    for loc in unknown:
+        node: Any = tree
+        for part in loc[:-1]:
+            if isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node):
+                node = node[part]
+            elif isinstance(node, dict) and str(part) in node:
+                node = node[str(part)]
+            # else: a discriminated union's tag in the location, not a key of the tree
+        if isinstance(node, dict) and str(loc[-1]) in node:
+            del node[str(loc[-1])]
+            dropped.append(".".join(str(p) for p in loc))
+    return dropped
 
 
 # ----- recordings: files chained by a rotating writer

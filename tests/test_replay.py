@@ -189,3 +189,15 @@ def test_replay_of_a_missing_or_bad_file_is_a_clear_error(tmp_path: Path, capsys
     assert cli_main(["replay", str(junk), "-o", str(tmp_path / "out.csv"), "--no-progress"]) == 0
     err = capsys.readouterr().err
     assert "bad_magic" in err and "0 plots" in err
+
+
+def test_a_log_from_an_older_version_with_a_retired_setting_still_replays(caplog) -> None:
+    recorded = json.loads(replay_settings(None).to_json())
+    recorded["plots"]["retired_option"] = 3
+    recorded["sources"][0]["old_baud_key"] = 9600
+    with caplog.at_level("WARNING"):
+        settings = replay_settings(recorded, SettingsChange(sets=("plots.length_mm=190",)))
+    assert settings.plots.length_mm == 190.0
+    assert "plots.retired_option" in caplog.text and "old_baud_key" in caplog.text
+    with pytest.raises(ReplaySettingsError, match="unknown key"):  # a typo of the user's is still an error
+        replay_settings(recorded, SettingsChange(sets=("plots.retired_optoin=1",)))
