@@ -56,7 +56,8 @@ def test_unplug_replug_gap_while_the_other_source_keeps_running(tmp_path):
     before = [t for t in socem_t if t <= gap.start_mono_ns]
     after = [t for t in socem_t if t >= gap.end_mono_ns]
     assert len(before) + len(after) == len(socem_t)  # no socem record inside its gap
-    assert before[-1] == gap.start_mono_ns <= t_unplug  # the gap starts at the last record before
+    # the gap starts at the last record before (read as the pty went away, within a few ms)
+    assert before[-1] == gap.start_mono_ns <= t_unplug + 50_000_000
     assert t_replug <= gap.end_mono_ns <= after[0]  # and ends when the device was open again
     assert len(before) > 100 and len(after) > 100
     can_t = [r.host_mono_ns for it in items if not isinstance(it, Gap) for n, r in [it] if n == "can"]
