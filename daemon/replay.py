@@ -240,9 +240,12 @@ class ReplaySink:
     mcap_file: str = ""
     rows: list[dict[str, str]] = field(default_factory=list)
     counts: dict[str, int] = field(default_factory=dict)
+    writer: Any = None  # a LogWriter for a new log of the reprocessed outputs (--mcap-dir)
 
     def emit(self, topic: Any, message: dict[str, Any], log_time_ns: int) -> None:
         self.counts[topic.name] = self.counts.get(topic.name, 0) + 1
+        if self.writer is not None:
+            self.writer.write_json(topic, message, log_time_ns)
 
     def plot_finished(self, row: dict[str, str]) -> None:
         if not row.get("mcap_file"):
@@ -264,16 +267,42 @@ class ReplayResult:
     pipeline: dict[str, Any] = field(default_factory=dict)
     seconds: float = 0.0
     error: str = ""
+    new_logs: list[Path] = field(default_factory=list)  # with mcap_dir: the reprocessed log
 
     @property
     def damaged(self) -> bool:
         return any(not r.complete or r.damage or r.unknown_channel for r in self.reports)
 
 
+def _new_log(out_dir: Path, settings: Settings, files: Sequence[Path], change: SettingsChange) -> Any:
+    """A LogWriter for the reprocessed recording: its inputs as recorded and the new outputs."""
+    from stemflex.config.recording import RecordingSettings
+    from stemflex.daemon.mcap_writer import LogWriter, software_metadata
+
+    recording = RecordingSettings(
+        file_prefix=f"replay-{Path(files[0]).stem}", rotate_bytes=2**50, rotate_s=1e12, min_free_bytes=0
+    )
+    metadata = {
+        topics.METADATA_SETTINGS: {"json": settings.to_json()},
+        topics.METADATA_SOFTWARE: software_metadata(),
+        "replayed_from": {
+            "files": json.dumps([recorded_name(Path(f)) for f in files]),
+            "config": str(change.config or ""),
+            "sets": json.dumps(list(change.sets)),
+            "overrides": json.dumps(list(change.overrides)),
+        },
+    }
+    return LogWriter(recording, out_dir, metadata, flusher=False)
+
+
 def replay_recording(
-    files: Sequence[Path], change: SettingsChange = SettingsChange(), progress: Progress | None = None
+    files: Sequence[Path],
+    change: SettingsChange = SettingsChange(),
+    progress: Progress | None = None,
+    mcap_dir: Path | None = None,
 ) -> ReplayResult:
-    """Feed the recorded inputs of ``files`` (one recording, in order) through a new Pipeline."""
+    """Feed the recorded inputs of ``files`` (one recording, in order) through a new Pipeline;
+    with ``mcap_dir``, also write a new log there (the inputs and the reprocessed outputs)."""
     from stemflex.daemon.mcap_reader import read_settings_json
     from stemflex.daemon.pipeline import Pipeline
 
@@ -285,8 +314,11 @@ def replay_recording(
     settings = replay_settings(recorded, change)
     plot_overrides = parse_overrides(change.overrides)
     sink = ReplaySink()
+    writer = sink.writer = _new_log(mcap_dir, settings, result.files, change) if mcap_dir else None
     pipeline = Pipeline(settings, sink)
     on_raw, on_control, on_gap = pipeline.on_raw, pipeline.on_control, pipeline.on_gap
+    if writer is not None:
+        on_raw, on_control, on_gap = _logging_inputs(writer, on_raw, on_control, on_gap)
     last_t = 0
     records = inputs = 0
     for path in result.files:
@@ -311,11 +343,33 @@ def replay_recording(
         result.reports.append(scan.report)
         result.bytes += scan.report.file_bytes
     pipeline.finish(last_t)
+    if writer is not None:
+        writer.close()
+        result.new_logs = writer.files
     result.rows, result.outputs = sink.rows, sink.counts
     result.records, result.inputs = records, inputs
     result.pipeline = pipeline.status()
     result.seconds = time.perf_counter() - started
     return result
+
+
+def _logging_inputs(writer: Any, on_raw: Any, on_control: Any, on_gap: Any) -> tuple[Any, Any, Any]:
+    """The pipeline's input methods, each writing its input to the new log first (as live does)."""
+
+    def raw(source: str, record: Any) -> None:
+        writer.write_raw(source, record)
+        on_raw(source, record)
+
+    def control(event: Any) -> None:
+        writer.write_json(topics.CONTROL, event.to_dict(), event.t_mono_ns)
+        on_control(event)
+
+    def gap(message: dict[str, Any]) -> None:
+        t = message.get("end_mono_ns") or message.get("start_mono_ns") or 0
+        writer.write_json(topics.GAP, message, int(t))
+        on_gap(message)
+
+    return raw, control, gap
 
 
 # ----- many recordings, in parallel
@@ -327,13 +381,13 @@ def _init_worker(progress_queue: Any) -> None:
     _worker_queue = progress_queue
 
 
-def _job(files: list[Path], change: SettingsChange) -> ReplayResult:
+def _job(files: list[Path], change: SettingsChange, mcap_dir: Path | None = None) -> ReplayResult:
     def report(nbytes: int) -> None:
         if _worker_queue is not None and nbytes:
             _worker_queue.put(nbytes)
 
     try:
-        return replay_recording(files, change, report)
+        return replay_recording(files, change, report, mcap_dir)
     except ReplaySettingsError:
         raise
     except Exception as exc:  # one broken recording must not stop the others
@@ -346,6 +400,7 @@ def replay_many(
     change: SettingsChange = SettingsChange(),
     jobs: int = 1,
     progress: Progress | None = None,
+    mcap_dir: Path | None = None,
 ) -> list[ReplayResult]:
     """Replay each recording (``jobs`` > 1: in a process pool); results in the given order."""
     recordings = [list(r) for r in recordings]
@@ -353,7 +408,7 @@ def replay_many(
         out = []
         for files in recordings:
             try:
-                out.append(replay_recording(files, change, progress))
+                out.append(replay_recording(files, change, progress, mcap_dir))
             except ReplaySettingsError:
                 raise
             except Exception as exc:
@@ -368,7 +423,7 @@ def replay_many(
     results: dict[int, ReplayResult] = {}
     workers = min(jobs, len(recordings))
     with ProcessPoolExecutor(workers, ctx, initializer=_init_worker, initargs=(progress_queue,)) as pool:
-        futures = {pool.submit(_job, files, change): i for i, files in enumerate(recordings)}
+        futures = {pool.submit(_job, files, change, mcap_dir): i for i, files in enumerate(recordings)}
         pending = set(futures)
         while pending:
             try:

@@ -201,3 +201,15 @@ def test_a_log_from_an_older_version_with_a_retired_setting_still_replays(caplog
     assert "plots.retired_option" in caplog.text and "old_baud_key" in caplog.text
     with pytest.raises(ReplaySettingsError, match="unknown key"):  # a typo of the user's is still an error
         replay_settings(recorded, SettingsChange(sets=("plots.retired_optoin=1",)))
+
+
+def test_reprocessed_log_holds_the_new_outputs_and_replays_to_them(session: Session, tmp_path: Path) -> None:
+    from stemflex.daemon.export import stored_rows
+
+    change = SettingsChange(overrides=("A1:length_mm=190",))
+    result = replay_recording(session.files, change, mcap_dir=tmp_path / "new")
+    [new_log] = result.new_logs
+    stored = stored_rows([new_log])
+    assert [{**r, "mcap_file": ""} for r in stored] == [{**r, "mcap_file": ""} for r in result.rows]
+    assert stored[0]["length_mm"] == "190.00"
+    assert replay_recording([new_log]).rows == stored  # the change is in the new log's own inputs

@@ -30,6 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="replace a plot's recorded geometry (length_mm, height_mm, spacing_mm, beams); repeatable",
     )
     parser.add_argument("-o", "--output", type=Path, help="plots.csv to write (default: standard output)")
+    parser.add_argument(
+        "--mcap-dir", type=Path, metavar="DIR",
+        help="also write a new log per recording here: its inputs and the reprocessed outputs",
+    )
     parser.add_argument("--jobs", "-j", type=int, default=1, help="recordings replayed in parallel")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
     parser.add_argument("--summary-json", type=Path, help="also write the summary as JSON to this file")
@@ -108,6 +112,7 @@ def _summary(results: list, seconds: float) -> dict:
                 "reports": [rep.summary() for rep in r.reports if not rep.ok],
                 "rejected": r.pipeline.get("rejected", {}),
                 "error": r.error,
+                "new_logs": [str(p) for p in r.new_logs],
             }
         )
     records = sum(r.records for r in results)
@@ -175,7 +180,9 @@ def run(args: argparse.Namespace) -> int:
     progress = ProgressBar(total, enabled=False if args.no_progress else None)
     started = time.perf_counter()
     try:
-        results = replay_many(recordings, change, args.jobs, progress)
+        if args.mcap_dir is not None:
+            args.mcap_dir.mkdir(parents=True, exist_ok=True)
+        results = replay_many(recordings, change, args.jobs, progress, args.mcap_dir)
     except ReplaySettingsError as exc:
         raise CommandError(str(exc)) from None
     finally:
