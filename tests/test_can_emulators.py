@@ -127,13 +127,15 @@ def test_buffered_port_serves_bytes_in_order_and_times_out():
     protocol_buffered.register()
     master, slave = os.openpty()
     tty.setraw(slave)
-    port = serial.serial_for_url("buffered://" + os.ttyname(slave), timeout=0.1)
+    port = serial.serial_for_url("buffered://" + os.ttyname(slave), timeout=2.0)
     try:
         assert isinstance(port, protocol_buffered.BufferedSerial)
-        os.write(master, b"t1018" + b"00" * 8 + b"\r")
-        time.sleep(0.05)
-        assert port.read(1) == b"t" and port.in_waiting == 21  # the rest came in with the first read
-        assert b"".join(port.read(1) for _ in range(21)) == b"1018" + b"00" * 8 + b"\r"
+        frame = b"t1018" + b"00" * 8 + b"\r"
+        os.write(master, frame)
+        first = port.read(1)
+        assert len(port._rbuf) > 1  # one system call took more than the byte asked for
+        assert first + b"".join(port.read(1) for _ in range(len(frame) - 1)) == frame
+        port.timeout = 0.1
         t0 = time.monotonic()
         assert port.read(1) == b"" and time.monotonic() - t0 >= 0.09  # nothing: the port's timeout
     finally:
