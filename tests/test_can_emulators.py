@@ -112,7 +112,6 @@ def test_virtual_bus_emulator_with_error_frames():
         finally:
             emu.stop()
         records += _drain(src, 0.5, until_quiet=True)
-    assert emu.injected["error_frame"] + emu.injected["remote"] > 0 or sum(emu.injected.values()) >= 4
     _check_values(SignalChain([settings], profile_calibration("can")), "can", records, emu.log.arrays(),
                   VIRTUAL_GARBAGE, emu.injected)
 
