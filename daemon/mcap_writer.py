@@ -83,6 +83,7 @@ class LogWriter:
         self.encode_errors = 0  # messages whose content could not be encoded (caller's bug)
         self.last_flush_mono = time.monotonic()
         self._closed = False
+        self._statvfs_warned = False
         self._stop_event = threading.Event()
         with self._lock:
             try:
@@ -288,8 +289,11 @@ class LogWriter:
     def _disk_low(self) -> str | None:
         try:
             free = self.free_bytes()
-        except OSError as exc:
-            return f"cannot read free space of {self.data_dir}: {exc}"
+        except OSError as exc:  # a file system without statvfs: keep recording, say so once
+            if not self._statvfs_warned:
+                self._statvfs_warned = True
+                log.warning("cannot read the free space of %s (%s): no disk-full check", self.data_dir, exc)
+            return None
         if free < self.settings.min_free_bytes:
             return (
                 f"disk full: {free} bytes free on {self.data_dir} < minimum {self.settings.min_free_bytes}"
