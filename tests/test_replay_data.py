@@ -121,3 +121,19 @@ def test_realtime_replay_into_the_live_service_gives_the_same_results(tmp_path: 
     assert [r["mcap_file"] for r in again] != [r["mcap_file"] for r in live]  # a new log was written
     [new_log] = data_dir.glob("*.mcap")
     assert replay_recording([new_log]).rows == again  # and it replays exactly in turn
+
+
+def test_info_counts_agree_with_the_mcap_summary(capsys) -> None:
+    import json
+
+    path = DATA / "faults_session.mcap"
+    assert cli_main(["info", "--json", str(path)]) == 0
+    info = json.loads(capsys.readouterr().out)
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    by_topic = {c.topic: summary.statistics.channel_message_counts[c.id] for c in summary.channels.values()}
+    assert info["topics"] == by_topic and info["complete"] and info["damage"] == []
+    assert info["samples"] == {"force": by_topic["/samples/force"], "position": by_topic["/samples/position"]}
+    assert sum(info["rejected"].values()) == by_topic["/rejection"] and "status_line" in info["rejected"]
+    assert len(info["gaps"]) == by_topic["/gap"] == 1 and info["gaps"][0]["reason"] == "source_lost"
+    assert info["start_time"] < info["end_time"] and info["start_time"].endswith("Z")
