@@ -118,10 +118,14 @@ def test_rotation_by_size_keeps_every_file_complete_and_self_describing(tmp_path
 def test_rotation_by_age(tmp_path: Path) -> None:
     settings = RecordingSettings(rotate_s=0.25, flush_interval_s=0.05)
     with LogWriter(settings, tmp_path, META) as w:
+        started = time.monotonic()
         for i in range(40):
             w.write_raw("can0", now_record(i))
             time.sleep(0.02)
-    assert 2 <= len(w.files) <= 5
+        elapsed = time.monotonic() - started
+    # a new file with the first message at least 0.25 s after the current one was opened
+    assert len(w.files) >= 2
+    assert elapsed / 0.25 - 1 <= len(w.files) <= elapsed / 0.25 + 1
     assert sum(_summary(p).statistics.message_count for p in w.files) == 40
 
 
