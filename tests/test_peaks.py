@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from stemflex.config.processing import PeakSettings
 from stemflex.daemon.peaks import estimate_noise, find_stem_peaks
 
@@ -96,3 +99,23 @@ def test_flat_and_short_traces_have_no_peaks() -> None:
     rng = np.random.default_rng(5)
     noise_only = rng.normal(0.0, 0.02, x.size)
     assert len(find_stem_peaks(x, noise_only, x, S, PeakSettings())) == 0
+
+
+_finite = st.floats(-50.0, 50.0, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    fx=arrays(np.float64, st.integers(0, 400), elements=_finite),
+    steps=arrays(np.float64, 400, elements=st.floats(-1.0, 3.0)),
+    spacing=st.floats(1.0, 100.0),
+)
+def test_any_trace_gives_ordered_finite_peaks_and_never_raises(
+    fx: np.ndarray, steps: np.ndarray, spacing: float
+) -> None:
+    x = np.cumsum(steps[: fx.size])  # travel that may stall and go back
+    peaks = find_stem_peaks(x, fx, np.arange(fx.size) / 400.0, spacing, PeakSettings())
+    assert np.all(np.diff(peaks.index) > 0)
+    assert np.all(np.isfinite(peaks.fx_n))
+    xs = x[peaks.index] if len(peaks) else np.empty(0)
+    assert np.array_equal(peaks.x_mm, xs)
