@@ -7,6 +7,7 @@ are written to a BLF file with ``can.BLFWriter``. Then, in one run:
 - BLFReader: bare read of every frame (the baseline);
 - MCAP decode: the recorded inputs decoded (``read_inputs``), no pipeline;
 - replay: decode + the live Pipeline + the plots.csv (``replay_recording`` + ``write_rows_csv``);
+- (each of the three: the best of three interleaved runs)
 - writer: ``write_raw`` for both sources plus ``write_json`` for the decoded samples (what the live
   service writes at 2+2 kHz), as records/s and the CPU share that 2+2 kHz costs.
 
@@ -160,9 +161,15 @@ def main() -> None:
             f"session: {args.seconds:g} s at 2+2 kHz = {frames} CAN frames; MCAP {mb_mcap:.1f} MB, "
             f"BLF {mb_blf:.1f} MB (made in {time.perf_counter() - t0:.1f} s)"
         )
-        n_blf, t_blf = bench_blf(blf_path)
-        n_dec, t_dec = bench_decode(mcap_path)
-        n_rep, plots, t_rep = bench_replay(mcap_path, folder)
+        # best of 3 runs each, interleaved, so a busy machine penalizes all of them alike
+        blf_runs, dec_runs, rep_runs = [], [], []
+        for _ in range(3):
+            blf_runs.append(bench_blf(blf_path))
+            dec_runs.append(bench_decode(mcap_path))
+            rep_runs.append(bench_replay(mcap_path, folder))
+        n_blf, t_blf = min(blf_runs, key=lambda r: r[1])
+        n_dec, t_dec = min(dec_runs, key=lambda r: r[1])
+        n_rep, plots, t_rep = min(rep_runs, key=lambda r: r[2])
         assert n_blf == n_dec == n_rep == frames, (n_blf, n_dec, n_rep, frames)
         blf_rate, dec_rate, rep_rate = n_blf / t_blf, n_dec / t_dec, n_rep / t_rep
         print(f"BLFReader bare read:          {blf_rate:12,.0f} frames/s")
