@@ -213,3 +213,21 @@ def test_reprocessed_log_holds_the_new_outputs_and_replays_to_them(session: Sess
     assert [{**r, "mcap_file": ""} for r in stored] == [{**r, "mcap_file": ""} for r in result.rows]
     assert stored[0]["length_mm"] == "190.00"
     assert replay_recording([new_log]).rows == stored  # the change is in the new log's own inputs
+
+
+def test_progress_bar_draws_only_on_a_terminal() -> None:
+    import io
+
+    from stemflex.daemon.cli.replay import ProgressBar
+
+    out = io.StringIO()
+    bar = ProgressBar(1000, stream=out, enabled=True)
+    bar(400)
+    bar(600)
+    bar.close()
+    assert "100.0%" in out.getvalue() and out.getvalue().endswith("\n")
+    quiet = io.StringIO()  # a StringIO is not a terminal: nothing drawn
+    silent = ProgressBar(1000, stream=quiet)
+    silent(1000)
+    silent.close()
+    assert quiet.getvalue() == ""
