@@ -137,6 +137,10 @@ def find_stem_peaks(
     index = np.array(
         [_last_before_drop(fx, int(i), int(e)) for i, e in zip(candidates, ends, strict=True)], dtype=np.intp
     )
+    # two candidates before the same drop (travel that went back): one stem, the higher candidate
+    order = np.lexsort((-fx[candidates], index))
+    index, first = np.unique(index[order], return_index=True)
+    candidates = candidates[order][first]
     sample_max = fx[candidates].astype(float)
     if settings.refine == "flank_fit":
         values = np.array([_flank_value(fx, top_mm, int(j), window_mm) for j in index], dtype=float)
