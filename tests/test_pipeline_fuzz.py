@@ -1,0 +1,62 @@
+"""Any sequence of inputs (garbage lines, events in any order, gaps) never stops the pipeline, and
+every plot that was started gives exactly one row."""
+
+from __future__ import annotations
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from stemflex.config.processing import ProcessingSettings
+from stemflex.config.sources import CalibrationSettings, socem_settings
+from stemflex.daemon.control_events import ControlEvent
+from stemflex.daemon.pipeline import Pipeline
+from stemflex.daemon.sink import MemorySink
+from stemflex.drivers.chain import SignalChain
+from stemflex.drivers.records import RawRecord, RecordKind
+
+LINE = st.one_of(
+    st.binary(max_size=30),
+    st.builds(
+        lambda x, f, t: f"{x:.2f}|{f:.3f}|{t}".encode(),
+        st.floats(-5, 50, allow_nan=False),
+        st.floats(-600, 600, allow_nan=False),
+        st.integers(0, 10**7),
+    ),
+    st.sampled_from([b"Started!", b"Stopped!", b"", b"1.00|2.000", b"nan|inf|3"]),
+)
+OVERRIDES = [{}, {"beams": 3}, {"height_mm": 400.0}]  # the last is taller than the stems: unsolvable
+STEP = st.one_of(
+    st.tuples(st.just("raw"), LINE),
+    st.tuples(st.just("start"), st.sampled_from(["A", "B", "C"]), st.sampled_from(OVERRIDES)),
+    st.tuples(st.just("end"), st.sampled_from(["command", "idle", "next", "interrupted", "source_lost"])),
+    st.tuples(st.just("tare")),
+    st.tuples(st.just("gap")),
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(steps=st.lists(STEP, max_size=120), dt_ns=st.integers(1, 50_000_000))
+def test_arbitrary_inputs_never_raise_and_each_plot_gives_one_row(steps: list[tuple], dt_ns: int) -> None:
+    sink = MemorySink()
+    chain = SignalChain([socem_settings("/dev/null")], CalibrationSettings(tare_samples=3))
+    pipeline = Pipeline(ProcessingSettings(), sink, chain=chain)
+    mono, started = 10**9, 0
+    for step in steps:
+        mono += dt_ns
+        wall = mono + 1_700_000_000_000_000_000
+        if step[0] == "raw":
+            pipeline.on_raw("socem", RawRecord(RecordKind.SERIAL_LINE, mono, wall, step[1]))
+        elif step[0] == "start":
+            started += 1
+            pipeline.on_control(ControlEvent.plot_start(step[1], mono, wall, step[2]))
+        elif step[0] == "end":
+            pipeline.on_control(ControlEvent.plot_end(mono, wall, step[1]))
+        elif step[0] == "tare":
+            pipeline.on_control(ControlEvent.tare(mono, wall))
+        else:
+            gap = {"source": "socem", "start_mono_ns": mono - dt_ns, "end_mono_ns": mono, "reason": "lost"}
+            pipeline.on_gap(gap)
+    pipeline.finish(mono + 1)
+    assert len(sink.rows) == started
+    assert pipeline.status()["state"] == "idle"
+    for row in sink.rows:
+        assert row["flags"] is not None and row["plot_id"] in {"A", "B", "C"}
