@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 from stemflex.config.sources import CalibrationSettings, can_settings, socem_settings
 from stemflex.drivers.acquisition import Acquisition, Gap
 from stemflex.drivers.chain import SignalChain
@@ -116,3 +117,45 @@ def test_full_queue_drops_are_counted_and_reported_as_a_gap():
     assert sum(int(g.detail.split()[0]) for g in gaps) == dropped
     records = sum(1 for it in items if not isinstance(it, Gap))
     assert records + dropped == acq.status()["socem"]["records"]  # every record read is accounted for
+
+
+def test_slcan_adapter_unplugged_and_replugged_through_python_can():
+    from stemflex.drivers.emulators.slcan import SlcanEmulator
+
+    emu = SlcanEmulator([Trace.ramp()], PlayerConfig(rate_hz=200))
+    path = emu.start()
+    acq = Acquisition([can_settings(path)], backoff_initial_s=0.05, backoff_max_s=0.1).start()
+    try:
+        items = _pump(acq, 0.5)
+        emu.unplug()
+        items += _pump(acq, 0.4)
+        emu.replug()
+        items += _pump(acq, 0.8)
+    finally:
+        acq.close()
+        emu.stop()
+    gaps = [g for g in items if isinstance(g, Gap)]
+    assert [g.reason for g in gaps] == ["source_lost"]
+    end = gaps[0].end_mono_ns
+    frames_after = [it for it in items if not isinstance(it, Gap) and it[1].host_mono_ns > end]
+    assert len(frames_after) > 100  # python-can's slcan reopened the same path and the adapter streams again
+    assert emu.commands.count("S6") == 2 and acq.status()["can"]["opens"] == 2  # bitrate set at each open
+
+
+def test_device_clock_drift_is_estimated_through_the_virtual_bus():
+    settings = can_settings("drift-test", interface="virtual")
+    with Acquisition([settings]) as acq:
+        emu = VirtualCanEmulator([Trace.ramp()], PlayerConfig(rate_hz=500, clock_drift_ppm=3000.0),
+                                 channel="drift-test")
+        emu.start()
+        try:
+            items = _pump(acq, 3.5)
+        finally:
+            emu.stop()
+    chain = SignalChain([settings], CalibrationSettings())
+    for it in items:
+        chain.feed(*it)
+    clocks = chain.calibration()["sources"]["can"]["clocks"]
+    # the device clock runs 3000 ppm fast: host time advances 1/(1 + 3e-3) as fast as device time
+    for clk in clocks.values():
+        assert clk["drift_ppm"] == pytest.approx(-2991.0, abs=400.0)
