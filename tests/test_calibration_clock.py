@@ -96,3 +96,21 @@ def test_chain_calibration_counts_per_mm_direction_wrap_gain_and_replay_determin
     assert pos[2999] == pytest.approx(-2999.0) and np.all(np.diff(pos) < 0)  # unwrapped, direction -1
     tare = next(x[1] for x in first if isinstance(x, tuple))
     assert tare == {"can": {"status": "applied", "tare_n": 7.0, "samples": 4}}
+
+
+def test_device_time_counter_wrap_is_unwrapped():
+    """The can profile's uint32 microsecond clock wraps after 4294.967296 s; time goes on."""
+    settings = can_settings("x", interface="virtual")
+    chain = SignalChain([settings], CalibrationSettings(tare_at_start=False))
+    start_us = 2**32 - 3000  # 3 ms before the wrap
+    out = []
+    for i in range(10):
+        t_us = (start_us + i * 1000) & 0xFFFFFFFF
+        f = force_frame(1.0, t_us)
+        res = chain.feed("can", _can(f.can_id, f.data, 5 * 10**9 + i * 1_000_000 + 200_000))
+        assert not isinstance(res, Rejection)
+        out.extend(res)
+    dev = [s.device_t_s for s in out]
+    np.testing.assert_allclose(np.diff(dev), 0.001, atol=1e-9)  # no jump back at the wrap
+    assert dev[-1] == pytest.approx((start_us + 9000) * 1e-6)
+    assert chain.calibration()["sources"]["can"]["clocks"]["0x101"]["resets"] == 0
