@@ -141,3 +141,19 @@ def test_buffered_port_serves_bytes_in_order_and_times_out():
         port.close()
         os.close(master)
         os.close(slave)
+
+
+def test_receive_filters_reach_python_can():
+    from stemflex.config.sources import CanFilterSettings
+
+    settings = can_settings("filter-test", interface="virtual").model_copy(
+        update={"filters": [CanFilterSettings(can_id=0x101, can_mask=0x7FF)]}
+    )
+    with make_source(settings) as src:
+        emu = VirtualCanEmulator([Trace.ramp()], PlayerConfig(rate_hz=200), channel="filter-test")
+        emu.start()
+        try:
+            records = _drain(src, 0.4)
+        finally:
+            emu.stop()
+    assert len(records) > 40 and {r.can_id for r in records} == {0x101}  # encoder frames filtered out
