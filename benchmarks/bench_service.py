@@ -20,6 +20,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -50,7 +51,7 @@ def _wait_until(t: float) -> None:
         time.sleep(t - time.monotonic())
 
 
-def latency(workdir: Path, plots: int) -> dict[str, float]:
+def latency(workdir: Path, plots: int) -> dict[str, Any]:
     speed, rate = 400.0, 1000.0
     trace = Trace.from_curve(force_curve(180.0, 160.0, 25.0, 8, 2.0e5))
     runs = [PlotRun(trace, 3.0 if i == 0 else 0.8) for i in range(plots)]
@@ -82,13 +83,14 @@ def latency(workdir: Path, plots: int) -> dict[str, float]:
     finally:
         emulator.stop()
     return {
+        "ends_ms": [round(1e3 * e, 1) for e in ends],
         "end_median_ms": 1e3 * statistics.median(ends),
         "end_max_ms": 1e3 * max(ends),
         "status_median_ms": 1e3 * statistics.median(statuses),
     }
 
 
-def memory(workdir: Path, seconds: float, rate: float) -> dict[str, float]:
+def memory(workdir: Path, seconds: float, rate: float) -> dict[str, Any]:
     trace = Trace.from_curve(force_curve(180.0, 160.0, 25.0, 8, 2.0e5))
     config = PlayerConfig(rate_hz=rate, speed_mm_s=2000.0, pause_s=0.1, noise_n=0.02, loop=True, seed=9)
     emulator = SocemEmulator([PlotRun(trace, 0.1)], config)
@@ -120,7 +122,9 @@ def memory(workdir: Path, seconds: float, rate: float) -> dict[str, float]:
     t, rec, rss = (np.array(x, dtype=float) for x in zip(*samples, strict=True))
     third = max(len(rss) // 3, 1)
     slope = np.polyfit(rec[third:], rss[third:], 1)[0] if len(rss) > 3 else float("nan")
+    picks = np.linspace(0, len(rss) - 1, min(len(rss), 9)).astype(int)
     return {
+        "series": [(round(float(t[i])), round(float(rss[i]) / 2**20, 1)) for i in picks],
         "plots": float(n),
         "records": float(rec[-1]),
         "files": float(files),
@@ -149,6 +153,7 @@ def main() -> None:
             f"max {lat['end_max_ms']:.1f} ms "
             f"(target < 100 ms) over {args.plots} plots of 8 stems"
         )
+        print(f"each plot, ms: {lat['ends_ms']}")
         print(
             f"baseline status round trip: median {lat['status_median_ms']:.2f} ms; "
             f"ratio plot end / status {lat['end_median_ms'] / lat['status_median_ms']:.1f}"
@@ -165,6 +170,7 @@ def main() -> None:
             f"max {mem['rss_max_mib']:.1f} MiB; slope after warm-up "
             f"{mem['slope_mib_per_million_records']:+.2f} MiB per million records"
         )
+        print("RSS over the run (s, MiB):", mem["series"])
 
 
 if __name__ == "__main__":

@@ -29,20 +29,12 @@ from stemflex.config.processing import (
 )
 from stemflex.config.recording import RecordingSettings
 from stemflex.config.sources import CalibrationSettings, SourceSettings, profile_settings
+from stemflex.daemon.control_socket import default_socket_path
 
 DEFAULT_CONFIG_PATH = Path("/etc/stemflex/stemflex.toml")
 DEFAULT_DATA_DIR = Path("/var/lib/stemflex")
-DEFAULT_RUNTIME_DIR = Path("/run/stemflex")
-SOCKET_NAME = "control.sock"
 ENV_PREFIX = "STEMFLEX_"
 DEFAULT_PROFILE = ("socem", "/dev/ttyACM0")
-
-
-def default_socket_path(environ: dict[str, str] | None = None) -> Path:
-    """``$RUNTIME_DIRECTORY/control.sock`` under systemd (its first entry), else under /run/stemflex."""
-    env = os.environ if environ is None else environ
-    runtime = env.get("RUNTIME_DIRECTORY", "").split(":")[0]
-    return (Path(runtime) if runtime else DEFAULT_RUNTIME_DIR) / SOCKET_NAME
 
 
 class ControlSettings(StrictModel):

@@ -170,10 +170,21 @@ def test_dump_is_json_and_round_trips(tmp_path: Path) -> None:
     assert Settings.model_validate(data) == s
 
 
+def _differences(a: object, b: object, where: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b)) for d in _differences(a.get(k), b.get(k), f"{where}.{k}")]
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        return [
+            d for i, (x, y) in enumerate(zip(a, b, strict=True)) for d in _differences(x, y, f"{where}[{i}]")
+        ]
+    return [] if a == b else [f"{where.lstrip('.')}: file {a!r}, default {b!r}"]
+
+
 def test_shipped_toml_is_exactly_the_defaults(tmp_path: Path) -> None:
     shipped, used = load_settings(SHIPPED)
     assert used == SHIPPED
-    assert shipped == _defaults(tmp_path)
+    # a default changed in a settings model must be changed in config/stemflex.toml too
+    assert _differences(shipped.model_dump(mode="json"), _defaults(tmp_path).model_dump(mode="json")) == []
 
 
 def _field_names(model: type[BaseModel], seen: set[type] | None = None) -> set[str]:

@@ -11,7 +11,7 @@ from stemflex.daemon.cli import CommandError
 
 def default_socket() -> str:
     """--socket's default: $STEMFLEX_CONTROL__SOCKET_PATH, else where the daemon puts it by default."""
-    from stemflex.config.settings import default_socket_path
+    from stemflex.daemon.control_socket import default_socket_path
 
     return os.environ.get("STEMFLEX_CONTROL__SOCKET_PATH") or str(default_socket_path())
 
