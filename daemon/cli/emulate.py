@@ -7,8 +7,17 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from stemflex.daemon.cli import CommandError
+
+if TYPE_CHECKING:  # imported only when the command runs: `stemflex --help` stays fast
+    import can
+    from stemflex.drivers.emulators.player import PlayerConfig
+    from stemflex.drivers.emulators.slcan import SlcanEmulator
+    from stemflex.drivers.emulators.socem import SocemEmulator
+    from stemflex.drivers.emulators.trace import PlotRun
+    from stemflex.drivers.emulators.virtual import VirtualCanEmulator
 
 HELP = "fake device (SOCEM Arduino or SLCAN adapter on a pty, or a virtual CAN bus) playing force traces"
 
@@ -75,7 +84,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _plots(args: argparse.Namespace) -> list:
+def _plots(args: argparse.Namespace) -> list[PlotRun]:
     from stemflex.drivers.emulators.trace import PlotRun, Trace
 
     try:
@@ -152,7 +161,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _make(args: argparse.Namespace, plots: list, config: object):
+def _make(
+    args: argparse.Namespace, plots: list[PlotRun], config: PlayerConfig
+) -> SocemEmulator | SlcanEmulator | VirtualCanEmulator:
     if args.device == "socem":
         from stemflex.drivers.emulators.socem import SocemEmulator
 
@@ -166,11 +177,11 @@ def _make(args: argparse.Namespace, plots: list, config: object):
     return VirtualCanEmulator(plots, config, channel=args.channel, keep_log=False)
 
 
-def _virtual_monitor(channel: str):  # -> can.BusABC
+def _virtual_monitor(channel: str) -> can.BusABC:
     import can
 
     return can.Bus(interface="virtual", channel=channel)
 
 
-def _candump(msg, channel: str) -> str:  # msg: can.Message
+def _candump(msg: can.Message, channel: str) -> str:
     return f"({msg.timestamp:.6f}) {channel} {msg.arbitration_id:03X}#{msg.data.hex().upper()}"
