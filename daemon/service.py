@@ -150,6 +150,7 @@ class Service:
         self._disk_warned = False
         self._writer_warned = False
         self.recovered: list[dict[str, Any]] = []
+        self.pipeline_errors = 0
         self.acquisition: Any = None
         self.writer: Any = None
         self.pipeline: Any = None
@@ -270,7 +271,10 @@ class Service:
                 if type(item) is tuple:  # the hot path, inline
                     source_name, record = item
                     writer.write_raw(source_name, record)
-                    pipeline.on_raw(source_name, record)
+                    try:
+                        pipeline.on_raw(source_name, record)
+                    except Exception:
+                        self._pipeline_failed(source_name)
                     records[source_name] = records.get(source_name, 0) + 1
                     self._last_record_mono = time.monotonic()
                 else:
@@ -289,9 +293,18 @@ class Service:
             return
         source_name, record = item
         self.writer.write_raw(source_name, record)
-        self.pipeline.on_raw(source_name, record)
+        try:
+            self.pipeline.on_raw(source_name, record)
+        except Exception:
+            self._pipeline_failed(source_name)
         self._records[source_name] = self._records.get(source_name, 0) + 1
         self._last_record_mono = time.monotonic()
+
+    def _pipeline_failed(self, what: str) -> None:
+        """A pipeline bug on one input: counted and logged (the input is in the log), never fatal."""
+        self.pipeline_errors += 1
+        if self.pipeline_errors <= 10 or self.pipeline_errors % 1000 == 0:
+            log.exception("pipeline failed on an input of %s (%d so far)", what, self.pipeline_errors)
 
     def _on_gap(self, gap: Gap) -> None:
         message = {
@@ -302,7 +315,10 @@ class Service:
             "detail": gap.detail,
         }
         self.writer.write_json(topics.GAP, message, gap.end_mono_ns)
-        self.pipeline.on_gap(gap)
+        try:
+            self.pipeline.on_gap(gap)
+        except Exception:
+            self._pipeline_failed(f"gap of {gap.source_name}")
         self._gaps += 1
         took = (gap.end_mono_ns - gap.start_mono_ns) / 1e9
         log.warning("source %s: %s for %.2f s (%s)", gap.source_name, gap.reason, took, gap.detail)
@@ -491,9 +507,10 @@ class Service:
             "pid": os.getpid(),
             "sources": {
                 name: {"records": count, "rate_hz": round(self._rates.get(name, 0.0), 1)}
-                for name, count in sorted(self._records.items())
+                for name, count in sorted(_snapshot(self._records).items())
             },
             "gaps": self._gaps,
+            "pipeline_errors": self.pipeline_errors,
             "reopening": self._reopening(),
             "pipeline": pipeline_status,
             "plan": self._plan_position() if self.plan is not None else None,
@@ -589,6 +606,16 @@ class Service:
                 return
             pending.error = "the daemon is stopping"
             pending.done.set()
+
+
+def _snapshot(d: dict[str, int]) -> dict[str, int]:
+    """A copy of a dict the loop thread may be adding a key to right now."""
+    for _ in range(10):
+        try:
+            return dict(d)
+        except RuntimeError:  # changed size during the copy: try again
+            continue
+    return {}
 
 
 def _stop_took_too_long() -> None:

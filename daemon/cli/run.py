@@ -50,6 +50,8 @@ def run(args: argparse.Namespace) -> int:
         return Service(settings, plan=plan, config_file=used).run()
     except ControlError as exc:
         raise CommandError(str(exc)) from None
+    except PermissionError as exc:
+        raise CommandError(f"permission denied: {exc.filename or exc}") from None
 
 
 def _load_plan(path: Path) -> PlotPlan:
