@@ -27,6 +27,9 @@ class PlotSettings(StrictModel):
     min_travel_mm: float = Field(
         10.0, ge=0, description="the idle end applies only after the bar has moved this far in the plot, mm"
     )
+    max_plot_s: float = Field(
+        600.0, ge=0, description="a plot still open this long ends (flag plot_too_long), s; 0 disables"
+    )
 
     @model_validator(mode="after")
     def _height_below_length(self) -> PlotSettings:

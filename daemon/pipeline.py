@@ -202,8 +202,10 @@ class Pipeline:
                 },
                 now,
             )
-            if self.plot is not None:
-                self.plot.add_force(sample.t_s, sample.value)
+            if self.plot is not None and self.plot.add_force(sample.t_s, sample.value):
+                # open far too long (forgotten): end it so memory stays bounded; flagged plot_too_long
+                end_ns = round(sample.t_s * 1e9)
+                self._end_plot(end_ns, self._wall_at(sample.t_s), "max_duration", now)
         elif signal == Signal.POSITION:
             self.samples["position"] += 1
             self.sink.emit(

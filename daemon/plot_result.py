@@ -34,6 +34,7 @@ NO_SAMPLES = "no_samples"
 REJECTED_RECORDS = "rejected_records"  # the chain rejected records during the plot
 TARE_IN_PLOT = "tare_in_plot"
 PLOT_INTERRUPTED = "plot_interrupted"  # ended by shutdown or by the source going away
+PLOT_TOO_LONG = "plot_too_long"  # still open after plots.max_plot_s: ended by the pipeline
 GEOMETRY_INVALID = "geometry_invalid"
 SOLVER_ERROR = "solver_error"
 
@@ -55,6 +56,7 @@ PLOT_FLAGS = (
     REJECTED_RECORDS,
     TARE_IN_PLOT,
     PLOT_INTERRUPTED,
+    PLOT_TOO_LONG,
     GEOMETRY_INVALID,
     SOLVER_ERROR,
 )
@@ -169,6 +171,8 @@ def _quality_of_samples(result: PlotResult, plot: FinishedPlot, settings: Proces
     q = settings.quality
     if plot.end_reason in ("interrupted", "source_lost"):
         result.flag(PLOT_INTERRUPTED)
+    if plot.end_reason == "max_duration":
+        result.flag(PLOT_TOO_LONG)
     if plot.gaps:
         result.flag(DROPOUT)
     if plot.force_t_s.size >= 2 and float(np.max(np.diff(plot.force_t_s))) > q.dropout_s:

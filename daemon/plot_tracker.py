@@ -120,9 +120,12 @@ class OpenPlot:
         if reason == "out_of_range" and detail.startswith("force"):
             self.saturated += 1
 
-    def add_force(self, t_s: float, force_n: float) -> None:
+    def add_force(self, t_s: float, force_n: float) -> bool:
+        """Record a force; True once the plot has been open longer than ``max_plot_s``."""
         self._force_t.append(t_s)
         self._force.append(force_n)
+        limit = self._settings.max_plot_s
+        return limit > 0 and t_s * 1e9 - self.start_mono_ns > limit * 1e9
 
     def add_position(self, t_s: float, position_mm: float) -> float | None:
         """Record a position; returns the time (s) of the last motion once the bar has stood still

@@ -280,3 +280,18 @@ def test_deflection_over_50_deg_carries_the_solver_flag() -> None:
     assert "deflection_over_50deg" in _flags(row)
     assert (int(row["u"]), int(row["m"])) == (curve.u, curve.m)
     assert float(row["ei_n_mm2"]) == pytest.approx(40000.0, rel=0.02)
+
+
+def test_a_forgotten_plot_ends_after_max_plot_s() -> None:
+    processing = ProcessingSettings(plots=PlotSettings(max_plot_s=2.0, idle_end_s=0.0))
+    session = Session(sigma_n=SIGMA, seed=10)
+    session.still(0.5)
+    session.plot("forgotten", force_curve(180.0, 160.0, 30.0, 8, 40000.0), end=False)  # 2.7 s of travel
+    pipeline, sink = session.run(processing)
+    (row,) = sink.rows
+    assert "plot_too_long" in _flags(row)
+    start, end = sink.on_topic("/plot")
+    assert (start["event"], end["event"], end["reason"]) == ("start", "end", "max_duration")
+    # ends at the first force sample past the limit (the device clock is aligned within a sample)
+    assert end["t_mono_ns"] - start["t_mono_ns"] == pytest.approx(2e9, abs=2e9 / session.rate_hz)
+    assert pipeline.status()["state"] == "idle"  # the rest of the travel belongs to no plot
