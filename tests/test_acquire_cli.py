@@ -11,6 +11,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 from mcap.reader import make_reader
 from stemflex.config.sources import socem_settings
 from stemflex.drivers.emulators import PlayerConfig, PlotRun, Trace
@@ -93,3 +94,54 @@ def test_emulate_socem_prints_its_port_and_stops_on_sigterm(tmp_path: Path):
         _, err = proc.communicate(timeout=10)
     assert proc.returncode == 0 and "records sent" in err
     assert not link.exists()
+
+
+def test_acquire_with_a_config_file_and_an_slcan_adapter(tmp_path: Path):
+    from stemflex.drivers.emulators.slcan import SlcanEmulator
+
+    emu = SlcanEmulator([Trace.ramp()], PlayerConfig(rate_hz=200, garbage_rate=0.02, seed=2))
+    port = emu.start()
+    cfg = tmp_path / "cart.toml"
+    frames = "\n".join(
+        f"""[[sources.frames]]
+arbitration_id = {cid}
+dlc = 8
+[sources.frames.signals.{name}]
+role = "{role}"
+unit = "{unit}"
+start_byte = 0
+length = {length}
+signed = {signed}
+[sources.frames.signals.time]
+role = "device_time"
+unit = "us"
+start_byte = 4
+length = 4
+wrap = true
+"""
+        for cid, name, role, unit, length, signed in [(0x101, "force", "force", "mN", 4, "true"),
+                                                        (0x102, "enc", "position", "counts", 2, "false")]
+    )
+    head = f'[[sources]]\nkind = "can"\nname = "cart"\ninterface = "slcan"\nchannel = "{port}"\n'
+    options = "bus_options = { sleep_after_open = 0.0 }\n"
+    cfg.write_text(f"{head}{options}{frames}\n[calibration]\ncounts_per_mm = 20.0\n")
+    out = tmp_path / "can.mcap"
+    try:
+        proc = subprocess.run([*CLI, "acquire", "--config", str(cfg), "--seconds", "1.5", "-o", str(out)],
+                              capture_output=True, text=True, timeout=30)
+    finally:
+        emu.stop()
+    assert proc.returncode == 0, proc.stderr
+    counts: Counter[str] = Counter()
+    positions = []
+    with open(out, "rb") as fh:
+        for _schema, channel, message in make_reader(fh).iter_messages():
+            counts[channel.topic] += 1
+            if channel.topic == "/samples/position":
+                positions.append(json.loads(message.data)["position_mm"])
+    decoded = counts["/samples/force"] + counts["/samples/position"] + counts["/rejection"]
+    assert counts["/raw/cart"] == decoded and counts["/samples/force"] > 150 and counts["/rejection"] >= 1
+    # the config's 20 counts/mm, not the emulator's 40: every position comes out doubled (to a count)
+    sent = emu.log.arrays()["position_mm"][: len(positions)]
+    assert max(positions) > 10.0
+    assert np.all(np.abs(np.array(positions) - 2.0 * sent) <= 0.05 + 1e-9)
