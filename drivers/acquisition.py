@@ -271,8 +271,14 @@ class Acquisition:
         return list(self._readers)
 
     def status(self) -> dict[str, dict[str, Any]]:
-        """Per source: connected, records, opens, losses, dropped, last_error, last_record_mono_ns."""
-        return {name: asdict(r.status) for name, r in self._readers.items()}
+        """Per source: connected, records, opens, losses, dropped, last_error, last_record_mono_ns, and
+        backend_errors (input the backend could not even frame, e.g. garbage text from an SLCAN
+        adapter that python-can fails to parse: counted and logged, not recordable)."""
+        out = {}
+        for name, r in self._readers.items():
+            out[name] = asdict(r.status)
+            out[name]["backend_errors"] = int(getattr(r.source, "bus_errors", 0))
+        return out
 
     @property
     def overflow_records(self) -> int:

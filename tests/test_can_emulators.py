@@ -157,3 +157,19 @@ def test_receive_filters_reach_python_can():
         finally:
             emu.stop()
     assert len(records) > 40 and {r.can_id for r in records} == {0x101}  # encoder frames filtered out
+
+
+def test_garbage_text_from_an_slcan_adapter_is_counted_not_fatal():
+    emu = SlcanEmulator([Trace.ramp()], PlayerConfig(rate_hz=100))
+    path = emu.start()
+    settings = can_settings(path)
+    try:
+        with make_source(settings) as src:
+            assert len(_drain(src, 0.2)) > 10
+            emu.write(b"tZZZ8\r" + b"t1018XYZ\r" + b"t1\r")  # lines python-can's slcan cannot parse
+            records = _drain(src, 0.3)
+            assert src.bus_errors == 3
+            # (non-UTF-8 bytes make python-can report a read error: the source is then lost and reopened)
+    finally:
+        emu.stop()
+    assert len(records) > 20 and {r.can_id for r in records} == {0x101, 0x102}  # and it goes on
