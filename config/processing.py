@@ -45,10 +45,10 @@ class PeakSettings(StrictModel):
         0.5, gt=0, le=1, description="minimum distance between two stem peaks, as a fraction of s"
     )
     prominence_noise_factor: float = Field(
-        8.0, gt=0, description="a peak must stand out by this many noise levels (noise: MAD of the residual)"
+        8.0, gt=0, description="a stem's release drop is at least this many noise levels (MAD of 2nd diff.)"
     )
     prominence_fraction: float = Field(
-        0.15, ge=0, lt=1, description="and by this fraction of the plot's largest force"
+        0.15, ge=0, lt=1, description="and at least this fraction of the plot's largest force"
     )
     flank_fraction: float = Field(
         0.25,
@@ -58,9 +58,6 @@ class PeakSettings(StrictModel):
     )
     refine: Literal["flank_fit", "max"] = Field(
         "flank_fit", description="flank_fit: fitted flank at the drop (no noise bias); max: largest sample"
-    )
-    noise_window_mm: float = Field(
-        3.0, gt=0, description="running-median window of the high-pass used for the noise estimate, mm"
     )
 
 
