@@ -1,0 +1,582 @@
+"""Quasi-static row of t stems pushed by a rigid point bar: the high-fidelity reference of the PRBM.
+
+Why: the closed form (`prbm`) is an approximation; this model is geometrically exact up to the
+discretization (`hifi_beam`, second order in the segment length) and resolves the contacts exactly.
+
+Model (dimensionless: stem length 1, EI 1; `simulate_row` converts to mm and N):
+- stems i = 0..t-1 clamped upright at x = i*s; the bar is a point at (xb, h) moving along +x;
+- frictionless unilateral contacts: bar - front stem (horizontal gap X_front(h) - xb >= 0) and tip of
+  stem i - body of stem i+1 (gap X_{i+1}(y_tip,i) - x_tip,i >= 0). A horizontal gap has the surface
+  normal as gradient, so contact forces are normal to the touched stem and each multiplier is the
+  horizontal component of its contact force;
+- the front stem slips under the bar when its tip reaches the bar height (contact at the tip); it
+  then springs back upright behind the bar and the next stem becomes the front stem.
+Each load step solves the equilibrium K theta = sum mu grad g with the active gaps g = 0 by
+scipy.optimize.root (MINPACK hybrid Newton, exact Jacobian), warm-started from the previous step;
+an active-set loop adds closing contacts and drops contacts in tension. The slip state is solved
+directly (bar position as an unknown, tip pinned at the bar height), so each stem's peak is exact.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import LinAlgError, lu_factor, lu_solve
+from scipy.optimize import minimize_scalar
+from stemflex.solver.hifi_beam import (
+    LevelCrossing,
+    bending_matrix,
+    level_crossing,
+    node_positions,
+    tip_jacobian,
+)
+
+Array = NDArray[np.float64]
+
+DEFAULT_SEGMENTS = 32
+_GAP_TOL = 1e-10
+_MU_TOL = 1e-10
+
+
+def _newton(
+    fun: Callable[..., tuple[Array, Array]],
+    z0: Array,
+    args: tuple[object, ...],
+    tol: float,
+    n_angles: int,
+    max_iter: int = 25,
+    max_angle_step: float = 0.05,
+) -> Array | None:
+    """Newton's method (LU solves by scipy.linalg); None when it does not converge.
+
+    Steps are cut so no angle moves more than max_angle_step (rad) at once: a full step can push a
+    node deep into the next stem, where the stiff penalty would throw the iteration off.
+
+    The equilibrium equations have an exact Jacobian and a warm start one load step away, so plain
+    Newton converges quadratically (the first step may raise the residual of a stiff contact row, so
+    no monotone line search); MINPACK's hybrid method stalls on this stiff system.
+    """
+    z = z0.copy()
+    for _ in range(max_iter):
+        r, jac = fun(z, *args)
+        norm = float(np.max(np.abs(r)))
+        if not np.isfinite(norm) or norm > 1e8:
+            return None
+        if norm < tol:
+            return z
+        try:
+            dz = lu_solve(lu_factor(jac, check_finite=False), -r, check_finite=False)
+        except (LinAlgError, ValueError):
+            return None
+        big = float(np.max(np.abs(dz[:n_angles]))) if n_angles else 0.0
+        z = z + (dz * (max_angle_step / big) if big > max_angle_step else dz)
+    return None
+
+
+class RowSolveError(RuntimeError):
+    """The equilibrium could not be followed (no converged state even at the smallest step)."""
+
+
+@dataclass
+class RowTrace:
+    """The bar's travel through a row, dimensionless (lengths / l, forces * l^2 / EI).
+
+    Per recorded state k: bar position ``xb``, ``fx`` (horizontal force of the stems against the bar's
+    travel, >= 0), ``fy`` (vertical force of the stems on the bar, + up), ``front`` (index of the stem
+    the bar touches, -1 when none), ``in_contact`` (t - 1 booleans: stem i touches stem i+1), ``slip``
+    (True for the exact state at which the front stem slips), ``shapes`` (t, n + 1, 2 node coordinates,
+    only when asked for). Per stem: ``peak_fx``, ``peak_f`` (total bar force at that peak),
+    ``peak_xb``, ``peak_in_contact`` (stems in the chain at the peak), ``slip_xb``; ``fold_slips``: the
+    stems that snapped at a fold of the equilibrium path (no quasi-static state beyond it, within
+    min_step) before their tip reached the bar height.
+    """
+
+    height: float
+    spacing: float
+    stems: int
+    segments: int
+    xb: list[float] = field(default_factory=list)
+    fx: list[float] = field(default_factory=list)
+    fy: list[float] = field(default_factory=list)
+    front: list[int] = field(default_factory=list)
+    in_contact: list[list[bool]] = field(default_factory=list)
+    slip: list[bool] = field(default_factory=list)
+    shapes: list[Array] = field(default_factory=list)
+    peak_fx: Array = field(default_factory=lambda: np.zeros(0))
+    peak_f: Array = field(default_factory=lambda: np.zeros(0))
+    peak_xb: Array = field(default_factory=lambda: np.zeros(0))
+    peak_in_contact: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    slip_xb: Array = field(default_factory=lambda: np.zeros(0))
+    fold_slips: list[int] = field(default_factory=list)
+
+
+@dataclass
+class _State:
+    """Solver state: the front stem, every stem's angles, the bar multiplier, the block of loaded stems.
+
+    Stems front..last are solved; the others stand upright. mu[i, k] is the contact force (horizontal
+    component) of node k + 1 of stem i on the body of stem i + 1 (k = n - 1 is the tip).
+    """
+
+    front: int
+    theta: Array  # (t, n)
+    mu_bar: float
+    last: int
+    mu: Array  # (t - 1, n)
+    bar_active: bool
+
+    def copy(self) -> _State:
+        return _State(self.front, self.theta.copy(), self.mu_bar, self.last, self.mu.copy(), self.bar_active)
+
+
+class RowModel:
+    """Equilibria of one row geometry (dimensionless height, spacing, number of stems, segments).
+
+    Stem-stem contact is node-to-body with a stiff penalty (kappa = `penalty`, in EI/l^3): the force of a
+    node is -kappa * gap where the gap is negative, so stems overlap by at most force / kappa (1e-6 l
+    per unit force at the default). A penalty, not an active set, because stems that lie along each other
+    (close spacing, large deflection) touch at many nodes that slide across the other's segments, where
+    an exact active set cycles. The bar contact is exact (a multiplier).
+    """
+
+    def __init__(
+        self,
+        height: float,
+        spacing: float,
+        stems: int,
+        segments: int = DEFAULT_SEGMENTS,
+        penalty: float = 1e4,
+    ) -> None:
+        if not 0.0 < height < 1.0:
+            raise ValueError("bar height must be between 0 and the stem length")
+        if spacing <= 0 or stems < 1 or segments < 2:
+            raise ValueError("spacing > 0, stems >= 1 and segments >= 2 required")
+        self.h = float(height)
+        self.s = float(spacing)
+        self.t = int(stems)
+        self.n = int(segments)
+        self.ds = 1.0 / self.n
+        self.k = bending_matrix(self.n)
+        self.kappa = float(penalty)
+        self.eps = 1e-6
+
+    # ----- geometry of one state -----
+    def base_x(self, i: int) -> float:
+        return i * self.s
+
+    def node_gaps(self, theta: Array, i: int) -> Array:
+        """Horizontal gaps (n,) between nodes 1..n of stem i and the body of stem i + 1 (inf above it)."""
+        return self._gaps(theta[i], theta[i + 1], i)[0]
+
+    def _gaps(self, th_a: Array, th_b: Array, i: int) -> tuple[Array, dict[int, LevelCrossing]]:
+        """Gaps of stem i's nodes to stem i + 1 and the crossings of the nodes that may touch."""
+        xa, ya = node_positions(th_a, self.base_x(i))
+        xn, yn = node_positions(th_b, self.base_x(i + 1))
+        gaps = np.interp(ya[1:], yn, xn) - xa[1:]  # the polyline: within ds^2 of the blended curve
+        gaps[ya[1:] > yn[-1]] = np.inf
+        near: dict[int, LevelCrossing] = {}
+        for k in np.nonzero(gaps < 0.05 * self.ds)[0]:
+            lc = level_crossing(th_b, self.base_x(i + 1), ya[k + 1])
+            near[int(k)] = lc
+            gaps[k] = lc.x - xa[k + 1]
+        return gaps, near
+
+    def shapes(self, theta: Array) -> Array:
+        out = np.empty((self.t, self.n + 1, 2))
+        for i in range(self.t):
+            out[i, :, 0], out[i, :, 1] = node_positions(theta[i], self.base_x(i))
+        return out
+
+    # ----- the equations of one block -----
+    def _residual(self, z: Array, front: int, last: int, xb: float, pinned: bool) -> tuple[Array, Array]:
+        """Equilibrium of stems front..last with the bar on the front stem.
+
+        z = [theta of the block stems, mu_bar, (xb if pinned)]. pinned: the bar touches the front stem's
+        tip exactly (the slip state); the bar position is then an unknown and the tip height an equation.
+        """
+        n, ds = self.n, self.ds
+        nb = last - front + 1
+        nt = nb * n
+        th = z[:nt].reshape(nb, n)
+        mu_bar = z[nt]
+        size = z.size
+        r = np.zeros(size)
+        jac = np.zeros((size, size))
+        for b in range(nb):
+            sl = slice(b * n, (b + 1) * n)
+            r[sl] = self.k @ th[b]
+            jac[sl, sl] = self.k
+        xbar = z[-1] if pinned else xb
+        lc = level_crossing(th[0], self.base_x(front), self.h, segment=n - 1 if pinned else None)
+        r[:n] -= mu_bar * lc.grad
+        jac[:n, :n] -= mu_bar * lc.hess
+        jac[:n, nt] = -lc.grad
+        jac[nt, :n] = lc.grad
+        r[nt] = lc.x - xbar
+        if pinned:
+            r[-1] = node_positions(th[0], 0.0)[1][-1] - self.h
+            jac[-1, :n] = tip_jacobian(th[0])[1]
+            jac[nt, -1] = -1.0
+        for b in range(nb - 1):
+            i = front + b
+            gaps, near = self._gaps(th[b], th[b + 1], i)
+            tha = th[b]
+            sb = slice((b + 1) * n, (b + 2) * n)
+            for k, lcb in near.items():
+                g = gaps[k]
+                ia = np.arange(b * n, b * n + k + 1)
+                sa_, ca_ = np.sin(tha[: k + 1]), np.cos(tha[: k + 1])
+                dyk = -ds * sa_
+                grad_a = lcb.dx_dy * dyk - ds * ca_
+                f, df = self._contact_law(g)  # contact force (horizontal component), > 0
+                r[ia] -= f * grad_a
+                r[sb] -= f * lcb.grad
+                full = np.concatenate([grad_a, lcb.grad])
+                idx = np.concatenate([ia, np.arange((b + 1) * n, (b + 2) * n)])
+                jac[np.ix_(idx, idx)] -= df * np.outer(full, full)
+                jac[ia, ia] -= f * ds * (sa_ - lcb.dx_dy * ca_)
+                jac[np.ix_(ia, ia)] -= f * lcb.d2x_dy2 * np.outer(dyk, dyk)
+                jac[sb, sb] -= f * lcb.hess
+                cross = np.outer(lcb.d2x_dtheta_dy, dyk)
+                jac[sb, ia] -= f * cross
+                jac[ia, sb] -= f * cross.T
+        return r, jac
+
+    def _contact_law(self, gap: float) -> tuple[float, float]:
+        """Penalty force f(gap) = kappa (sqrt(gap^2 + eps^2) - gap) / 2 and df/dgap.
+
+        Smooth (a plain kappa * max(-gap, 0) has a kink at contact onset that stalls Newton); the force
+        at zero gap is kappa * eps / 2 = 0.005 EI/l^2 and vanishes beyond the candidate band.
+        """
+        root_ = np.hypot(gap, self.eps)
+        return 0.5 * self.kappa * (root_ - gap), 0.5 * self.kappa * (gap / root_ - 1.0)
+
+    def _solve_block(self, st: _State, last: int, xb: float, pinned: bool) -> tuple[bool, Array]:
+        front = st.front
+        nb = last - front + 1
+        tail = [xb] if pinned else []
+        z0 = np.concatenate([st.theta[front : last + 1].ravel(), [max(st.mu_bar, 0.0)], tail])
+        args = (front, last, xb, pinned)
+        tol = 1e-10 * max(1.0, self.n)
+
+        def good(z: Array, r: Array) -> bool:
+            return bool(np.all(np.isfinite(r))) and float(np.max(np.abs(r))) < tol and bool(
+                np.all(np.abs(z[: nb * self.n]) < np.pi / 2)
+            )
+
+        z = _newton(self._residual, z0, args, tol, nb * self.n)
+        if z is not None and good(z, self._residual(z, *args)[0]):
+            return True, z
+        return False, z0
+
+    def contact_forces(self, theta: Array, front: int, last: int) -> Array:
+        """Penalty contact forces (t - 1, n) of every node on the next stem (horizontal components)."""
+        mu = np.zeros((max(self.t - 1, 0), self.n))
+        for i in range(front, min(last, self.t - 1)):
+            gaps = self.node_gaps(theta, i)
+            band = gaps < 0.05 * self.ds
+            mu[i, band] = self._contact_law(gaps[band])[0]
+        return mu
+
+    def equilibrium(self, prev: _State, xb: float, pinned: bool = False) -> tuple[_State, float] | None:
+        """The equilibrium at bar position xb (or, pinned, the slip state near it) from the warm start prev.
+
+        Returns the new state and the bar position, or None when Newton does not converge.
+        """
+        st = prev.copy()
+        front = st.front
+        if front >= self.t:
+            return st, xb
+        if not pinned and self.base_x(front) - xb > 0 and not np.any(st.theta[front]):
+            st.bar_active = False  # the bar has not reached the upright front stem yet
+            return st, xb
+        last = min(self.t - 1, max(st.last, front) + 1)  # one upright stem ahead: contact onset inside Newton
+        for _ in range(self.t + 1):
+            ok, z = self._solve_block(st, last, xb, pinned)
+            if not ok:
+                return None
+            nb, n = last - front + 1, self.n
+            theta = st.theta.copy()
+            theta[front : last + 1] = z[: nb * n].reshape(nb, n)
+            theta[last + 1 :] = 0.0
+            mu_bar = float(z[nb * n])
+            if mu_bar < -_MU_TOL and not pinned:
+                # the bar would pull: it has left the front stem, which then stands upright with the rest
+                st.theta[:] = 0.0
+                st.mu[:] = 0.0
+                st.mu_bar = 0.0
+                st.last = front
+                st.bar_active = False
+                return st, xb
+            if last < self.t - 1 and np.any(self.node_gaps(theta, last) < 0.05 * self.ds):
+                st.theta = theta
+                last += 1  # the chain reaches one more stem
+                continue
+            st.theta, st.mu_bar, st.bar_active = theta, mu_bar, True
+            st.mu = self.contact_forces(theta, front, last)
+            while last > front and not st.mu[last - 1].any():
+                last -= 1  # unloaded stems at the end of the block stand upright
+                st.theta[last + 1 :] = 0.0
+            st.last = last
+            return st, float(z[-1]) if pinned else xb
+        return None
+
+    def bar_force(self, st: _State) -> tuple[float, float]:
+        """(Fx, Fy) the stems exert on the bar in state st: Fx against its travel, Fy upward."""
+        if not st.bar_active or st.front >= self.t:
+            return 0.0, 0.0
+        lc = level_crossing(st.theta[st.front], self.base_x(st.front), self.h)
+        return st.mu_bar, st.mu_bar * lc.dx_dy
+
+    def slipped(self, st: _State) -> bool:
+        """True when the front stem's tip is below the bar (it can no longer hold it)."""
+        if not st.bar_active or st.front >= self.t:
+            return False
+        return node_positions(st.theta[st.front], 0.0)[1][-1] < self.h
+
+    def chain_length(self, st: _State) -> int:
+        """Stems in the contact chain that starts at the front stem (0 when the bar touches nothing)."""
+        if st.front >= self.t or not st.bar_active:
+            return 0
+        end = st.front
+        while end < self.t - 1 and np.any(st.mu[end] >= 0.5 * self.kappa * self.eps):
+            end += 1
+        return end - st.front + 1
+
+    def release_front(self, st: _State) -> _State:
+        """The front stem passes under the bar and springs back upright; the next stem leads."""
+        out = st.copy()
+        f = out.front
+        out.theta[f] = 0.0
+        if f < self.t - 1:
+            out.mu[f] = 0.0
+        out.front = f + 1
+        out.last = max(out.last, out.front)
+        out.mu_bar = 0.0
+        return out
+
+    def initial_state(self) -> _State:
+        t, n = self.t, self.n
+        m = max(t - 1, 0)
+        return _State(0, np.zeros((t, n)), 0.0, 0, np.zeros((m, n)), False)
+
+
+def _refine_peak(model: RowModel, start: _State, lo: float, hi: float) -> tuple[float, _State] | None:
+    """Bar position and state of the Fx maximum in [lo, hi], warm-started from the state at lo."""
+    cache: dict[float, _State] = {}
+
+    def neg_fx(x: float) -> float:
+        res = model.equilibrium(start, x)
+        if res is None or model.slipped(res[0]):
+            return np.inf
+        cache[x] = res[0]
+        return -model.bar_force(res[0])[0]
+
+    opt = minimize_scalar(neg_fx, bounds=(lo, hi), method="bounded", options={"xatol": 1e-10 * max(1.0, hi)})
+    x = float(opt.x)
+    return (x, cache[x]) if x in cache and np.isfinite(opt.fun) else None
+
+
+def _after_release(model: RowModel, released: _State, xb: float, max_step: float) -> _State:
+    """Equilibrium at xb once the front stem has gone under the bar.
+
+    Newton from the pre-release shapes first; where the rest of the row springs back too far for that,
+    follow the bar again from the upright row (frictionless elastic contact: the state does not depend
+    on the path, only on xb).
+    """
+    direct = model.equilibrium(released, xb)
+    if direct is not None:
+        return direct[0]
+    st = model.initial_state()
+    st.front = released.front
+    st.last = released.front
+    x = model.base_x(st.front)
+    if x >= xb:
+        st.bar_active = False
+        return st
+    st.bar_active = True
+    step = max_step
+    while x < xb - 1e-15:
+        trial = min(xb, x + step)
+        res = model.equilibrium(st, trial)
+        if res is None:
+            step *= 0.5
+            if step < 1e-9:
+                gone = released.front - 1
+                raise RowSolveError(f"no equilibrium after stem {gone} went under at xb = {xb:.6g}")
+            continue
+        st, x = res[0], trial
+        step = min(max_step, 2.0 * step)
+    return st
+
+
+def run_row(
+    height: float,
+    spacing: float,
+    stems: int,
+    *,
+    segments: int = DEFAULT_SEGMENTS,
+    max_step: float = 0.02,
+    first_only: bool = False,
+    keep_shapes: bool = False,
+    min_step: float = 1e-5,
+) -> RowTrace:
+    """Follow the bar from x = 0 until the last stem (or, first_only, the first stem) has slipped.
+
+    Dimensionless inputs (h/l, s/l); max_step is the largest bar increment (in l). Each stem's Fx
+    peak is located to 1e-10 l in bar position (bounded Brent search around the largest sample), so
+    the peaks do not depend on max_step.
+    """
+    model = RowModel(height, spacing, stems, segments)
+    tr = RowTrace(height=model.h, spacing=model.s, stems=model.t, segments=model.n)
+    peak_fx = np.zeros(model.t)
+    peak_f = np.zeros(model.t)
+    peak_xb = np.full(model.t, np.nan)
+    peak_u = np.zeros(model.t, dtype=np.int64)
+    slip_xb = np.full(model.t, np.nan)
+    records: list[tuple[float, _State, bool]] = []
+    phase: list[tuple[float, float, _State]] = []  # (xb, fx, state) while the bar pushes the front stem
+
+    def close_phase(front: int) -> None:
+        """Find the front stem's Fx peak among its samples; refine it when it is not the slip state."""
+        if not phase:
+            return
+        fxs = np.array([p[1] for p in phase])
+        i = int(np.argmax(fxs))
+        x, fx, state = phase[i]
+        if 0 < i < len(phase) - 1:
+            refined = _refine_peak(model, phase[i - 1][2], phase[i - 1][0], phase[i + 1][0])
+            if refined is not None and model.bar_force(refined[1])[0] >= fx:
+                x, state = refined
+                fx = model.bar_force(state)[0]
+                records.append((x, state, False))
+        fy = model.bar_force(state)[1]
+        peak_fx[front], peak_f[front], peak_xb[front] = fx, float(np.hypot(fx, fy)), x
+        peak_u[front] = model.chain_length(state)
+        phase.clear()
+
+    def record(state: _State, x: float, slip: bool = False) -> None:
+        records.append((x, state, slip))
+        if state.bar_active and state.front < model.t:
+            phase.append((x, model.bar_force(state)[0], state))
+
+    st = model.initial_state()
+    xb = 0.0
+    record(st, xb)
+    step = max_step
+    while st.front < model.t:
+        if not st.bar_active:  # jump to where the bar meets the upright front stem
+            xb = max(xb, model.base_x(st.front))
+            st.bar_active = True
+            st.mu_bar = 0.0
+            record(st, xb)
+            continue
+        trial = xb + step
+        res = model.equilibrium(st, trial)
+        if res is not None and model.slipped(res[0]):
+            pinned = model.equilibrium(st, trial, pinned=True)
+            if pinned is not None and xb - 1e-12 <= pinned[1] <= trial + 1e-12:
+                slip_state, x_slip = pinned
+                record(slip_state, x_slip, True)
+                slip_xb[st.front] = x_slip
+                close_phase(st.front)
+                st, xb = _after_release(model, model.release_front(slip_state), x_slip, max_step), x_slip
+                phase.clear()
+                record(st, xb)
+                step = max_step
+                if first_only:
+                    break
+                continue
+            res = None  # the slip lies in this step but was not resolved: refine the step
+        if res is None:
+            step *= 0.5
+            if step >= min_step:
+                continue
+            if not st.bar_active or not np.any(st.theta[st.front]):
+                raise RowSolveError(f"no equilibrium at xb = {xb:.6g} (front stem {st.front})")
+            # a fold of the equilibrium path: no state beyond xb, the front stem snaps under the bar here
+            tr.fold_slips.append(st.front)
+            slip_xb[st.front] = xb
+            records[-1] = (xb, st, True)
+            close_phase(st.front)
+            st = _after_release(model, model.release_front(st), xb, max_step)
+            phase.clear()
+            record(st, xb)
+            step = max_step
+            if first_only:
+                break
+            continue
+        st, xb = res[0], trial
+        record(st, xb)
+        step = min(max_step, step * 2.0)
+    records.sort(key=lambda rec: rec[0])  # stable: the slip state stays before the state after it
+    for x, state, slip in records:
+        fx, fy = model.bar_force(state)
+        tr.xb.append(x)
+        tr.fx.append(fx)
+        tr.fy.append(fy)
+        tr.front.append(state.front if state.bar_active and state.front < model.t else -1)
+        tr.in_contact.append([bool(v) for v in (state.mu >= 0.5 * model.kappa * model.eps).any(axis=1)])
+        tr.slip.append(slip)
+        if keep_shapes:
+            tr.shapes.append(model.shapes(state.theta))
+    tr.peak_fx, tr.peak_f, tr.peak_xb = peak_fx, peak_f, peak_xb
+    tr.peak_in_contact, tr.slip_xb = peak_u, slip_xb
+    return tr
+
+
+@dataclass(frozen=True)
+class RowSimulation:
+    """A row simulation in physical units (mm, N): the trace and the per-stem peaks."""
+
+    x_mm: Array
+    fx_n: Array
+    fy_n: Array
+    front: NDArray[np.int64]
+    slip: NDArray[np.bool_]
+    fx_peaks_n: Array
+    f_peaks_n: Array
+    fx_peak_x_mm: Array
+    in_contact_at_peak: NDArray[np.int64]
+    shapes_mm: Array | None  # (states, t, n + 1, 2)
+
+
+def simulate_row(
+    length_mm: float,
+    height_mm: float,
+    spacing_mm: float,
+    beams: int,
+    ei_nmm2: float,
+    *,
+    segments: int = DEFAULT_SEGMENTS,
+    max_step_mm: float | None = None,
+    keep_shapes: bool = False,
+) -> RowSimulation:
+    """Simulate the bar's pass through a row of `beams` stems; forces in N, positions in mm."""
+    if length_mm <= 0 or ei_nmm2 <= 0:
+        raise ValueError("length and EI must be > 0")
+    step = 0.005 if max_step_mm is None else max_step_mm / length_mm
+    tr = run_row(
+        height_mm / length_mm,
+        spacing_mm / length_mm,
+        beams,
+        segments=segments,
+        max_step=step,
+        keep_shapes=keep_shapes,
+    )
+    f_scale = ei_nmm2 / length_mm**2
+    return RowSimulation(
+        x_mm=np.asarray(tr.xb) * length_mm,
+        fx_n=np.asarray(tr.fx) * f_scale,
+        fy_n=np.asarray(tr.fy) * f_scale,
+        front=np.asarray(tr.front, dtype=np.int64),
+        slip=np.asarray(tr.slip, dtype=bool),
+        fx_peaks_n=tr.peak_fx * f_scale,
+        f_peaks_n=tr.peak_f * f_scale,
+        fx_peak_x_mm=tr.peak_xb * length_mm,
+        in_contact_at_peak=tr.peak_in_contact,
+        shapes_mm=np.asarray(tr.shapes) * length_mm if keep_shapes else None,
+    )

@@ -1,0 +1,153 @@
+"""The paper's validation study (Sec. 3.2.1, 4.3, Fig. 10, Table 3) against the high-fidelity reference.
+
+Why: the closed form is only as good as its error against an exact model; this reproduces the
+paper's 100-run grid with `hifi_row` in place of Abaqus. Pure computation: `grid_peaks` runs the
+reference (optionally on several processes), `closed_form_errors` feeds the peaks to a solver model
+and returns arrays. Units: mm, N, N*mm^2.
+
+Peak fed to the closed form: the first stem's Fx peak. The paper's experiments average the first m
+peaks; in the reference those m peaks coincide for a long enough row (the front stem then sees the
+same chain each time), while with 8 stems and close spacing the chain is cut short by the row's end
+and later peaks drop, so only the first peak matches the closed form's geometry of "t stems ahead".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from stemflex.solver.hifi_row import DEFAULT_SEGMENTS, RowSolveError, run_row
+
+Array = NDArray[np.float64]
+
+PAPER_LENGTH_MM = 180.0
+PAPER_EI_NMM2 = 63_000.0
+PAPER_STEMS = 8
+PAPER_SPACINGS_MM: Array = np.linspace(2.0, 40.0, 10)
+PAPER_HEIGHT_RATIOS: Array = np.linspace(0.50, 0.88, 10)
+PAPER_RESULTS = {  # Table 3 and Sec. 4.3: mean and SD of |EI error| in percent
+    "beam_i": (4.19, 4.08),
+    "beam_next": (7.24, 4.17),
+    "mean": (5.61, 3.90),
+    "beam_i_below_50deg": (1.32, 2.61),
+}
+
+
+@dataclass(frozen=True)
+class GridPeaks:
+    """Reference first-stem peaks over a (height ratio, spacing) grid; arrays (n_h, n_s).
+
+    fx_peak_hat, f_peak_hat: dimensionless Fx and F peaks (* l^2 / EI); in_contact: stems in the chain
+    at the peak; folded: the front stem snapped at a fold before its tip reached the bar; failed: no
+    result (NaN peaks).
+    """
+
+    height_ratios: Array
+    spacing_ratios: Array
+    stems: int
+    segments: int
+    fx_peak_hat: Array
+    f_peak_hat: Array
+    peak_xb_hat: Array
+    in_contact: NDArray[np.int64]
+    folded: NDArray[np.bool_]
+    failed: NDArray[np.bool_]
+
+
+def first_peak(args: tuple[float, float, int, int]) -> tuple[float, float, float, int, bool]:
+    """(Fx peak, F peak, bar position, stems in contact, folded) of the first stem, dimensionless."""
+    h, s, t, n = args
+    try:
+        tr = run_row(h, s, t, segments=n, first_only=True)
+    except RowSolveError:
+        return np.nan, np.nan, np.nan, 0, False
+    folded = 0 in tr.fold_slips
+    return float(tr.peak_fx[0]), float(tr.peak_f[0]), float(tr.peak_xb[0]), int(tr.peak_in_contact[0]), folded
+
+
+def grid_peaks(
+    height_ratios: Sequence[float],
+    spacing_ratios: Sequence[float],
+    stems: int = PAPER_STEMS,
+    *,
+    segments: int = DEFAULT_SEGMENTS,
+    workers: int = 1,
+    runner: Callable[[tuple[float, float, int, int]], tuple[float, float, float, int, bool]] = first_peak,
+) -> GridPeaks:
+    """Run the reference for every (h/l, s/l) pair (workers > 1: a process pool)."""
+    hs = np.asarray(height_ratios, dtype=float)
+    ss = np.asarray(spacing_ratios, dtype=float)
+    jobs = [(float(h), float(s), int(stems), int(segments)) for h in hs for s in ss]
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            out = list(pool.map(runner, jobs, chunksize=1))
+    else:
+        out = [runner(j) for j in jobs]
+    arr = np.array([o[:3] for o in out], dtype=float).reshape(hs.size, ss.size, 3)
+    u = np.array([o[3] for o in out], dtype=np.int64).reshape(hs.size, ss.size)
+    folded = np.array([o[4] for o in out], dtype=bool).reshape(hs.size, ss.size)
+    return GridPeaks(
+        height_ratios=hs,
+        spacing_ratios=ss,
+        stems=int(stems),
+        segments=int(segments),
+        fx_peak_hat=arr[..., 0],
+        f_peak_hat=arr[..., 1],
+        peak_xb_hat=arr[..., 2],
+        in_contact=u,
+        folded=folded,
+        failed=~np.isfinite(arr[..., 0]),
+    )
+
+
+@dataclass(frozen=True)
+class ErrorMap:
+    """EI error of a closed-form model fed with the reference peaks; arrays (n_h, n_s), percent."""
+
+    force_direction: str
+    error_pct: Array  # signed (EI_model - EI_true) / EI_true * 100, NaN where not solved
+    deflection_deg: Array  # the model's first-stem PRBM angle Theta_1 (the paper's "deflection")
+
+    def summary(self, below_deg: float | None = None) -> tuple[float, float, int]:
+        """(mean |error|, SD of |error|, count) overall or where the deflection is below `below_deg`."""
+        e = np.abs(self.error_pct)
+        ok = np.isfinite(e)
+        if below_deg is not None:
+            ok &= self.deflection_deg < below_deg
+        vals = e[ok]
+        if vals.size == 0:
+            return np.nan, np.nan, 0
+        return float(vals.mean()), float(vals.std(ddof=1)) if vals.size > 1 else 0.0, int(vals.size)
+
+
+def closed_form_errors(
+    peaks: GridPeaks,
+    *,
+    length_mm: float = PAPER_LENGTH_MM,
+    ei_nmm2: float = PAPER_EI_NMM2,
+    model: str = "prbm",
+    force_direction: str = "beam_i",
+) -> ErrorMap:
+    """Feed every reference Fx peak (N, for the given l and EI) to a model and compare its EI."""
+    from stemflex.solver.models import solve
+
+    hh, ss = np.meshgrid(peaks.height_ratios, peaks.spacing_ratios, indexing="ij")
+    fx = peaks.fx_peak_hat * ei_nmm2 / length_mm**2
+    res = solve(
+        model,
+        length_mm=np.full(hh.size, length_mm),
+        height_mm=(hh * length_mm).ravel(),
+        spacing_mm=(ss * length_mm).ravel(),
+        beams=np.full(hh.size, peaks.stems),
+        fx_peak_n=np.where(np.isfinite(fx), fx, 1.0).ravel(),
+        force_direction=force_direction,
+        errors="mark",
+    )
+    ei = np.asarray(res.ei_nmm2, dtype=float).reshape(hh.shape)
+    ei = np.where(np.isfinite(fx), ei, np.nan)
+    theta = np.asarray(res.theta_rad, dtype=float)
+    theta1 = (theta[:, 0] if theta.ndim == 2 else theta).reshape(hh.shape)
+    return ErrorMap(force_direction, (ei - ei_nmm2) / ei_nmm2 * 100.0, np.degrees(theta1))
