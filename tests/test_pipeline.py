@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -12,12 +13,14 @@ import pytest
 from plot_sessions import Session
 from stemflex.config.processing import PeakSettings, PlotSettings, ProcessingSettings
 from stemflex.config.settings import Settings
-from stemflex.config.sources import socem_settings
+from stemflex.config.sources import CalibrationSettings, can_settings, socem_settings
 from stemflex.daemon.control_events import ControlEvent
 from stemflex.daemon.pipeline import Pipeline
 from stemflex.daemon.plot_plan import PlotPlan
 from stemflex.daemon.plots_csv import COLUMNS, PlotsCsv, iso_utc, read_rows
 from stemflex.daemon.sink import LogSink, MemorySink
+from stemflex.drivers.chain import SignalChain
+from stemflex.drivers.records import RawRecord, RecordKind
 from stemflex.solver.curve import ForceCurve, force_curve
 
 SIGMA = 0.02  # load-cell noise, N
@@ -295,3 +298,53 @@ def test_a_forgotten_plot_ends_after_max_plot_s() -> None:
     # ends at the first force sample past the limit (the device clock is aligned within a sample)
     assert end["t_mono_ns"] - start["t_mono_ns"] == pytest.approx(2e9, abs=2e9 / session.rate_hz)
     assert pipeline.status()["state"] == "idle"  # the rest of the travel belongs to no plot
+
+
+def test_can_frames_with_separate_force_and_encoder_timelines() -> None:
+    """The "can" profile: force frames at 1 kHz and encoder frames at 400 Hz, each with its own device
+    time; travel is interpolated at the force times. Wrap of the 16-bit encoder counter included."""
+    force_hz, encoder_hz, speed = 1000.0, 400.0, 100.0
+    curve = force_curve(180.0, 160.0, 30.0, 7, 40000.0)
+    rng = np.random.default_rng(12)
+    lead_s, travel_s = 0.5, (float(curve.x_mm[-1]) + 30.0) / speed
+    x0_mm = 1630.0  # 65,200 counts at 40 counts/mm: the counter wraps during the plot
+
+    def x_at(t: np.ndarray) -> np.ndarray:
+        return x0_mm + np.clip(t - lead_s, 0.0, None) * speed
+
+    items: list[tuple[int, int, bytes]] = []
+    tf = np.arange(1, int((lead_s + travel_s) * force_hz)) / force_hz
+    fx = curve.value_at(x_at(tf) - x0_mm - 15.0) + 0.3 + rng.normal(0.0, SIGMA, tf.size)
+    for t, f in zip(tf, fx, strict=True):  # int32 mN, uint32 us
+        items.append((round(t * 1e9), 0x101, struct.pack("<iI", round(f * 1000), round(t * 1e6))))
+    te = (np.arange(1, int((lead_s + travel_s) * encoder_hz)) + 0.37) / encoder_hz
+    counts = np.round(x_at(te) * 40.0).astype(np.int64) % 65536
+    for t, c in zip(te, counts, strict=True):  # uint16 counts, 2 spare bytes, uint32 us
+        items.append((round(t * 1e9), 0x102, struct.pack("<HxxI", int(c), round(t * 1e6))))
+    items.sort()
+    sink = MemorySink(keep_samples=False)
+    chain = SignalChain([can_settings("vcan-test", interface="virtual")], CalibrationSettings())
+    pipeline = Pipeline(ProcessingSettings(), sink, chain=chain)
+    mono0, wall0 = 7_000_000_000, 1_780_000_000_000_000_000
+    started = False
+    for t_ns, can_id, data in items:
+        if not started and t_ns > lead_s * 1e9 - 0.1e9:
+            geometry = {"height_mm": 160.0, "spacing_mm": 30.0}
+            pipeline.on_control(ControlEvent.plot_start("can-1", mono0 + t_ns, wall0 + t_ns, geometry))
+            started = True
+        pipeline.on_raw("can", RawRecord(RecordKind.CAN_FRAME, mono0 + t_ns, wall0 + t_ns, data, can_id, 8))
+    pipeline.finish(mono0 + items[-1][0] + 1)
+    (row,) = sink.rows
+    assert pipeline.status()["rejected"] == {}
+    assert (int(row["u"]), int(row["m"])) == (curve.u, curve.m)
+    assert len(row["fx_peaks_n"].split(";")) == 7
+    assert abs(float(row["spacing_estimated_mm"]) - 30.0) < 0.2  # 0.025 mm counts, interpolated
+    # as in the serial case: 4 standard errors of the mean of m flank fits and the tare, half a
+    # sample's slope, and the 1 mN resolution of the frames
+    dx = speed / force_hz
+    n = int(PeakSettings().flank_fraction * 30.0 / dx) + 1
+    stat = math.sqrt(fit_sigma(n, SIGMA) ** 2 / curve.m + SIGMA**2 / TARE_SAMPLES)
+    slope = float(curve.value_at(curve.peak_x_mm[0]) - curve.value_at(curve.peak_x_mm[0] - 1.0))
+    tol = (4 * stat + slope * dx / 2 + 0.0005) / curve.fx_peak_n
+    assert float(row["ei_n_mm2"]) == pytest.approx(40000.0, rel=tol)
+    assert _flags(row) == {"plot_interrupted"}
