@@ -541,6 +541,8 @@ class RowSimulation:
     f_peaks_n: Array
     fx_peak_x_mm: Array
     in_contact_at_peak: NDArray[np.int64]
+    slip_x_mm: Array  # bar position at which each stem went under it
+    fold_slips: list[int]  # stems that snapped at a fold of the path before their tip reached the bar
     shapes_mm: Array | None  # (states, t, n + 1, 2)
 
 
@@ -578,5 +580,7 @@ def simulate_row(
         f_peaks_n=tr.peak_f * f_scale,
         fx_peak_x_mm=tr.peak_xb * length_mm,
         in_contact_at_peak=tr.peak_in_contact,
+        slip_x_mm=tr.slip_xb * length_mm,
+        fold_slips=list(tr.fold_slips),
         shapes_mm=np.asarray(tr.shapes) * length_mm if keep_shapes else None,
     )
