@@ -228,23 +228,22 @@ def _origin(
 def _lookup(tree: Any, loc: tuple[int | str, ...]) -> bool:
     """True when ``loc`` (pydantic's error location) names a value present in ``tree``.
 
-    Parts that are not in the tree are skipped while the tree node is a table: pydantic puts the tag
-    of a discriminated union (e.g. the source kind) into the location, the file does not have it.
+    pydantic puts the tag of a discriminated union (the source kind) after a list index into the
+    location; the file does not have that level, so it is skipped there.
     """
     node = tree
-    found_any = False
+    previous: int | str | None = None
     for part in loc:
         if isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node):
             node = node[part]
-            found_any = True
         elif isinstance(node, dict) and str(part) in node:
             node = node[str(part)]
-            found_any = True
-        elif isinstance(node, dict) and found_any:
-            continue
+        elif isinstance(previous, int) and part in _UNION_TAGS:
+            pass
         else:
             return False
-    return found_any
+        previous = part
+    return bool(loc)
 
 
 def cli_overrides(

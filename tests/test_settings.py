@@ -214,3 +214,15 @@ def test_shipped_toml_mentions_every_key() -> None:
         if not re.search(rf"(^|[\s.\[{{#]){re.escape(name)}(\s*=|\]|\.)", text, re.M):
             missing.append(name)
     assert missing == []
+
+
+def test_unknown_env_key_is_blamed_on_the_variable_even_when_the_file_has_the_section(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = _write(tmp_path, "[plots]\nlength_mm = 200.0\n")
+    monkeypatch.setenv("STEMFLEX_PLOTS__LENGHT_MM", "190")
+    with pytest.raises(SettingsError) as info:
+        load_settings(path)
+    assert info.value.problems == [
+        "environment variable STEMFLEX_PLOTS__LENGHT_MM: unknown key 'plots.lenght_mm'"
+    ]

@@ -64,7 +64,8 @@ def format_status(s: dict[str, Any]) -> str:
         lines.append("plot       none open")
     plan = s.get("plan")
     if plan:
-        lines.append(f"plan       {plan.get('index')}/{plan.get('total')}")
+        nxt = plan.get("next") or "none (plan done)"
+        lines.append(f"plan       {plan.get('index')} of {plan.get('total')} plots started, next: {nxt}")
     last = s.get("last_result")
     if last:
         lines.append(
