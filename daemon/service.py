@@ -411,6 +411,9 @@ class Service:
             if unknown:
                 raise ValueError(f"unknown plot overrides: {', '.join(sorted(unknown))}")
             plot_id = str(request.get("plot_id", "")).strip()
+            given_extra = request.get("extra") or {}
+            if not isinstance(given_extra, dict):
+                raise ValueError("extra must be an object of column -> text")
             extra: dict[str, str] = {}
             entry = self.plan.find(plot_id) if self.plan is not None else None
             if (
@@ -418,6 +421,7 @@ class Service:
             ):  # a plan plot started by id: its geometry and columns, the plan goes on after it
                 overrides = {**entry.overrides, **overrides}
                 extra = dict(entry.extra)
+            extra.update({str(k): str(v) for k, v in given_extra.items()})
             ended = self._end_open_plot("command")
             started = self._start_plot(plot_id, overrides, extra)
             if entry is not None:

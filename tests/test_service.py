@@ -137,7 +137,7 @@ def test_commands_refused_with_reasons_and_stop_interrupts_open_plot(
         with pytest.raises(ControlError, match="must be a positive finite length"):
             request(path, "plot_start", plot_id="X", overrides={"length_mm": -1})
         assert request(path, "tare") == {"tared": True}
-        started = request(path, "plot_start", plot_id="A1")
+        started = request(path, "plot_start", plot_id="A1", extra={"trial": "T7"})
         assert started["started"] == "A1" and started["ended"] is None
         again = request(path, "plot_start", plot_id="A2")  # a new start ends the open plot first
         assert again == {"started": "A2", "ended": "A1", "plan": {}}
@@ -146,6 +146,7 @@ def test_commands_refused_with_reasons_and_stop_interrupts_open_plot(
         assert running.service.control.counters.errors == {"refused": 5}
     rows = read_rows(tmp_path / "data" / "plots.csv")
     assert [r["plot_id"] for r in rows] == ["A1", "A2"]
+    assert [r["trial"] for r in rows] == ["T7", ""]  # a column given with the start is carried
     assert "plot_interrupted" in rows[1]["flags"].split(";")  # the stop ended A2 as interrupted
     assert not path.exists()  # socket removed on the way out
 
