@@ -25,6 +25,8 @@ class Flag(enum.IntFlag):
     NO_CONTACT = 1 << 3
     #: the gamma / n fixed-point iteration hit its iteration cap without converging
     NOT_CONVERGED = 1 << 4
+    #: exact mode: the configuration lies outside the shipped table of the reference model (not solved)
+    OUTSIDE_HIFI_TABLE = 1 << 5
 
 
 FLAG_NAMES: dict[Flag, str] = {
@@ -33,6 +35,7 @@ FLAG_NAMES: dict[Flag, str] = {
     Flag.N_OUTSIDE_FIT: "n_outside_fit",
     Flag.NO_CONTACT: "no_contact",
     Flag.NOT_CONVERGED: "not_converged",
+    Flag.OUTSIDE_HIFI_TABLE: "outside_hifi_table",
 }
 _BY_NAME = {name: flag for flag, name in FLAG_NAMES.items()}
 

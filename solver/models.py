@@ -5,10 +5,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from stemflex.solver import prbm
+from stemflex.solver import exact_table, prbm
 from stemflex.solver.result import SolveResult
 
-MODELS: dict[str, Callable[..., SolveResult]] = {"prbm": prbm.solve}
+MODELS: dict[str, Callable[..., SolveResult]] = {"prbm": prbm.solve, "hifi": exact_table.solve}
 
 
 def solve(model: str = "prbm", **kwargs: Any) -> SolveResult:

@@ -1,0 +1,81 @@
+"""Benchmark of the high-fidelity reference: the paper's 100-run grid, exact-mode inversion, mesh study.
+
+Prints figures, asserts nothing. Run: .venv/bin/python benchmarks/bench_hifi.py [--quick]
+- grid: the 10 x 10 validation grid (8 stems, first-stem peak) on 2 processes, wall time and runs per
+  minute, beside the paper's "more than 1 h" for 100 Abaqus runs; baseline in the same run: 10 of
+  the runs on 1 process, so the ratio is the parallel speed-up.
+- exact mode: 10^5 inversions through models.MODELS["hifi"] vs prbm.solve on the same rows.
+- mesh: first-stem peaks at 32 vs 64 segments on a few grid points (< 0.2 % is the criterion).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from stemflex.solver import prbm, validation
+from stemflex.solver.hifi_row import run_row
+from stemflex.solver.models import MODELS
+
+PAPER_FEA_S = 3600.0
+
+
+def bench_grid(workers: int) -> None:
+    hs = validation.PAPER_HEIGHT_RATIOS
+    ss = validation.PAPER_SPACINGS_MM / validation.PAPER_LENGTH_MM
+    t0 = time.perf_counter()
+    g = validation.grid_peaks(hs, ss, validation.PAPER_STEMS, workers=workers)
+    wall = time.perf_counter() - t0
+    runs = g.fx_peak_hat.size
+    print(f"grid: {runs} runs on {workers} processes: {wall:.1f} s, {runs / wall * 60:.0f} runs/min")
+    print(f"      paper (Abaqus/Explicit): > {PAPER_FEA_S:.0f} s: at least {PAPER_FEA_S / wall:.0f}x faster")
+    print(f"      failed {int(g.failed.sum())}, fold slips {int(g.folded.sum())}")
+    sub = hs[::3], ss[::4]
+    t0 = time.perf_counter()
+    validation.grid_peaks(*sub, validation.PAPER_STEMS, workers=1)
+    one = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    validation.grid_peaks(*sub, validation.PAPER_STEMS, workers=workers)
+    par = time.perf_counter() - t0
+    n_sub = sub[0].size * sub[1].size
+    print(f"      baseline {n_sub} runs: 1 process {one:.1f} s, {workers} processes {par:.1f} s", end="")
+    print(f": speed-up x{one / par:.2f}")
+
+
+def bench_exact(n: int = 100_000) -> None:
+    rng = np.random.default_rng(0)
+    length = np.full(n, 180.0)
+    height = rng.uniform(0.52, 0.88, n) * 180.0
+    spacing = rng.uniform(4.0, 40.0, n)
+    fx = rng.uniform(1.0, 30.0, n)
+    for name, fn in (("hifi", MODELS["hifi"]), ("prbm", prbm.solve)):
+        fn(length[:10], height[:10], spacing[:10], beams=8, fx_peak_n=fx[:10], errors="mark")  # warm-up
+        t0 = time.perf_counter()
+        fn(length, height, spacing, beams=8, fx_peak_n=fx, errors="mark")
+        dt = time.perf_counter() - t0
+        print(f"exact mode: {name:4s} {n} inversions in {dt * 1e3:.1f} ms = {dt / n * 1e6:.2f} us/row")
+
+
+def bench_mesh() -> None:
+    for h, s in ((0.88, 40 / 180), (0.7, 10 / 180), (0.6, 24 / 180), (0.5, 40 / 180)):
+        p = {n: run_row(h, s, 8, segments=n, first_only=True).peak_fx[0] for n in (16, 32, 64)}
+        print(
+            f"mesh: h/l={h:.2f} s/l={s:.3f}: peak 16->32 {100 * (p[32] / p[16] - 1):+.3f} %, "
+            f"32->64 {100 * (p[64] / p[32] - 1):+.3f} %"
+        )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true", help="skip the 100-run grid")
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    bench_exact()
+    bench_mesh()
+    if not args.quick:
+        bench_grid(args.workers)
+
+
+if __name__ == "__main__":
+    main()
