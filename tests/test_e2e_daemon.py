@@ -13,13 +13,16 @@ times the steepest flank slope dFx/dx of the first m peaks (taken from the trace
 
 from __future__ import annotations
 
+import json
+import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
-from daemon_harness import Daemon
+from daemon_harness import CLI, Daemon
+from stemflex.daemon.mcap_reader import read_metadata
 from stemflex.daemon.plots_csv import read_rows
 from stemflex.drivers.emulators.player import PlayerConfig
 from stemflex.drivers.emulators.trace import PlotRun, Trace
@@ -151,6 +154,24 @@ def test_socem_session_end_to_end(tmp_path: Path) -> None:
     assert "dropout" in rows["BAD-DROP"]["flags"].split(";")
     _check_service_contract(daemon, started, stopped)
     assert '"state": "running"' in status
+    _check_log_replays_to_the_same_rows(daemon, port)
+
+
+def _check_log_replays_to_the_same_rows(daemon: Daemon, port: str) -> None:
+    """Every input (raw, control, gap) was recorded in the order the pipeline saw it, with the
+    effective settings: replaying the log reproduces the live plots.csv byte for byte."""
+    (log_file,) = sorted(daemon.data_dir.glob("*.mcap"))
+    recorded = json.loads(read_metadata(log_file)["settings"]["json"])
+    assert recorded["sources"][0]["port"] == port  # --profile/--port, not the defaults
+    assert recorded["plots"]["height_mm"] == 160.0  # from --config
+    assert recorded["data_dir"] == str(daemon.data_dir)  # from --data-dir
+    assert "effective settings: {" in daemon.output()
+    out = daemon.workdir / "replayed.csv"
+    proc = subprocess.run(
+        [*CLI, "replay", str(log_file), "-o", str(out)], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert out.read_bytes() == (daemon.data_dir / "plots.csv").read_bytes()
 
 
 def test_slcan_session_end_to_end(tmp_path: Path) -> None:
