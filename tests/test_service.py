@@ -56,6 +56,9 @@ class _Running:
         except BaseException as exc:
             self.error = exc
 
+    def sink_rows(self) -> int:
+        return self.service.sink.rows_written if self.service.sink is not None else 0
+
     def __enter__(self) -> _Running:
         self.thread.start()
         self.notify.wait_for("READY", "1", timeout_s=10)
@@ -188,3 +191,24 @@ def test_rotation_under_load_keeps_the_loop_and_the_log_running(
         assert running.service.writer is not None
         assert len(running.service.writer.files) >= 3
     assert [r["plot_id"] for r in read_rows(tmp_path / "data" / "plots.csv")] == [f"R{i}" for i in range(5)]
+
+
+def test_row_that_cannot_be_written_is_kept_and_retried(tmp_path: Path, emulator: SocemEmulator) -> None:
+    settings = _settings(tmp_path, emulator.path)
+    path = settings.control.socket_path
+    csv = tmp_path / "data" / "plots.csv"
+    aside = tmp_path / "plots.csv.aside"
+    with _Running(settings, tmp_path) as running:
+        csv.rename(aside)  # plots.csv gone (a real OSError on append; a full disk takes the same path)
+        request(path, "plot_start", plot_id="K1")
+        time.sleep(0.2)
+        request(path, "plot_end")
+        status = request(path, "status")
+        assert status["plots_pending"] == 1 and status["plots_written"] == 0
+        assert "No such file" in status["csv_error"]
+        aside.rename(csv)  # back: the next status tick writes the kept row
+        deadline = time.monotonic() + 3.0
+        while request(path, "status")["plots_pending"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert running.sink_rows() == 1
+    assert [r["plot_id"] for r in read_rows(csv)] == ["K1"]
