@@ -43,6 +43,7 @@ log = logging.getLogger(__name__)
 PLOTS_CSV_NAME = "plots.csv"
 COMMAND_WAIT_S = 5.0  # a control client waits this long for the loop to take its command
 LOOP_POLL_S = 0.02  # longest a command waits for the loop while no record arrives
+REPAIR_TIME_USEC = 120_000_000  # start time asked of systemd per MCAP file repaired at start
 
 
 @dataclass
@@ -233,6 +234,8 @@ class Service:
         from stemflex.daemon.mcap_recover import repair_in_place, unfinished_files
 
         for path in unfinished_files(self.settings.data_dir):
+            # a big file takes a while on a small computer: ask systemd for more start time
+            self.notifier.notify(EXTEND_TIMEOUT_USEC=REPAIR_TIME_USEC, STATUS=f"repairing {path.name}")
             try:
                 report = repair_in_place(path)
             except Exception as exc:  # a file we cannot repair must not keep the cart from working
@@ -346,13 +349,17 @@ class Service:
         self._last_tick_mono = now
         if self.sink is not None and self.sink.rows_pending:
             self.sink.retry()
+        was_healthy = self._healthy
         self._healthy, self._health_reason = self._health(now)
+        if was_healthy != self._healthy:
+            if self._healthy:
+                log.info("healthy again")
+            else:
+                log.warning("unhealthy (no watchdog ping while it lasts): %s", self._health_reason)
         wd = watchdog_interval_s()
         if wd and self._healthy and now - self._last_watchdog_mono >= wd / 2 * 0.9:
             self.notifier.watchdog()
             self._last_watchdog_mono = now
-        elif not self._healthy:
-            log.warning("unhealthy, no watchdog ping: %s", self._health_reason)
         self.notifier.status(self.status_line())
 
     def _health(self, now: float) -> tuple[bool, str]:
@@ -495,14 +502,7 @@ class Service:
                 pipeline_status = dict(self.pipeline.status())
             except Exception as exc:  # a snapshot taken mid-update must not break `status`
                 pipeline_status = {"error": str(exc)}
-        disk_free = None
-        if writer is not None:
-            try:
-                disk_free = int(writer.free_bytes())
-            except OSError:
-                disk_free = None
-        elif self.settings.data_dir.exists():
-            disk_free = shutil.disk_usage(self.settings.data_dir).free
+        disk_free = self._free_bytes()
         return {
             "state": self.state,
             "healthy": self._healthy,
@@ -539,6 +539,15 @@ class Service:
             },
         }
 
+    def _free_bytes(self) -> int | None:
+        """Free bytes on the data folder's disk (None when it cannot be asked)."""
+        try:
+            if self.writer is not None:
+                return int(self.writer.free_bytes())
+            return shutil.disk_usage(self.settings.data_dir).free
+        except OSError:
+            return None
+
     def status_line(self) -> str:
         """The one-line STATUS= text: plot, rate, EI of the last plot, recording state."""
         plot = self._open_plot_id() if self.pipeline is not None else None
@@ -551,6 +560,9 @@ class Service:
             parts.append(f"RECORDING STOPPED: {self.writer.stop_reason}")
         if not self._healthy:
             parts.append(f"UNHEALTHY: {self._health_reason}")
+        free = self._free_bytes()
+        if free is not None and free < self.settings.service.min_disk_free_warning_bytes:
+            parts.append(f"DISK LOW: {free / 1e9:.2f} GB free")
         reopening = self._reopening()
         if reopening:
             parts.append(f"reopening {', '.join(reopening)}")

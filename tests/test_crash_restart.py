@@ -61,6 +61,8 @@ def test_kill_9_mid_plot_then_restart(tmp_path: Path) -> None:
         with Daemon(tmp_path, args) as second:
             second.start()
             assert is_complete(log_files[0])  # repaired before READY
+            assert second.notify is not None
+            assert second.notify.seen("EXTEND_TIMEOUT_USEC")  # more start time asked for the repair
             status = second.cli("status").stdout
             assert f"recovered  {log_files[0].name}" in status
             _wait_until(emulator.t0 + motion.start_s[2] - 0.6)

@@ -82,7 +82,10 @@ def test_full_disk_stops_recording_not_the_service(
     free = shutil.disk_usage(tmp_path).free
     # the disk is "full": less free than the recording keeps in reserve (the real check, on this disk)
     recording = RecordingSettings(min_free_bytes=free + 10**12)
-    settings = _settings(tmp_path, emulator.path).model_copy(update={"recording": recording})
+    service = ServiceSettings(min_disk_free_warning_bytes=free + 10**12)
+    settings = _settings(tmp_path, emulator.path).model_copy(
+        update={"recording": recording, "service": service}
+    )
     with _Running(settings, tmp_path) as running:
         time.sleep(0.6)
         status = request(settings.control.socket_path, "status")
@@ -96,6 +99,8 @@ def test_full_disk_stops_recording_not_the_service(
         request(settings.control.socket_path, "plot_end")
         time.sleep(0.3)
         assert any("RECORDING STOPPED" in s for s in running.notify.statuses())
+        assert any("DISK LOW" in s for s in running.notify.statuses())
+        assert status["disk_low"] is True
         assert running.notify.seen("WATCHDOG", "1")  # a clean stop of the writer is not a hang
     assert [r["plot_id"] for r in read_rows(tmp_path / "data" / "plots.csv")] == ["F1"]
 
