@@ -62,6 +62,9 @@ class ServiceSettings(StrictModel):
         gt=0,
         description="no frame for this long (and no device reopening) = unhealthy: no watchdog ping",
     )
+    ready_wait_s: float = Field(
+        5.0, ge=0, description="READY waits this long for every device to open (then READY anyway, reopening)"
+    )
     status_interval_s: float = Field(1.0, gt=0, description="how often STATUS= and the rates are refreshed")
     stop_timeout_s: float = Field(5.0, gt=0, description="longest time an orderly stop may take")
     recover_on_start: bool = Field(

@@ -218,6 +218,7 @@ class Service:
 
         given = self._given_sources
         self.acquisition = Acquisition(given if given is not None else s.sources).start()
+        self._wait_for_devices(s.service.ready_wait_s)
         control = s.control
         tcp = (control.tcp_host, control.tcp_port) if control.tcp_enabled else None
         self.control = ControlServer(
@@ -227,8 +228,19 @@ class Service:
         self.state = "running"
         self._last_record_mono = time.monotonic()
         path = self.writer.current_path
-        self.notifier.ready(f"recording to {path.name if path else '-'}; no plot open")
+        waiting = self._reopening()
+        note = f"; waiting for {', '.join(waiting)}" if waiting else ""
+        self.notifier.ready(f"recording to {path.name if path else '-'}; no plot open{note}")
         log.info("ready: recording to %s, control socket %s", path, control.socket_path)
+
+    def _wait_for_devices(self, wait_s: float) -> None:
+        """READY means the devices are open: wait for them a little (a missing one is reopened later)."""
+        deadline = time.monotonic() + wait_s
+        while self._reopening() and time.monotonic() < deadline and not self._stop.is_set():
+            time.sleep(0.02)
+        missing = self._reopening()
+        if missing:
+            log.warning("not open after %.1f s (ready anyway, reopening): %s", wait_s, ", ".join(missing))
 
     def _recover_unfinished(self) -> None:
         from stemflex.daemon.mcap_recover import repair_in_place, unfinished_files

@@ -30,6 +30,7 @@ from stemflex.solver import prbm
 from stemflex.solver.curve import force_curve
 
 NOISE_N = 0.02
+FIRST_PAUSE_S = 4.0  # the daemon starts (about 1 s here) while the bar stands still before the first plot
 
 
 @dataclass(frozen=True)
@@ -74,6 +75,8 @@ def _tolerance_n(case: PlotCase, step_mm: float, resolution_mm: float) -> float:
 def _drive(daemon: Daemon, emulator, motion, cases: list[PlotCase], speed_mm_s: float) -> None:
     """Start each plot in the pause before its travel and end it in the pause after (control CLI)."""
     for case, start_s, run in zip(cases, motion.start_s, motion.plots, strict=True):
+        late = time.monotonic() - (emulator.t0 + start_s - 0.3)
+        assert late < 0, f"the test fell {late:.2f} s behind the emulator before plot {case.plot_id}"
         _wait_until(emulator.t0 + start_s - 0.6)
         args = ["plot", "start", case.plot_id]
         args += ["--length", str(case.length_mm), "--height", str(case.height_mm)]
@@ -131,7 +134,7 @@ def test_socem_session_end_to_end(tmp_path: Path) -> None:
 
     speed, rate = 200.0, 1000.0
     cases = [*GOOD, TOO_FEW, DROPOUT]
-    plots = [PlotRun(_trace(c), pause_before_s=3.0 if i == 0 else 1.5) for i, c in enumerate(cases)]
+    plots = [PlotRun(_trace(c), pause_before_s=FIRST_PAUSE_S if i == 0 else 1.5) for i, c in enumerate(cases)]
     emulator = SocemEmulator(plots, PlayerConfig(rate_hz=rate, speed_mm_s=speed, noise_n=NOISE_N, seed=7))
     port = emulator.start()
     config = tmp_path / "stemflex.toml"
@@ -180,7 +183,7 @@ def test_slcan_session_end_to_end(tmp_path: Path) -> None:
 
     speed, rate = 200.0, 1000.0
     cases = [GOOD[0], GOOD[1], TOO_FEW]
-    plots = [PlotRun(_trace(c), pause_before_s=3.0 if i == 0 else 1.5) for i, c in enumerate(cases)]
+    plots = [PlotRun(_trace(c), pause_before_s=FIRST_PAUSE_S if i == 0 else 1.5) for i, c in enumerate(cases)]
     emulator = SlcanEmulator(plots, PlayerConfig(rate_hz=rate, speed_mm_s=speed, noise_n=NOISE_N, seed=11))
     port = emulator.start()
     config = tmp_path / "stemflex.toml"

@@ -217,3 +217,34 @@ def test_row_that_cannot_be_written_is_kept_and_retried(tmp_path: Path, emulator
             time.sleep(0.05)
         assert running.sink_rows() == 1
     assert [r["plot_id"] for r in read_rows(csv)] == ["K1"]
+
+
+def test_device_missing_at_start_ready_anyway_then_opened(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("WATCHDOG_USEC", "400000")
+    link = tmp_path / "tty-socem"
+    late = SocemEmulator([PlotRun(Trace.ramp(300.0, 10.0, 6), 1.0)], PlayerConfig(rate_hz=500), link=link)
+    settings = _settings(tmp_path, str(link)).model_copy(
+        update={"service": ServiceSettings(ready_wait_s=0.3)}
+    )
+    try:
+        with _Running(settings, tmp_path) as running:
+            ready = running.notify.wait_for("READY", "1")
+            assert any("waiting for socem" in s for s in running.notify.statuses())
+            status = request(settings.control.socket_path, "status")
+            assert status["reopening"] == ["socem"] and status["healthy"] is True
+            time.sleep(0.6)
+            assert [
+                t for t in running.notify.seen("WATCHDOG", "1") if t > ready + 0.3
+            ]  # reopening is healthy
+            late.start()  # the device is plugged in
+            deadline = time.monotonic() + 8.0
+            while time.monotonic() < deadline:
+                status = request(settings.control.socket_path, "status")
+                if status["sources"].get("socem", {}).get("records", 0) > 50:
+                    break
+                time.sleep(0.1)
+            assert status["reopening"] == [] and status["sources"]["socem"]["records"] > 50
+    finally:
+        late.stop()
