@@ -32,10 +32,11 @@ from stemflex.config.settings import Settings
 from stemflex.daemon import mcap_topics as topics
 from stemflex.daemon.control_events import OVERRIDE_KEYS, ControlEvent, ControlEventError
 from stemflex.daemon.control_socket import ControlServer
-from stemflex.daemon.mcap_topics import JsonTopic
+from stemflex.daemon.live_sink import LiveSink
 from stemflex.daemon.notify import Notifier, watchdog_interval_s
 from stemflex.daemon.plot_plan import PlotPlan
 from stemflex.daemon.plots_csv import PlotsCsv
+from stemflex.daemon.status import check_health, status_line
 from stemflex.drivers.acquisition import Gap
 
 log = logging.getLogger(__name__)
@@ -54,61 +55,6 @@ class _Pending:
     done: threading.Event = field(default_factory=threading.Event)
     result: dict[str, Any] | None = None
     error: str | None = None
-
-
-class LiveSink:
-    """The pipeline's sink in the live service: outputs to the MCAP writer, rows to plots.csv.
-
-    A row that cannot be written (disk full, I/O error) is kept and retried, never dropped; the
-    last finished row is remembered for `stemflex status`.
-    """
-
-    def __init__(self, writer: Any, plots: PlotsCsv) -> None:
-        self.writer = writer
-        self.plots = plots
-        self.last_row: dict[str, str] | None = None
-        self.rows_written = 0
-        self.rows_pending: list[dict[str, str]] = []
-        self.csv_error: str | None = None
-        self.row_latency_s: float | None = None
-
-    def emit(self, topic: JsonTopic, message: dict[str, Any], log_time_ns: int) -> None:
-        self.writer.write_json(topic, message, log_time_ns)
-
-    def plot_finished(self, row: dict[str, str]) -> None:
-        if not row.get("mcap_file"):
-            path = self.writer.current_path
-            row = {**row, "mcap_file": path.name if path else ""}
-        self.last_row = dict(row)
-        self.rows_pending.append(dict(row))
-        self.retry()
-
-    def retry(self) -> None:
-        """Write the rows still pending (called per row and on every status tick)."""
-        while self.rows_pending:
-            row = self.rows_pending[0]
-            try:
-                self.plots.append(row)
-            except (OSError, ValueError) as exc:
-                if self.csv_error is None:
-                    log.error(
-                        "cannot write %s (plot %s kept, retrying): %s",
-                        self.plots.path,
-                        row.get("plot_id"),
-                        exc,
-                    )
-                self.csv_error = str(exc)
-                return
-            self.rows_pending.pop(0)
-            self.rows_written += 1
-            self.csv_error = None
-            log.info(
-                "plot %s: EI %s N*mm^2, m %s, flags %s",
-                row.get("plot_id"),
-                row.get("ei_n_mm2") or "-",
-                row.get("m") or "-",
-                row.get("flags") or "none",
-            )
 
 
 class Service:
@@ -375,19 +321,19 @@ class Service:
         self.notifier.status(self.status_line())
 
     def _health(self, now: float) -> tuple[bool, str]:
-        stale = self.settings.service.stale_after_s
-        reopening = bool(self._reopening())
-        if now - self._last_record_mono > stale and not reopening:
-            return False, f"no record for {now - self._last_record_mono:.1f} s and no device reopening"
         writer = self.writer
-        if writer.healthy:
-            overdue = now - writer.last_flush_mono
-            if overdue > max(5 * self.settings.recording.flush_interval_s, 5.0):
-                return False, f"MCAP writer has not flushed for {overdue:.1f} s"
-        elif not self._writer_warned:
+        if not writer.healthy and not self._writer_warned:
             self._writer_warned = True
             log.error("MCAP recording stopped: %s (acquisition and plots.csv go on)", writer.stop_reason)
-        return True, ""
+        return check_health(
+            now,
+            last_record_mono=self._last_record_mono,
+            reopening=bool(self._reopening()),
+            writer_stopped=not writer.healthy,
+            writer_last_flush_mono=writer.last_flush_mono,
+            stale_after_s=self.settings.service.stale_after_s,
+            flush_interval_s=self.settings.recording.flush_interval_s,
+        )
 
     # -- commands -----------------------------------------------------------------------------
     def _submit(self, request: dict[str, Any]) -> dict[str, Any]:
@@ -561,24 +507,8 @@ class Service:
             return None
 
     def status_line(self) -> str:
-        """The one-line STATUS= text: plot, rate, EI of the last plot, recording state."""
-        plot = self._open_plot_id() if self.pipeline is not None else None
-        rate = sum(self._rates.values())
-        parts = [f"plot {plot}" if plot else "no plot open", f"{rate:.0f} rec/s"]
-        last = self.sink.last_row if self.sink else None
-        if last:
-            parts.append(f"last {last.get('plot_id')}: EI {last.get('ei_n_mm2') or '-'} N*mm^2")
-        if self.writer is not None and not self.writer.healthy:
-            parts.append(f"RECORDING STOPPED: {self.writer.stop_reason}")
-        if not self._healthy:
-            parts.append(f"UNHEALTHY: {self._health_reason}")
-        free = self._free_bytes()
-        if free is not None and free < self.settings.service.min_disk_free_warning_bytes:
-            parts.append(f"DISK LOW: {free / 1e9:.2f} GB free")
-        reopening = self._reopening()
-        if reopening:
-            parts.append(f"reopening {', '.join(reopening)}")
-        return "; ".join(parts)
+        """The one-line STATUS= text (see ``status.status_line``)."""
+        return status_line(self.status())
 
     # -- shutdown -----------------------------------------------------------------------------
     def _shutdown(self) -> None:

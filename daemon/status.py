@@ -1,0 +1,55 @@
+"""What the service says about itself: the health verdict behind the watchdog, and the STATUS= line.
+
+Both are plain functions of numbers the service keeps, so the rules are stated (and tested) once.
+Times are host monotonic seconds.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def check_health(
+    now: float,
+    *,
+    last_record_mono: float,
+    reopening: bool,
+    writer_stopped: bool,
+    writer_last_flush_mono: float,
+    stale_after_s: float,
+    flush_interval_s: float,
+) -> tuple[bool, str]:
+    """(healthy, why not). Healthy: a record came within ``stale_after_s`` or a device is being
+    reopened, and the MCAP writer flushed within max(5 flush intervals, 5 s) or stopped cleanly
+    (full disk: a known state, reported, not a hang that a restart would cure)."""
+    idle = now - last_record_mono
+    if idle > stale_after_s and not reopening:
+        return False, f"no record for {idle:.1f} s and no device reopening"
+    if not writer_stopped:
+        overdue = now - writer_last_flush_mono
+        if overdue > max(5 * flush_interval_s, 5.0):
+            return False, f"MCAP writer has not flushed for {overdue:.1f} s"
+    return True, ""
+
+
+def status_line(status: dict[str, Any]) -> str:
+    """STATUS= text from a `stemflex status` dict: plot, rate, EI of the last plot, then problems."""
+    plot = (status.get("pipeline") or {}).get("plot") or {}
+    rate = sum(src.get("rate_hz", 0.0) for src in (status.get("sources") or {}).values())
+    parts = [f"plot {plot['plot_id']}" if plot.get("plot_id") else "no plot open", f"{rate:.0f} rec/s"]
+    last = status.get("last_result")
+    if last:
+        parts.append(f"last {last.get('plot_id')}: EI {last.get('ei_n_mm2') or '-'} N*mm^2")
+    recording = status.get("recording") or {}
+    if not recording.get("healthy", True):
+        parts.append(f"RECORDING STOPPED: {recording.get('stop_reason')}")
+    if not status.get("healthy", True):
+        parts.append(f"UNHEALTHY: {status.get('health_problem')}")
+    if status.get("plots_pending"):
+        parts.append(f"{status['plots_pending']} plots NOT IN plots.csv yet: {status.get('csv_error')}")
+    free = status.get("disk_free_bytes")
+    if status.get("disk_low") and free is not None:
+        parts.append(f"DISK LOW: {free / 1e9:.2f} GB free")
+    if status.get("reopening"):
+        parts.append(f"reopening {', '.join(status['reopening'])}")
+    return "; ".join(parts)
