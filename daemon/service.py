@@ -30,10 +30,11 @@ from typing import Any
 
 from stemflex.config.settings import Settings
 from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.control_events import OVERRIDE_KEYS, ControlEvent, ControlEventError
+from stemflex.daemon.control_events import ControlEvent, ControlEventError
 from stemflex.daemon.control_socket import ControlServer
 from stemflex.daemon.live_sink import LiveSink
 from stemflex.daemon.notify import Notifier, watchdog_interval_s
+from stemflex.daemon.plot_commands import PlotCommands
 from stemflex.daemon.plot_plan import PlotPlan
 from stemflex.daemon.plots_csv import PlotsCsv
 from stemflex.daemon.status import check_health, status_line
@@ -103,6 +104,7 @@ class Service:
         self.pipeline: Any = None
         self.sink: LiveSink | None = None
         self.control: ControlServer | None = None
+        self.commands = PlotCommands(plan, self._open_plot_id, self._feed_control)
 
     # -- public -------------------------------------------------------------------------------
     def stop(self, reason: str = "stop requested") -> None:
@@ -357,7 +359,7 @@ class Service:
             except queue.Empty:
                 return
             try:
-                pending.result = self._command(pending.request)
+                pending.result = self.commands.handle(pending.request)
             except (ValueError, ControlEventError) as exc:
                 pending.error = str(exc)
             except Exception as exc:
@@ -366,82 +368,12 @@ class Service:
             finally:
                 pending.done.set()
 
-    def _command(self, request: dict[str, Any]) -> dict[str, Any]:
-        cmd = request["cmd"]
-        if cmd == "plot_start":
-            overrides = request.get("overrides") or {}
-            if not isinstance(overrides, dict):
-                raise ValueError("overrides must be an object")
-            unknown = set(overrides) - set(OVERRIDE_KEYS)
-            if unknown:
-                raise ValueError(f"unknown plot overrides: {', '.join(sorted(unknown))}")
-            plot_id = str(request.get("plot_id", "")).strip()
-            given_extra = request.get("extra") or {}
-            if not isinstance(given_extra, dict):
-                raise ValueError("extra must be an object of column -> text")
-            extra: dict[str, str] = {}
-            entry = self.plan.find(plot_id) if self.plan is not None else None
-            if (
-                entry is not None
-            ):  # a plan plot started by id: its geometry and columns, the plan goes on after it
-                overrides = {**entry.overrides, **overrides}
-                extra = dict(entry.extra)
-            extra.update({str(k): str(v) for k, v in given_extra.items()})
-            ended = self._end_open_plot("command")
-            started = self._start_plot(plot_id, overrides, extra)
-            if entry is not None:
-                self.plan.seek(plot_id)
-            return {"started": started, "ended": ended, "plan": self._plan_position()}
-        if cmd == "plot_end":
-            ended = self._end_open_plot("command")
-            if ended is None:
-                raise ValueError("no plot is open")
-            return {"ended": ended}
-        if cmd == "plot_next":
-            return self._plot_next()
-        if cmd == "tare":
-            self._feed_control(ControlEvent.tare(time.monotonic_ns(), time.time_ns()))
-            return {"tared": True}
-        raise ValueError(f"unknown command {cmd!r}")
-
-    def _plot_next(self) -> dict[str, Any]:
-        if self.plan is None:
-            raise ValueError("no plot plan: start the daemon with --plan PLAN.csv")
-        entry = self.plan.advance()
-        ended = self._end_open_plot("next")
-        if entry is None:
-            return {"ended": ended, "started": None, "plan": "finished"}
-        started = self._start_plot(entry.plot_id, dict(entry.overrides), dict(entry.extra))
-        return {"ended": ended, "started": started, "plan": self._plan_position()}
-
-    def _plan_position(self) -> dict[str, Any]:
-        if self.plan is None:
-            return {}
-        nxt = self.plan.peek()
-        return {
-            "index": self.plan.position,
-            "total": len(self.plan),
-            "next": nxt.plot_id if nxt is not None else None,
-        }
-
     def _open_plot_id(self) -> str | None:
         status = self.pipeline.status()
         plot = status.get("plot") or status.get("current_plot")
         if isinstance(plot, dict):
             return str(plot.get("plot_id")) if plot.get("plot_id") is not None else None
         return str(plot) if plot else None
-
-    def _end_open_plot(self, reason: str) -> str | None:
-        plot_id = self._open_plot_id()
-        if plot_id is None:
-            return None
-        self._feed_control(ControlEvent.plot_end(time.monotonic_ns(), time.time_ns(), reason))
-        return plot_id
-
-    def _start_plot(self, plot_id: str, overrides: dict[str, Any], extra: dict[str, str]) -> str:
-        event = ControlEvent.plot_start(plot_id, time.monotonic_ns(), time.time_ns(), overrides, extra)
-        self._feed_control(event)
-        return event.plot_id
 
     def _feed_control(self, event: ControlEvent) -> None:
         """Record the event to /control first, then give it to the pipeline."""
@@ -475,7 +407,7 @@ class Service:
             "pipeline_errors": self.pipeline_errors,
             "reopening": self._reopening(),
             "pipeline": pipeline_status,
-            "plan": self._plan_position() if self.plan is not None else None,
+            "plan": self.commands.plan_position() if self.plan is not None else None,
             "last_result": sink.last_row if sink else None,
             "plots_written": sink.rows_written if sink else 0,
             "plots_pending": len(sink.rows_pending) if sink else 0,
@@ -531,7 +463,7 @@ class Service:
                     self._drain_acquisition()
             if self.pipeline is not None and previous == "running":
                 try:
-                    self._end_open_plot("interrupted")
+                    self.commands.end_open_plot("interrupted")
                     self.pipeline.finish(time.monotonic_ns())
                 except Exception:
                     log.exception("could not finish the open plot")
