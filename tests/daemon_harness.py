@@ -142,7 +142,13 @@ class Daemon:
         assert self.proc is not None
         t0 = time.monotonic()
         self.proc.send_signal(signal.SIGTERM)
-        rc = self.proc.wait(timeout=timeout_s)
+        try:
+            rc = self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()  # never leave a hung daemon behind
+            self.proc.wait(timeout=10)
+            self._close()
+            raise
         took = time.monotonic() - t0
         self._close()
         return rc, took
