@@ -89,9 +89,10 @@ class RowTrace:
     the bar touches, -1 when none), ``in_contact`` (t - 1 booleans: stem i touches stem i+1), ``slip``
     (True for the exact state at which the front stem slips), ``shapes`` (t, n + 1, 2 node coordinates,
     only when asked for). Per stem: ``peak_fx``, ``peak_f`` (total bar force at that peak),
-    ``peak_xb``, ``peak_in_contact`` (stems in the chain at the peak), ``slip_xb``; ``fold_slips``: the
-    stems that snapped at a fold of the equilibrium path (no quasi-static state beyond it, within
-    min_step) before their tip reached the bar height.
+    ``peak_xb``, ``peak_in_contact`` (stems in the chain at the peak), ``slip_xb`` and ``slip_fx`` (bar
+    position and Fx when it went under); ``fold_slips``: the stems that snapped at a fold of the
+    equilibrium path (no quasi-static state beyond it, within min_step) before their tip reached the
+    bar height.
     """
 
     height: float
@@ -110,6 +111,7 @@ class RowTrace:
     peak_xb: Array = field(default_factory=lambda: np.zeros(0))
     peak_in_contact: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     slip_xb: Array = field(default_factory=lambda: np.zeros(0))
+    slip_fx: Array = field(default_factory=lambda: np.zeros(0))
     fold_slips: list[int] = field(default_factory=list)
 
 
@@ -437,6 +439,7 @@ def run_row(
     peak_xb = np.full(model.t, np.nan)
     peak_u = np.zeros(model.t, dtype=np.int64)
     slip_xb = np.full(model.t, np.nan)
+    slip_fx = np.full(model.t, np.nan)
     records: list[tuple[float, _State, bool]] = []
     phase: list[tuple[float, float, _State]] = []  # (xb, fx, state) while the bar pushes the front stem
 
@@ -482,6 +485,7 @@ def run_row(
                 slip_state, x_slip = pinned
                 record(slip_state, x_slip, True)
                 slip_xb[st.front] = x_slip
+                slip_fx[st.front] = model.bar_force(slip_state)[0]
                 close_phase(st.front)
                 st, xb = _after_release(model, model.release_front(slip_state), x_slip, max_step), x_slip
                 phase.clear()
@@ -500,6 +504,7 @@ def run_row(
             # a fold of the equilibrium path: no state beyond xb, the front stem snaps under the bar here
             tr.fold_slips.append(st.front)
             slip_xb[st.front] = xb
+            slip_fx[st.front] = model.bar_force(st)[0]
             records[-1] = (xb, st, True)
             close_phase(st.front)
             st = _after_release(model, model.release_front(st), xb, max_step)
@@ -524,7 +529,7 @@ def run_row(
         if keep_shapes:
             tr.shapes.append(model.shapes(state.theta))
     tr.peak_fx, tr.peak_f, tr.peak_xb = peak_fx, peak_f, peak_xb
-    tr.peak_in_contact, tr.slip_xb = peak_u, slip_xb
+    tr.peak_in_contact, tr.slip_xb, tr.slip_fx = peak_u, slip_xb, slip_fx
     return tr
 
 

@@ -40,9 +40,10 @@ PAPER_RESULTS = {  # Table 3 and Sec. 4.3: mean and SD of |EI error| in percent
 class GridPeaks:
     """Reference first-stem peaks over a (height ratio, spacing) grid; arrays (n_h, n_s).
 
-    fx_peak_hat, f_peak_hat: dimensionless Fx and F peaks (* l^2 / EI); in_contact: stems in the chain
-    at the peak; folded: the front stem snapped at a fold before its tip reached the bar; failed: no
-    result (NaN peaks).
+    fx_peak_hat, f_peak_hat: dimensionless Fx and F peaks (* l^2 / EI); slip_fx_hat: Fx when the first
+    stem went under the bar (tip at the bar, or the fold), the state the PRBM describes; in_contact:
+    stems in the chain at the peak; folded: the front stem snapped at a fold before its tip reached the
+    bar; failed: no result (NaN peaks).
     """
 
     height_ratios: Array
@@ -52,20 +53,25 @@ class GridPeaks:
     fx_peak_hat: Array
     f_peak_hat: Array
     peak_xb_hat: Array
+    slip_fx_hat: Array
     in_contact: NDArray[np.int64]
     folded: NDArray[np.bool_]
     failed: NDArray[np.bool_]
 
 
-def first_peak(args: tuple[float, float, int, int]) -> tuple[float, float, float, int, bool]:
-    """(Fx peak, F peak, bar position, stems in contact, folded) of the first stem, dimensionless."""
+RunResult = tuple[float, float, float, float, int, bool]
+
+
+def first_peak(args: tuple[float, float, int, int]) -> RunResult:
+    """(Fx peak, F peak, bar position, Fx at the slip, stems in contact, folded) of the first stem."""
     h, s, t, n = args
     try:
         tr = run_row(h, s, t, segments=n, first_only=True)
     except RowSolveError:
-        return np.nan, np.nan, np.nan, 0, False
+        return np.nan, np.nan, np.nan, np.nan, 0, False
     folded = 0 in tr.fold_slips
-    return float(tr.peak_fx[0]), float(tr.peak_f[0]), float(tr.peak_xb[0]), int(tr.peak_in_contact[0]), folded
+    peak = (float(tr.peak_fx[0]), float(tr.peak_f[0]), float(tr.peak_xb[0]), float(tr.slip_fx[0]))
+    return (*peak, int(tr.peak_in_contact[0]), folded)
 
 
 def grid_peaks(
@@ -75,7 +81,7 @@ def grid_peaks(
     *,
     segments: int = DEFAULT_SEGMENTS,
     workers: int = 1,
-    runner: Callable[[tuple[float, float, int, int]], tuple[float, float, float, int, bool]] = first_peak,
+    runner: Callable[[tuple[float, float, int, int]], RunResult] = first_peak,
 ) -> GridPeaks:
     """Run the reference for every (h/l, s/l) pair (workers > 1: a process pool)."""
     hs = np.asarray(height_ratios, dtype=float)
@@ -86,9 +92,9 @@ def grid_peaks(
             out = list(pool.map(runner, jobs, chunksize=1))
     else:
         out = [runner(j) for j in jobs]
-    arr = np.array([o[:3] for o in out], dtype=float).reshape(hs.size, ss.size, 3)
-    u = np.array([o[3] for o in out], dtype=np.int64).reshape(hs.size, ss.size)
-    folded = np.array([o[4] for o in out], dtype=bool).reshape(hs.size, ss.size)
+    arr = np.array([o[:4] for o in out], dtype=float).reshape(hs.size, ss.size, 4)
+    u = np.array([o[4] for o in out], dtype=np.int64).reshape(hs.size, ss.size)
+    folded = np.array([o[5] for o in out], dtype=bool).reshape(hs.size, ss.size)
     return GridPeaks(
         height_ratios=hs,
         spacing_ratios=ss,
@@ -97,6 +103,7 @@ def grid_peaks(
         fx_peak_hat=arr[..., 0],
         f_peak_hat=arr[..., 1],
         peak_xb_hat=arr[..., 2],
+        slip_fx_hat=arr[..., 3],
         in_contact=u,
         folded=folded,
         failed=~np.isfinite(arr[..., 0]),
@@ -130,12 +137,17 @@ def closed_form_errors(
     ei_nmm2: float = PAPER_EI_NMM2,
     model: str = "prbm",
     force_direction: str = "beam_i",
+    at: str = "peak",
 ) -> ErrorMap:
-    """Feed every reference Fx peak (N, for the given l and EI) to a model and compare its EI."""
+    """Feed every reference Fx (N, for the given l and EI) to a model and compare its EI.
+
+    at="peak": the first stem's Fx maximum (what a load cell reports); at="slip": Fx at the moment the
+    first stem goes under the bar, the configuration the closed form assumes for its F_peak.
+    """
     from stemflex.solver.models import solve
 
     hh, ss = np.meshgrid(peaks.height_ratios, peaks.spacing_ratios, indexing="ij")
-    fx = peaks.fx_peak_hat * ei_nmm2 / length_mm**2
+    fx = (peaks.fx_peak_hat if at == "peak" else peaks.slip_fx_hat) * ei_nmm2 / length_mm**2
     res = solve(
         model,
         length_mm=np.full(hh.size, length_mm),
