@@ -226,3 +226,14 @@ def test_unknown_env_key_is_blamed_on_the_variable_even_when_the_file_has_the_se
     assert info.value.problems == [
         "environment variable STEMFLEX_PLOTS__LENGHT_MM: unknown key 'plots.lenght_mm'"
     ]
+
+
+def test_a_list_from_the_environment_as_json(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    frame = {"arbitration_id": 257, "signals": {"force": {"role": "force", "unit": "mN", "start_byte": 0}}}
+    monkeypatch.setenv(
+        "STEMFLEX_SOURCES", json.dumps([{"kind": "can", "channel": "can0", "frames": [frame]}])
+    )
+    s, _ = load_settings(tmp_path / "absent.toml", required=False)
+    assert [(src.kind, src.channel, src.frames[0].arbitration_id) for src in s.sources] == [
+        ("can", "can0", 257)
+    ]
