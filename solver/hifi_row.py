@@ -444,18 +444,26 @@ def run_row(
     phase: list[tuple[float, float, _State]] = []  # (xb, fx, state) while the bar pushes the front stem
 
     def close_phase(front: int) -> None:
-        """Find the front stem's Fx peak among its samples; refine it when it is not the slip state."""
+        """Find the front stem's Fx peak: refine every local maximum of its samples, keep the largest.
+
+        Fx(x) can have several local maxima (contacts opening and closing in the chain), so the
+        largest sample need not bracket the true maximum.
+        """
         if not phase:
             return
         fxs = np.array([p[1] for p in phase])
         i = int(np.argmax(fxs))
         x, fx, state = phase[i]
-        if 0 < i < len(phase) - 1:
-            refined = _refine_peak(model, phase[i - 1][2], phase[i - 1][0], phase[i + 1][0])
-            if refined is not None and model.bar_force(refined[1])[0] >= fx:
-                x, state = refined
-                fx = model.bar_force(state)[0]
-                records.append((x, state, False))
+        for k in range(1, len(phase) - 1):
+            if not (fxs[k] >= fxs[k - 1] and fxs[k] >= fxs[k + 1]):
+                continue
+            refined = _refine_peak(model, phase[k - 1][2], phase[k - 1][0], phase[k + 1][0])
+            if refined is None:
+                continue
+            records.append((refined[0], refined[1], False))
+            value = model.bar_force(refined[1])[0]
+            if value > fx:
+                x, state, fx = refined[0], refined[1], value
         fy = model.bar_force(state)[1]
         peak_fx[front], peak_f[front], peak_xb[front] = fx, float(np.hypot(fx, fy)), x
         peak_u[front] = model.chain_length(state)
