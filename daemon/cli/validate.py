@@ -85,10 +85,12 @@ def report(grid: Any) -> dict[str, Any]:
         "reference": {
             "stems": grid.stems,
             "segments": grid.segments,
-            "peak": "first stem's Fx peak",
+            "peak": "first stem's Fx peak; @slip: Fx when the first stem goes under the bar",
             "failed_runs": int(grid.failed.sum()),
             "fold_slips": int(grid.folded.sum()),
             "fx_peak_n": np.round(grid.fx_peak_hat * v.PAPER_EI_NMM2 / v.PAPER_LENGTH_MM**2, 6).tolist(),
+            "fx_slip_n": np.round(grid.slip_fx_hat * v.PAPER_EI_NMM2 / v.PAPER_LENGTH_MM**2, 6).tolist(),
+            "folded": grid.folded.tolist(),
             "in_contact": grid.in_contact.tolist(),
         },
         "models": {},
@@ -96,6 +98,9 @@ def report(grid: Any) -> dict[str, Any]:
     }
     directions = ("beam_i", "beam_next", "mean")
     maps = {f"prbm/{d}": v.closed_form_errors(grid, force_direction=d) for d in directions}
+    maps.update(
+        {f"prbm/{d}@slip": v.closed_form_errors(grid, force_direction=d, at="slip") for d in directions}
+    )
     maps["hifi"] = v.closed_form_errors(grid, model="hifi")
     for name, emap in maps.items():
         mean, sd, count = emap.summary()
@@ -123,13 +128,16 @@ def _print_tables(rep: dict[str, Any], wall: float | None) -> None:
     )
     head = f"{'model':16s} {'mean|err|%':>10s} {'SD%':>7s} {'<50deg mean%':>13s} {'SD%':>7s} {'max%':>7s}"
     print(head + "  paper")
-    paper_key = {"prbm/beam_i": "beam_i", "prbm/beam_next": "beam_next", "prbm/mean": "mean"}
+    paper_key = {f"prbm/{d}{a}": d for d in ("beam_i", "beam_next", "mean") for a in ("", "@slip")}
     for name, m in rep["models"].items():
         p = paper.get(paper_key.get(name, ""), None)
         ptxt = f"{p['mean']:.2f} +- {p['sd']:.2f}" if p else "-"
-        if name == "prbm/beam_i":
+        if name.startswith("prbm/beam_i"):
             q = paper["beam_i_below_50deg"]
             ptxt += f" (<50deg {q['mean']:.2f} +- {q['sd']:.2f})"
+        if m["runs"] == 0:
+            print(f"{name:16s} no run solved")
+            continue
         print(
             f"{name:16s} {m['mean_abs_pct']:10.2f} {m['sd_abs_pct']:7.2f}"
             f" {m['mean_abs_pct_below_50deg']:13.2f} {m['sd_abs_pct_below_50deg']:7.2f}"
@@ -151,13 +159,15 @@ def draw_png(rep: dict[str, Any], path: Path) -> None:
 
     s = np.asarray(rep["spacing_mm"], dtype=float)
     defl = np.nanmean(np.asarray(rep["deflection_deg"], dtype=float), axis=1)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.4), constrained_layout=True)
     for ax, name, title in (
-        (axes[0], "prbm/beam_i", "closed form (PRBM, beam_i)"),
-        (axes[1], "hifi", "exact mode (table)"),
+        (axes[0], "prbm/beam_i", "closed form fed the Fx peak"),
+        (axes[1], "prbm/beam_i@slip", "closed form fed Fx at the slip"),
+        (axes[2], "hifi", "exact mode (table) fed the Fx peak"),
     ):
         err = np.asarray(rep["models"][name]["error_pct"], dtype=float)
-        cs = ax.contourf(s, defl, err, levels=15, cmap="RdBu_r")
+        lim = float(np.nanmax(np.abs(err))) or 1.0
+        cs = ax.contourf(s, defl, err, levels=np.linspace(-lim, lim, 21), cmap="RdBu_r")
         fig.colorbar(cs, ax=ax, label="EI error (%)")
         ax.axhline(50.0, color="k", lw=0.8, ls="--")
         ax.set_xlabel("stem spacing s (mm)")
