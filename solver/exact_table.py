@@ -30,8 +30,8 @@ from stemflex.solver.result import SolveResult
 Array = NDArray[np.float64]
 
 TABLE_FILE = "hifi_table.npz"
-TABLE_HEIGHT_RATIOS: Array = np.round(np.arange(0.46, 0.921, 0.04), 4)
-TABLE_SPACING_RATIOS: Array = np.geomspace(0.008, 0.26, 16)
+TABLE_HEIGHT_RATIOS: Array = np.round(np.linspace(0.48, 0.92, 10), 4)
+TABLE_SPACING_RATIOS: Array = np.geomspace(0.0095, 0.24, 10)
 TABLE_STEMS = 8
 INTERPOLATION = "cubic"
 

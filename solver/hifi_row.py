@@ -60,11 +60,11 @@ def _newton(
     no monotone line search); MINPACK's hybrid method stalls on this stiff system.
     """
     z = z0.copy()
-    for _ in range(max_iter):
+    for it in range(max_iter):
         r, jac = fun(z, *args)
         norm = float(np.max(np.abs(r)))
-        if not np.isfinite(norm) or norm > 1e8:
-            return None
+        if not np.isfinite(norm) or norm > 1e8 or (it >= 12 and norm > 1e-6):
+            return None  # diverging, or not in Newton's quadratic range after 12 steps: give up early
         if norm < tol:
             return z
         try:
