@@ -95,6 +95,7 @@ def test_flag_names_are_stable_and_round_trip() -> None:
         "n_outside_fit",
         "no_contact",
         "not_converged",
+        "outside_hifi_table",
     ]
     mask = Flag.HEIGHT_RATIO_OVER_0_9 | Flag.N_OUTSIDE_FIT
     assert flags_from_names(flags_text(mask)) == mask
