@@ -122,7 +122,8 @@ class JsonTopic:
         return json.dumps(self.schema, separators=(",", ":")).encode()
 
 
-def _object(properties: dict[str, Any], required: list[str], title: str) -> dict[str, Any]:
+def object_schema(title: str, properties: dict[str, Any], required: list[str]) -> dict[str, Any]:
+    """A JSON-schema object (draft 2020-12), the form Foxglove reads for a JSON channel."""
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": title,
@@ -135,7 +136,8 @@ def _object(properties: dict[str, Any], required: list[str], title: str) -> dict
 CONTROL = JsonTopic(
     "/control",
     "stemflex.ControlEvent",
-    _object(
+    object_schema(
+        "A control input: plot start/end, tare",
         {
             "kind": {"type": "string", "enum": ["plot_start", "plot_end", "tare"]},
             "t_mono_ns": {"type": "integer", "description": "host monotonic clock, ns"},
@@ -146,14 +148,14 @@ CONTROL = JsonTopic(
             "reason": {"type": ["string", "null"]},
         },
         ["kind", "t_mono_ns"],
-        "A control input: plot start/end, tare",
     ),
 )
 
 GAP = JsonTopic(
     "/gap",
     "stemflex.Gap",
-    _object(
+    object_schema(
+        "A stretch of time in which a source delivered nothing (lost, reopening)",
         {
             "source": {"type": "string", "description": "the source that was lost"},
             "start_mono_ns": {"type": "integer"},
@@ -161,7 +163,6 @@ GAP = JsonTopic(
             "reason": {"type": "string"},
         },
         ["source"],
-        "A stretch of time in which a source delivered nothing (lost, reopening)",
     ),
 )
 
@@ -170,7 +171,8 @@ LOG_LEVELS = {"DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "CRITICAL": 5}
 LOG = JsonTopic(
     "/log",
     "foxglove.Log",
-    _object(
+    object_schema(
+        "A log message (foxglove.Log)",
         {
             "timestamp": {
                 "type": "object",
@@ -184,7 +186,6 @@ LOG = JsonTopic(
             "line": {"type": "integer", "minimum": 0},
         },
         ["timestamp", "level", "message", "name", "file", "line"],
-        "A log message (foxglove.Log)",
     ),
 )
 

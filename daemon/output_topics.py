@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from stemflex.daemon.mcap_topics import JsonTopic
+from stemflex.daemon.mcap_topics import JsonTopic, object_schema
 
 _NUM = {"type": "number"}
 _NUM_OR_NULL = {"type": ["number", "null"]}
@@ -17,18 +17,8 @@ _INT = {"type": "integer"}
 _INT_OR_NULL = {"type": ["integer", "null"]}
 
 
-def _object(title: str, properties: dict[str, Any], required: list[str]) -> dict[str, Any]:
-    return {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": title,
-        "type": "object",
-        "properties": properties,
-        "required": required,
-    }
-
-
 def _sample_schema(title: str, value_key: str, unit: str) -> dict[str, Any]:
-    return _object(
+    return object_schema(
         title,
         {
             "source": _STR,
@@ -49,7 +39,7 @@ SAMPLES_POSITION = JsonTopic(
 REJECTION = JsonTopic(
     "/rejection",
     "stemflex.Rejection",
-    _object(
+    object_schema(
         "A raw record kept but not decoded",
         {"source": _STR, "reason": _STR, "detail": _STR, "t_mono_ns": _INT},
         ["source", "reason"],
@@ -58,7 +48,7 @@ REJECTION = JsonTopic(
 CALIBRATION = JsonTopic(
     "/calibration",
     "stemflex.Calibration",
-    _object(
+    object_schema(
         "The signal chain's calibration (at start and after each tare)",
         {"cause": {"type": "string", "enum": ["start", "tare"]}, "calibration": {"type": "object"}},
         ["cause", "calibration"],
@@ -67,7 +57,7 @@ CALIBRATION = JsonTopic(
 PLOT = JsonTopic(
     "/plot",
     "stemflex.PlotEvent",
-    _object(
+    object_schema(
         "A plot started or ended",
         {
             "event": {"type": "string", "enum": ["start", "end"]},
@@ -87,7 +77,7 @@ PLOT = JsonTopic(
 PEAKS = JsonTopic(
     "/peaks",
     "stemflex.Peaks",
-    _object(
+    object_schema(
         "The stem peaks found in a plot (Fx against bar travel) and the first m used",
         {
             "plot_id": _STR,
@@ -104,7 +94,7 @@ PEAKS = JsonTopic(
 RESULT = JsonTopic(
     "/result",
     "stemflex.PlotResult",
-    _object(
+    object_schema(
         "A plot's EI and its quality flags",
         {
             "plot_id": _STR,
