@@ -411,7 +411,12 @@ class LogWriter:
 
 
 class _McapLogHandler(logging.Handler):
-    """Log records to ``/log``; never recurses into itself when the writer logs its own errors."""
+    """Log records to ``/log``.
+
+    The writer's own records are left out: it logs while holding its lock (rotation, a failed
+    write), so writing them back into it would deadlock; they still reach the other handlers (the
+    journal). The thread-local guard keeps any other record from recursing into the handler.
+    """
 
     def __init__(self, writer: LogWriter, level: int) -> None:
         super().__init__(level)
@@ -419,7 +424,7 @@ class _McapLogHandler(logging.Handler):
         self._busy = threading.local()
 
     def emit(self, record: logging.LogRecord) -> None:
-        if getattr(self._busy, "on", False):
+        if record.name == log.name or getattr(self._busy, "on", False):
             return
         self._busy.on = True
         try:

@@ -154,9 +154,6 @@ class Service:
         }
         self.writer = LogWriter(s.recording, s.data_dir, metadata)
         self._log_handler = self.writer.log_handler(logging.INFO)
-        # the writer logs while holding its own lock (e.g. on rotation): its records must not come
-        # back into it through this handler, or the loop deadlocks; they still reach the journal
-        self._log_handler.addFilter(lambda record: not record.name.startswith("stemflex.daemon.mcap_writer"))
         logging.getLogger("stemflex").addHandler(self._log_handler)
         self.sink = LiveSink(self.writer, plots)
         from stemflex.daemon.pipeline import Pipeline

@@ -192,3 +192,42 @@ def test_log_handler_writes_foxglove_log_messages(tmp_path: Path) -> None:
     body = json.loads(msg.data)
     assert body["level"] == 3 and body["message"] == "plot A1: 3 peaks" and body["name"] == logger.name
     assert msg.channel.schema_name == "foxglove.Log" and msg.channel.schema_encoding == "jsonschema"
+
+
+def test_log_handler_survives_the_writer_logging_its_own_rotation(tmp_path: Path) -> None:
+    """The writer logs under its own lock when it rotates; a /log handler on the same logger tree
+    must neither deadlock on that nor lose the other records."""
+    import threading
+
+    settings = RecordingSettings(rotate_bytes=64 * 1024, chunk_bytes=4096)
+    w = LogWriter(settings, tmp_path, META)
+    handler = w.log_handler(logging.INFO)
+    root = logging.getLogger("stemflex")
+    old_level = root.level
+    root.setLevel(logging.INFO)
+    root.addHandler(handler)
+    try:
+        done = threading.Event()
+
+        def write() -> None:
+            for i in range(6000):
+                w.write_raw("can0", can_record(i))
+                if i % 1000 == 0:
+                    logging.getLogger("stemflex.test").info("progress %d", i)
+            done.set()
+
+        worker = threading.Thread(target=write, daemon=True)
+        worker.start()
+        finished = done.wait(30)
+    finally:
+        root.removeHandler(handler)
+        root.setLevel(old_level)
+    assert finished, "writing with the /log handler attached deadlocked"  # (the writer stays locked)
+    w.close()
+    assert len(w.files) > 1  # it did rotate, logging each new file
+    logged = []
+    for path in w.files:
+        with open(path, "rb") as fh:
+            for _schema, _channel, message in make_reader(fh).iter_messages(topics=["/log"]):
+                logged.append(json.loads(message.data)["message"])
+    assert logged == [f"progress {i}" for i in range(0, 6000, 1000)]
