@@ -19,6 +19,7 @@ import os
 import socket
 import threading
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -141,25 +142,13 @@ class LogWriter:
     # ----- writing (hot path)
     def write_raw(self, source_name: str, record: RawRecord) -> None:
         """Store one raw record on ``/raw/<source>`` (log time = its host monotonic ns)."""
-        data = record.encode()
-        with self._lock:
-            if self._writer is None:
-                self.dropped += 1
-                return
-            if self._due_for_rotation():
-                self._rotate()
-                if self._writer is None:
-                    self.dropped += 1
-                    return
-            channel = self._channels.get(source_name)
-            try:
-                if channel is None:
-                    channel = self._raw_channel(source_name)
-                self._writer.add_message(channel, record.host_mono_ns, data, record.host_wall_ns)
-            except OSError as exc:
-                self._fail(f"write error: {exc}")
-                return
-            self._added(len(data))
+        self._add(
+            source_name,
+            lambda: self._raw_channel(source_name),
+            record.host_mono_ns,
+            record.encode(),
+            record.host_wall_ns,
+        )
 
     def write_json(self, topic: JsonTopic, message: dict[str, Any], log_time_ns: int) -> None:
         """Store one JSON message (compact encoding, NaN as null) on ``topic``."""
@@ -169,20 +158,24 @@ class LogWriter:
             self.encode_errors += 1
             log.error("not logged: message on %s cannot be encoded as JSON: %s", topic.name, exc)
             return
+        self._add(topic.name, lambda: self._json_channel(topic), log_time_ns, data, log_time_ns)
+
+    def _add(
+        self, key: str, new_channel: Callable[[], int], log_time_ns: int, data: bytes, publish_time_ns: int
+    ) -> None:
+        """One message into the open file: rotate first when due; count it as dropped once writing
+        has stopped; a write error stops writing cleanly instead of raising."""
         with self._lock:
+            if self._writer is not None and self._due_for_rotation():
+                self._rotate()
             if self._writer is None:
                 self.dropped += 1
                 return
-            if self._due_for_rotation():
-                self._rotate()
-                if self._writer is None:
-                    self.dropped += 1
-                    return
             try:
-                channel = self._channels.get(topic.name)
+                channel = self._channels.get(key)
                 if channel is None:
-                    channel = self._json_channel(topic)
-                self._writer.add_message(channel, log_time_ns, data, log_time_ns)
+                    channel = new_channel()
+                self._writer.add_message(channel, log_time_ns, data, publish_time_ns)
             except OSError as exc:
                 self._fail(f"write error: {exc}")
                 return
