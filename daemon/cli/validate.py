@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -37,18 +38,9 @@ def _load_grid(path: Path | None) -> tuple[Any, float | None]:
         with resources.as_file(resources.files("stemflex.solver") / "data" / GRID_FILE) as p:
             return _load_grid(Path(p))
     with np.load(path) as d:
+        scalars = {"stems", "segments"}
         grid = GridPeaks(
-            height_ratios=d["height_ratios"],
-            spacing_ratios=d["spacing_ratios"],
-            stems=int(d["stems"]),
-            segments=int(d["segments"]),
-            fx_peak_hat=d["fx_peak_hat"],
-            f_peak_hat=d["f_peak_hat"],
-            peak_xb_hat=d["peak_xb_hat"],
-            slip_fx_hat=d["slip_fx_hat"],
-            in_contact=d["in_contact"],
-            folded=d["folded"],
-            failed=d["failed"],
+            **{f.name: int(d[f.name]) if f.name in scalars else d[f.name] for f in fields(GridPeaks)}
         )
         wall = float(d["wall_s"]) if "wall_s" in d else None
     return grid, wall
@@ -57,17 +49,7 @@ def _load_grid(path: Path | None) -> tuple[Any, float | None]:
 def save_grid(grid: Any, path: Path, wall_s: float | None) -> None:
     np.savez_compressed(
         path,
-        height_ratios=grid.height_ratios,
-        spacing_ratios=grid.spacing_ratios,
-        stems=grid.stems,
-        segments=grid.segments,
-        fx_peak_hat=grid.fx_peak_hat,
-        f_peak_hat=grid.f_peak_hat,
-        peak_xb_hat=grid.peak_xb_hat,
-        slip_fx_hat=grid.slip_fx_hat,
-        in_contact=grid.in_contact,
-        folded=grid.folded,
-        failed=grid.failed,
+        **{f.name: getattr(grid, f.name) for f in fields(grid)},
         wall_s=np.nan if wall_s is None else wall_s,
     )
 
