@@ -20,6 +20,10 @@ class _Signal:
     byteorder: str
     signed: bool
     field: FieldSettings
+    # the field's numbers, read once (settings are frozen): value = (raw * scale + offset) * factor
+    scale: float
+    offset: float
+    factor: float
 
 
 def _compile(sig: CanSignalSettings) -> _Signal:
@@ -27,7 +31,9 @@ def _compile(sig: CanSignalSettings) -> _Signal:
     if sig.type == "float":
         fmt = struct.Struct(("<" if sig.byte_order == "little" else ">") + ("f" if sig.length == 4 else "d"))
     end = sig.start_byte + sig.length
-    return _Signal(sig.role, sig.start_byte, end, fmt, sig.byte_order, sig.signed, sig)
+    return _Signal(
+        sig.role, sig.start_byte, end, fmt, sig.byte_order, sig.signed, sig, sig.scale, sig.offset, sig.factor
+    )
 
 
 def _check(value: float, f: FieldSettings) -> float | Rejection:
@@ -38,12 +44,20 @@ def _check(value: float, f: FieldSettings) -> float | Rejection:
     return value
 
 
+# the flags as plain ints: a test on int(record.flags) costs no IntFlag object per record
+_ERROR_FRAME = int(CanFlags.ERROR_FRAME)
+_REMOTE = int(CanFlags.REMOTE)
+_EXTENDED_ID = int(CanFlags.EXTENDED_ID)
+_CAN_FRAME = RecordKind.CAN_FRAME
+
+
 def _common(record: RawRecord) -> Rejection | None:
-    if record.kind != RecordKind.CAN_FRAME:
+    if record.kind != _CAN_FRAME:
         return Rejection("wrong_kind", f"kind {int(record.kind)} at a CAN decoder")
-    if record.flags & CanFlags.ERROR_FRAME:
+    flags = int(record.flags)
+    if flags & _ERROR_FRAME:
         return Rejection("error_frame", f"id {record.can_id:#x} data {record.data.hex()}")
-    if record.flags & CanFlags.REMOTE:
+    if flags & _REMOTE:
         return Rejection("remote_frame", f"id {record.can_id:#x}")
     return None
 
@@ -63,7 +77,7 @@ class CanDecoder:
         bad = _common(record)
         if bad is not None:
             return bad
-        key = (record.can_id, bool(record.flags & CanFlags.EXTENDED_ID))
+        key = (record.can_id, bool(int(record.flags) & _EXTENDED_ID))
         frame = self._frames.get(key)
         if frame is None:
             if self._dbc is not None:
@@ -80,8 +94,7 @@ class CanDecoder:
                 raw = s.fmt.unpack(chunk)[0]
             else:
                 raw = int.from_bytes(chunk, s.byteorder, signed=s.signed)  # type: ignore[arg-type]
-            f = s.field
-            v = _check((raw * f.scale + f.offset) * f.factor, f)
+            v = _check((raw * s.scale + s.offset) * s.factor, s.field)
             if isinstance(v, Rejection):
                 return v
             values[s.role] = v

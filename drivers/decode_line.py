@@ -13,6 +13,10 @@ from stemflex.drivers.records import RawRecord, RecordFlags, RecordKind, Rejecti
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _NOT_FINITE = re.compile(r"[+-]?(?:nan|inf|ovf)", re.IGNORECASE)  # Arduino prints nan, inf, ovf
 _CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f]")
+# the flags as plain ints: a test on int(record.flags) costs no IntFlag object per record
+_LINE_OVERLONG = int(RecordFlags.LINE_OVERLONG)
+_LINE_PARTIAL = int(RecordFlags.LINE_PARTIAL)
+_SERIAL_LINE = RecordKind.SERIAL_LINE
 
 
 def parse_field(text: str, field: FieldSettings) -> float | Rejection:
@@ -50,11 +54,12 @@ class LineDecoder:
             self._fields.append((key, f.role, f))
 
     def decode(self, record: RawRecord) -> Reading | Rejection:
-        if record.kind != RecordKind.SERIAL_LINE:
+        if record.kind != _SERIAL_LINE:
             return Rejection("wrong_kind", f"kind {int(record.kind)} at a serial decoder")
-        if record.flags & RecordFlags.LINE_OVERLONG:
+        flags = int(record.flags)
+        if flags & _LINE_OVERLONG:
             return Rejection("overlong_line", f"{len(record.data)} bytes")
-        if record.flags & RecordFlags.LINE_PARTIAL:
+        if flags & _LINE_PARTIAL:
             return Rejection("partial_line", f"{len(record.data)} bytes")
         try:
             text = record.data.decode(self._encoding)
