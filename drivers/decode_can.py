@@ -16,7 +16,7 @@ class _Signal:
     role: str
     start: int
     end: int
-    fmt: struct.Struct | None  # floats; ints use int.from_bytes
+    fmt: struct.Struct | None  # floats and ints of 1, 2, 4 or 8 bytes; 3-byte ints use int.from_bytes
     byteorder: str
     signed: bool
     field: FieldSettings
@@ -24,16 +24,28 @@ class _Signal:
     scale: float
     offset: float
     factor: float
+    low: float  # field.min, -inf without one
+    high: float  # field.max, +inf without one
+
+
+_INT_CODES = {1: "b", 2: "h", 4: "i", 8: "q"}  # struct's signed ints by byte count (upper case: unsigned)
 
 
 def _compile(sig: CanSignalSettings) -> _Signal:
+    order = "<" if sig.byte_order == "little" else ">"
     fmt = None
     if sig.type == "float":
-        fmt = struct.Struct(("<" if sig.byte_order == "little" else ">") + ("f" if sig.length == 4 else "d"))
+        fmt = struct.Struct(order + ("f" if sig.length == 4 else "d"))
+    elif sig.length in _INT_CODES:
+        code = _INT_CODES[sig.length]
+        fmt = struct.Struct(order + (code if sig.signed else code.upper()))
     end = sig.start_byte + sig.length
+    low = -math.inf if sig.min is None else sig.min
+    high = math.inf if sig.max is None else sig.max
     return _Signal(
-        sig.role, sig.start_byte, end, fmt, sig.byte_order, sig.signed, sig, sig.scale, sig.offset, sig.factor
-    )
+        sig.role, sig.start_byte, end, fmt, sig.byte_order, sig.signed, sig,
+        sig.scale, sig.offset, sig.factor, low, high,
+    )  # fmt: skip
 
 
 def _check(value: float, f: FieldSettings) -> float | Rejection:
@@ -89,14 +101,15 @@ class CanDecoder:
             return Rejection("wrong_dlc", f"id {record.can_id:#x}: {len(data)} bytes")
         values: dict[str, float] = {}
         for s in sigs:
-            chunk = data[s.start : s.end]
             if s.fmt is not None:
-                raw = s.fmt.unpack(chunk)[0]
+                raw = s.fmt.unpack_from(data, s.start)[0]  # the data is long enough (need, above)
             else:
-                raw = int.from_bytes(chunk, s.byteorder, signed=s.signed)  # type: ignore[arg-type]
-            v = _check((raw * s.scale + s.offset) * s.factor, s.field)
-            if isinstance(v, Rejection):
-                return v
+                raw = int.from_bytes(data[s.start : s.end], s.byteorder, signed=s.signed)  # type: ignore[arg-type]
+            v = (raw * s.scale + s.offset) * s.factor
+            if not (s.low <= v <= s.high and math.isfinite(v)):  # only then can _check find a fault
+                checked = _check(v, s.field)
+                if isinstance(checked, Rejection):
+                    return checked
             values[s.role] = v
         return Reading(values.get("force"), values.get("position"), values.get("device_time"))
 
