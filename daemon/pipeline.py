@@ -24,6 +24,10 @@ from stemflex.drivers.records import RawRecord, Rejection, Sample, Signal
 
 log = logging.getLogger(__name__)
 
+# the signals as module constants: an enum member read off its class costs ~0.1 us on every sample
+_FORCE = Signal.FORCE
+_POSITION = Signal.POSITION
+
 
 class Chain(Protocol):
     """What the pipeline needs of stemflex.drivers.chain.SignalChain."""
@@ -190,7 +194,7 @@ class Pipeline:
 
     def _sample(self, source_name: str, sample: Sample, now: int) -> None:
         signal = sample.signal
-        if signal == Signal.FORCE:
+        if signal == _FORCE:
             self.samples["force"] += 1
             self.sink.emit(
                 topics.SAMPLES_FORCE,
@@ -206,7 +210,7 @@ class Pipeline:
                 # open far too long (forgotten): end it so memory stays bounded; flagged plot_too_long
                 end_ns = round(sample.t_s * 1e9)
                 self._end_plot(end_ns, self._wall_at(sample.t_s), "max_duration", now)
-        elif signal == Signal.POSITION:
+        elif signal == _POSITION:
             self.samples["position"] += 1
             self.sink.emit(
                 topics.SAMPLES_POSITION,

@@ -34,6 +34,10 @@ from stemflex.drivers.decode_line import LineDecoder
 from stemflex.drivers.reading import Reading
 from stemflex.drivers.records import RawRecord, Rejection, Sample, Signal
 
+# the signals as module constants: an enum member read off its class costs ~0.1 us on every record
+_FORCE = Signal.FORCE
+_POSITION = Signal.POSITION
+
 
 class Decoder(Protocol):
     def decode(self, record: RawRecord) -> Reading | Rejection: ...
@@ -123,7 +127,7 @@ class SignalChain:
         out: list[Sample] = []
         if reading.position is not None:
             mm = state.position.update(reading.position / state.pos_per_mm) * self.settings.direction
-            out.append(Sample(Signal.POSITION, mm, t_s, device_t))
+            out.append(Sample(_POSITION, mm, t_s, device_t))
             self._samples["position"] += 1
         if reading.force is not None:
             decoded = reading.force * state.force_per_unit
@@ -197,7 +201,7 @@ class SignalChain:
 
     def _force(self, state: _SourceState, decoded: float, t_s: float, device_t: float | None) -> Sample:
         self._samples["force"] += 1
-        return Sample(Signal.FORCE, (decoded - state.tare.value) * self.settings.force_gain, t_s, device_t)
+        return Sample(_FORCE, (decoded - state.tare.value) * self.settings.force_gain, t_s, device_t)
 
     @staticmethod
     def _unwrap_time(state: _SourceState, key: int, device_t: float) -> float:

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 
-@dataclass(frozen=True, slots=True)
-class Reading:
-    """Decoded values of one record (N, mm, s; or counts for a field in counts). None: not in it."""
+class Reading(NamedTuple):
+    """Decoded values of one record (N, mm, s; or counts for a field in counts). None: not in it.
+
+    Immutable like the samples made from it; a named tuple because one is made per record and
+    costs half of a frozen dataclass to build.
+    """
 
     force: float | None = None
     position: float | None = None
