@@ -10,10 +10,14 @@ from stemflex.config.sources import CanSignalSettings, CanSourceSettings, FieldS
 from stemflex.drivers.reading import Reading
 from stemflex.drivers.records import CanFlags, RawRecord, RecordKind, Rejection
 
+# where a role's value goes in a Reading (the roles of a decoded signal; "ignore" ones are left out)
+_SLOTS = {"force": 0, "position": 1, "device_time": 2}
+
 
 @dataclass(frozen=True, slots=True)
 class _Signal:
     role: str
+    slot: int  # _SLOTS[role]
     start: int
     end: int
     fmt: struct.Struct | None  # floats and ints of 1, 2, 4 or 8 bytes; 3-byte ints use int.from_bytes
@@ -43,7 +47,7 @@ def _compile(sig: CanSignalSettings) -> _Signal:
     low = -math.inf if sig.min is None else sig.min
     high = math.inf if sig.max is None else sig.max
     return _Signal(
-        sig.role, sig.start_byte, end, fmt, sig.byte_order, sig.signed, sig,
+        sig.role, _SLOTS[sig.role], sig.start_byte, end, fmt, sig.byte_order, sig.signed, sig,
         sig.scale, sig.offset, sig.factor, low, high,
     )  # fmt: skip
 
@@ -99,7 +103,7 @@ class CanDecoder:
         data = record.data
         if (dlc is not None and len(data) != dlc) or len(data) < need:
             return Rejection("wrong_dlc", f"id {record.can_id:#x}: {len(data)} bytes")
-        values: dict[str, float] = {}
+        values: list[float | None] = [None, None, None]  # force, position, device time
         for s in sigs:
             if s.fmt is not None:
                 raw = s.fmt.unpack_from(data, s.start)[0]  # the data is long enough (need, above)
@@ -110,8 +114,8 @@ class CanDecoder:
                 checked = _check(v, s.field)
                 if isinstance(checked, Rejection):
                     return checked
-            values[s.role] = v
-        return Reading(values.get("force"), values.get("position"), values.get("device_time"))
+            values[s.slot] = v
+        return Reading(*values)
 
 
 class DbcDecoder:
