@@ -2,11 +2,15 @@
 
 Each piece keeps only state derived from the values it was given, so the signal chain stays a
 deterministic function of the records (and of the points in the stream where tare was asked for).
+Each takes its values in arrays (``*_many``) and gives the same numbers however the stream is cut
+into arrays; the one-value methods are the same code on an array of one.
 """
 
 from __future__ import annotations
 
 from collections import deque
+
+import numpy as np
 
 
 class Unwrapper:
@@ -18,14 +22,21 @@ class Unwrapper:
         self._turns = 0
 
     def unwrap(self, value: float) -> float:
-        if self._last is not None:
-            step = value - self._last
-            if step > self.modulus / 2:
-                self._turns -= 1
-            elif step < -self.modulus / 2:
-                self._turns += 1
-        self._last = value
-        return value + self._turns * self.modulus
+        return float(self.unwrap_many(np.array([value]))[0])
+
+    def unwrap_many(self, values: np.ndarray) -> np.ndarray:
+        """The continuous values: a step of more than half the modulus is a wrap."""
+        if values.size == 0:
+            return values.astype(float)
+        prev = np.empty_like(values)
+        prev[1:] = values[:-1]
+        prev[0] = values[0] if self._last is None else self._last
+        step = values - prev
+        half = self.modulus / 2
+        turns = self._turns + np.cumsum((step < -half).astype(np.int64) - (step > half))
+        self._last = float(values[-1])
+        self._turns = int(turns[-1])
+        return values + turns * self.modulus
 
     def restart(self) -> None:
         self._last = None
@@ -47,22 +58,39 @@ class PositionTracker:
         self._last_raw: float | None = None
         self.resets = 0
 
-    def _is_reset(self, last: float, raw: float) -> bool:
+    def _is_reset(self, last: np.ndarray, raw: np.ndarray) -> np.ndarray:
         if self.modulus_mm is None:
-            return abs(raw) < abs(last) - self.max_step_mm
+            return np.abs(raw) < np.abs(last) - self.max_step_mm
         edge = 2 * self.max_step_mm
-        far = edge < last < self.modulus_mm - edge
-        return far and (raw <= self.max_step_mm or raw >= self.modulus_mm - self.max_step_mm)
+        far = (edge < last) & (last < self.modulus_mm - edge)
+        return far & ((raw <= self.max_step_mm) | (raw >= self.modulus_mm - self.max_step_mm))
 
     def update(self, raw_mm: float) -> float:
         """Raw position (mm, possibly wrapped) -> continuous position (mm) since the last reset."""
-        last = self._last_raw
-        self._last_raw = raw_mm
-        if last is not None and self._is_reset(last, raw_mm):
-            self.resets += 1
-            if self._unwrap is not None:
+        return float(self.update_many(np.array([raw_mm], float))[0])
+
+    def update_many(self, raw_mm: np.ndarray) -> np.ndarray:
+        """``update`` of each value, in order."""
+        if raw_mm.size == 0:
+            return raw_mm.astype(float)
+        last = np.empty_like(raw_mm)
+        last[1:] = raw_mm[:-1]
+        last[0] = raw_mm[0] if self._last_raw is None else self._last_raw
+        resets = self._is_reset(last, raw_mm)
+        if self._last_raw is None:
+            resets[0] = False
+        self._last_raw = float(raw_mm[-1])
+        cuts = np.flatnonzero(resets).tolist()
+        self.resets += len(cuts)
+        if self._unwrap is None:
+            return raw_mm.copy()
+        parts = []
+        starts = cuts if cuts and cuts[0] == 0 else [0, *cuts]
+        for a, b in zip(starts, [*starts[1:], raw_mm.size], strict=True):
+            if resets[a]:
                 self._unwrap.restart()
-        return self._unwrap.unwrap(raw_mm) if self._unwrap is not None else raw_mm
+            parts.append(self._unwrap.unwrap_many(raw_mm[a:b]))
+        return np.concatenate(parts)
 
 
 class ForceTare:
@@ -80,14 +108,22 @@ class ForceTare:
 
     def observe(self, value: float) -> bool:
         """Note one decoded force; True when a pending tare has just been completed by it."""
-        self._recent.append(value)
+        return self.observe_many(np.array([value], float)) is not None
+
+    def observe_many(self, values: np.ndarray) -> int | None:
+        """Note decoded forces in order; the index of the one that completed a pending tare, if any
+        (a tare completes at most once: only ``request`` makes one pending again)."""
+        if values.size == 0:
+            return None
+        self._recent.extend(values[-self.samples :].tolist())
         if not self.pending:
-            return False
-        self._collect.append(value)
+            return None
+        need = self.samples - len(self._collect)
+        self._collect.extend(values[:need].tolist())
         if len(self._collect) < self.samples:
-            return False
+            return None
         self._set(self._collect)
-        return True
+        return need - 1
 
     def request(self) -> bool:
         """Tare now from the recent samples; False if there are none (then the next N are used)."""

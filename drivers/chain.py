@@ -20,8 +20,10 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
 from stemflex.config.sources import (
     CalibrationSettings,
     CanSourceSettings,
@@ -31,7 +33,8 @@ from stemflex.drivers.calibration import ForceTare, PositionTracker
 from stemflex.drivers.clock import ClockAlignment
 from stemflex.drivers.decode_can import CanDecoder
 from stemflex.drivers.decode_line import LineDecoder
-from stemflex.drivers.reading import Reading
+from stemflex.drivers.reading import Reading, Readings
+from stemflex.drivers.record_batch import RecordBatch
 from stemflex.drivers.records import RawRecord, Rejection, Sample, Signal
 
 # the signals as module constants: an enum member read off its class costs ~0.1 us on every record
@@ -41,6 +44,55 @@ _POSITION = Signal.POSITION
 
 class Decoder(Protocol):
     def decode(self, record: RawRecord) -> Reading | Rejection: ...
+
+    def decode_batch(self, batch: RecordBatch, rows: np.ndarray) -> Readings: ...
+
+
+@dataclass(frozen=True, eq=False)
+class SampleColumns:
+    """Samples of one signal from a batch, in the order they are emitted.
+
+    ``record[i]``: the batch record at which sample i is emitted (forces held back for the start
+    tare are emitted at the record that completed it); ``source[i]``: index into the batch's names;
+    ``t_s`` host monotonic s; ``device_t_s`` NaN where the record had no device time; ``value`` N or mm.
+    """
+
+    record: np.ndarray
+    source: np.ndarray
+    t_s: np.ndarray
+    device_t_s: np.ndarray
+    value: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.record.size)
+
+    @classmethod
+    def empty(cls) -> SampleColumns:
+        z = np.zeros(0)
+        return cls(np.zeros(0, np.intp), np.zeros(0, np.intp), z, z, z)
+
+    @classmethod
+    def merge(cls, parts: Sequence[SampleColumns]) -> SampleColumns:
+        """Parts of several sources in one batch, merged into record order (stable)."""
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return cls.empty()
+        if len(parts) == 1:
+            return parts[0]
+        fields = ("record", "source", "t_s", "device_t_s", "value")
+        cols = [np.concatenate([getattr(p, f) for p in parts]) for f in fields]
+        order = np.argsort(cols[0], kind="stable")
+        return cls(*(c[order] for c in cols))
+
+
+@dataclass(frozen=True, eq=False)
+class ChainOutput:
+    """What a batch of records gave: rejections ``(record index, why)`` in record order, and the
+    position and force samples."""
+
+    rejections: list[tuple[int, Rejection]]
+    positions: SampleColumns
+    forces: SampleColumns
 
 
 def make_decoder(settings: SerialSourceSettings | CanSourceSettings) -> Decoder:
@@ -83,7 +135,7 @@ class _SourceState:
         _, self.time_modulus = _signal_meta(settings, "device_time")
         self.position = PositionTracker(pos_mod / self.pos_per_mm if pos_mod else None, cal.max_step_mm)
         self.tare = ForceTare(cal.tare_samples, cal.tare_at_start)
-        self.held: list[tuple[float, float, float | None]] = []  # forces awaiting the start tare
+        self.held: list[tuple[float, float, float]] = []  # forces awaiting the start tare (N, t_s, device s)
         self.clocks: dict[int, ClockAlignment] = {}  # one device clock per CAN id (0 for lines)
         self.time_last: dict[int, float] = {}
         self.time_turns: dict[int, int] = {}
@@ -108,39 +160,35 @@ class SignalChain:
 
     def feed(self, source_name: str, record: RawRecord) -> list[Sample] | Rejection:
         """Decode and calibrate one record; its samples (and held-back forces it released) or why not."""
-        state = self._sources.get(source_name)
-        if state is None:
-            return self._reject(Rejection("unknown_source", source_name))
-        reading = state.decoder.decode(record)
-        if isinstance(reading, Rejection):
-            return self._reject(reading)
-        if reading.force is None and reading.position is None:
-            return self._reject(Rejection("no_signal", f"id {record.can_id:#x}"))
-        host_s = record.host_mono_ns / 1e9
-        t_s, device_t = host_s, reading.device_time_s
-        if device_t is not None:
-            device_t = self._unwrap_time(state, record.can_id, device_t)
-            clock = state.clocks.get(record.can_id)
-            if clock is None:
-                clock = state.clocks[record.can_id] = ClockAlignment()
-            t_s = clock.align(device_t, host_s)
-        out: list[Sample] = []
-        if reading.position is not None:
-            mm = state.position.update(reading.position / state.pos_per_mm) * self.settings.direction
-            out.append(Sample(_POSITION, mm, t_s, device_t))
-            self._samples["position"] += 1
-        if reading.force is not None:
-            decoded = reading.force * state.force_per_unit
-            holding = state.tare.pending and self.settings.tare_at_start and state.tare.applied == 0
-            done = state.tare.observe(decoded)
-            if holding:
-                state.held.append((decoded, t_s, device_t))
-                if done:
-                    out.extend(self._force(state, v, t, d) for v, t, d in state.held)
-                    state.held.clear()
-            else:
-                out.append(self._force(state, decoded, t_s, device_t))
-        return out
+        out = self.feed_batch(RecordBatch.from_records([(source_name, record)]))
+        if out.rejections:
+            return out.rejections[0][1]
+        samples = [
+            Sample(signal, float(v), float(t), None if d != d else float(d))
+            for signal, cols in ((_POSITION, out.positions), (_FORCE, out.forces))
+            for v, t, d in zip(cols.value, cols.t_s, cols.device_t_s, strict=True)
+        ]
+        return samples
+
+    def feed_batch(self, batch: RecordBatch) -> ChainOutput:
+        """Decode and calibrate a batch of records (see :class:`ChainOutput`); the same samples as
+        feeding its records one by one."""
+        rejections: list[tuple[int, Rejection]] = []
+        positions: list[SampleColumns] = []
+        forces: list[SampleColumns] = []
+        single = len(batch.names) == 1
+        for code, name in enumerate(batch.names):
+            rows = np.arange(len(batch)) if single else np.flatnonzero(batch.source == code)
+            state = self._sources.get(name)
+            if state is None:
+                rejections += [(int(i), self._reject(Rejection("unknown_source", name))) for i in rows]
+                continue
+            p, f = self._feed_source(state, code, batch, rows, rejections)
+            positions.append(p)
+            forces.append(f)
+        if not single:
+            rejections.sort(key=lambda item: item[0])
+        return ChainOutput(rejections, SampleColumns.merge(positions), SampleColumns.merge(forces))
 
     def tare(self) -> dict[str, object]:
         """Tare every load cell now, from its last ``tare_samples`` forces (from the next ones if none)."""
@@ -199,20 +247,83 @@ class SignalChain:
         self._rejections[rejection.reason] += 1
         return rejection
 
-    def _force(self, state: _SourceState, decoded: float, t_s: float, device_t: float | None) -> Sample:
-        self._samples["force"] += 1
-        return Sample(_FORCE, (decoded - state.tare.value) * self.settings.force_gain, t_s, device_t)
+    def _feed_source(
+        self, state: _SourceState, code: int, batch: RecordBatch, rows: np.ndarray,
+        rejections: list[tuple[int, Rejection]],
+    ) -> tuple[SampleColumns, SampleColumns]:
+        """The records ``rows`` of one source: decode, align, calibrate."""
+        readings = state.decoder.decode_batch(batch, rows)
+        present = readings.present
+        valid = present[:, 0] | present[:, 1]
+        for k in np.flatnonzero(~valid).tolist():
+            why = readings.rejected.get(k) or Rejection("no_signal", f"id {int(batch.can_id[rows[k]]):#x}")
+            rejections.append((int(rows[k]), self._reject(why)))
+        host_s = batch.host_mono_ns[rows] / 1e9
+        t_s = host_s.copy()
+        device_t = np.full(rows.size, np.nan)
+        timed = valid & present[:, 2]
+        if timed.any():
+            ids = batch.can_id[rows]
+            for key in np.unique(ids[timed]).tolist():
+                sel = np.flatnonzero(timed & (ids == key))
+                dev = self._unwrap_time(state, key, readings.values[sel, 2])
+                clock = state.clocks.get(key)
+                if clock is None:
+                    clock = state.clocks[key] = ClockAlignment()
+                t_s[sel] = clock.align_many(dev, host_s[sel])
+                device_t[sel] = dev
+        sources = np.full(rows.size, code, np.intp)
+        sel = np.flatnonzero(valid & present[:, 1])
+        mm = state.position.update_many(readings.values[sel, 1] / state.pos_per_mm) * self.settings.direction
+        self._samples["position"] += int(sel.size)
+        positions = SampleColumns(rows[sel], sources[sel], t_s[sel], device_t[sel], mm)
+        sel = np.flatnonzero(valid & present[:, 0])
+        forces = self._forces(state, code, rows[sel], readings.values[sel, 0] * state.force_per_unit,
+                              t_s[sel], device_t[sel])  # fmt: skip
+        return positions, forces
+
+    def _forces(
+        self, state: _SourceState, code: int, record: np.ndarray, decoded: np.ndarray, t_s: np.ndarray,
+        device_t: np.ndarray,
+    ) -> SampleColumns:
+        """Tared, scaled forces; the ones held back for the start tare come out once it is done."""
+        if decoded.size == 0:
+            return SampleColumns.empty()
+        tare = state.tare
+        holding = tare.pending and self.settings.tare_at_start and tare.applied == 0
+        before = tare.value
+        done = tare.observe_many(decoded)
+        gain = self.settings.force_gain
+        if holding:
+            if done is None:
+                state.held += zip(decoded.tolist(), t_s.tolist(), device_t.tolist(), strict=True)
+                return SampleColumns.empty()
+            held = np.array(state.held, float).reshape(-1, 3)
+            state.held.clear()
+            # the held ones and this batch's up to the completing one come out at the completing record
+            record = np.concatenate((np.full(held.shape[0] + done + 1, record[done]), record[done + 1 :]))
+            decoded = np.concatenate((held[:, 0], decoded))
+            t_s = np.concatenate((held[:, 1], t_s))
+            device_t = np.concatenate((held[:, 2], device_t))
+            value = (decoded - tare.value) * gain
+        elif done is not None:  # a tare asked for with no force seen yet: done by these forces
+            value = (decoded - np.where(np.arange(decoded.size) < done, before, tare.value)) * gain
+        else:
+            value = (decoded - tare.value) * gain
+        self._samples["force"] += int(decoded.size)
+        return SampleColumns(record, np.full(record.size, code, np.intp), t_s, device_t, value)
 
     @staticmethod
-    def _unwrap_time(state: _SourceState, key: int, device_t: float) -> float:
+    def _unwrap_time(state: _SourceState, key: int, device_t: np.ndarray) -> np.ndarray:
         """Undo the wrap-around of a device time counter (e.g. uint32 microseconds, 71.6 min)."""
         modulus = state.time_modulus
         if modulus is None:
             return device_t
         last = state.time_last.get(key)
-        turns = state.time_turns.get(key, 0)
-        if last is not None and device_t < last - modulus / 2:
-            turns += 1
-            state.time_turns[key] = turns
-        state.time_last[key] = device_t
+        prev = np.empty_like(device_t)
+        prev[1:] = device_t[:-1]
+        prev[0] = device_t[0] if last is None else last
+        turns = state.time_turns.get(key, 0) + np.cumsum(device_t < prev - modulus / 2)
+        state.time_turns[key] = int(turns[-1])
+        state.time_last[key] = float(device_t[-1])
         return device_t + turns * modulus

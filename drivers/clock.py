@@ -3,12 +3,15 @@
 host_mono ~= device + offset + drift * device + latency, latency >= 0 and jittery. The least-delayed
 records bound the offset from above, so the estimator takes the minimum of (host - device) in each
 window of device time and fits a line (offset, drift) through the last windows' minima. Everything is
-computed from the records, so the same records give the same times (replay is exact).
+computed from the records, so the same records give the same times (replay is exact), however
+they are cut into arrays.
 """
 
 from __future__ import annotations
 
 from collections import deque
+
+import numpy as np
 
 
 class ClockAlignment:
@@ -38,43 +41,67 @@ class ClockAlignment:
 
     def align(self, device_s: float, host_s: float) -> float:
         """The host time at which the device sampled ``device_s``; monotonic, never after ``host_s``."""
-        last = self._last_device
-        back, jump = device_s < last - self.reset_back_s, device_s > last + self.reset_jump_s
-        if self._epoch is not None and (back or jump):
-            self.resets += 1
-            self.reset()
+        return float(self.align_many(np.array([device_s], float), np.array([host_s], float))[0])
+
+    def align_many(self, device_s: np.ndarray, host_s: np.ndarray) -> np.ndarray:
+        """``align`` of each (device, host) pair in order, with numpy over each window of device time."""
+        n = device_s.size
+        if n == 0:
+            return np.zeros(0)
+        prev = np.empty(n)
+        prev[1:] = device_s[:-1]
+        prev[0] = self._last_device
+        resets = (device_s < prev - self.reset_back_s) | (device_s > prev + self.reset_jump_s)
         if self._epoch is None:
-            self._epoch = device_s
+            resets[0] = False
+        cuts = np.flatnonzero(resets).tolist()
+        out = np.empty(n)
+        starts = cuts if cuts and cuts[0] == 0 else [0, *cuts]
+        for a, b in zip(starts, [*starts[1:], n], strict=True):
+            if resets[a]:
+                self.resets += 1
+                self.reset()
+            self._align_segment(device_s[a:b], host_s[a:b], out[a:b])
+        self._last_device = float(device_s[-1])
+        clamped = np.maximum.accumulate(np.concatenate(([self._last_aligned], out)))[1:]
+        self._last_aligned = float(clamped[-1])
+        return clamped
+
+    def _align_segment(self, device_s: np.ndarray, host_s: np.ndarray, out: np.ndarray) -> None:
+        """Aligned times (before the monotonic clamp) of samples of one device epoch, into ``out``."""
+        if self._epoch is None:
+            self._epoch = float(device_s[0])
             self._win = 0
-        self._last_device = device_s
         d = device_s - self._epoch
         off = host_s - device_s
-        win = int(d // self.window_s)
-        finished = False
-        if win != self._win and self._win_point is not None:
-            self._points.append(self._win_point)
-            self._win_point = None
-            finished = True
-        self._win = win
-        if self._win_point is None or off < self._win_point[1]:
-            self._win_point = (d, off)
-        if finished:
-            self._sums = _sums(self._points)
-        n, sx, sy, sxx, sxy = self._sums
-        den = n * sxx - sx * sx
-        if n >= 2 and den > 1e-9 * n * n:
-            # line through the finished windows' minima; the current window is still filling
-            b = (n * sxy - sx * sy) / den
-            a = (sy - b * sx) / n
-        else:
-            b, a = 0.0, min([self._win_point[1], *(p[1] for p in self._points)])
-        self.drift = b
-        self.offset_s = a
-        aligned = min(device_s + a + b * d, host_s)
-        if aligned < self._last_aligned:
-            aligned = self._last_aligned
-        self._last_aligned = aligned
-        return aligned
+        win = np.floor_divide(d, self.window_s).astype(np.int64)
+        changes = np.flatnonzero(np.diff(win)) + 1
+        for a, b in zip([0, *changes.tolist()], [*changes.tolist(), d.size], strict=True):
+            w = int(win[a])
+            if w != self._win and self._win_point is not None:  # the window before is finished
+                self._points.append(self._win_point)
+                self._win_point = None
+                self._sums = _sums(self._points)
+            self._win = w
+            run_off = off[a:b]
+            n, sx, sy, sxx, sxy = self._sums
+            den = n * sxx - sx * sx
+            if n >= 2 and den > 1e-9 * n * n:
+                # line through the finished windows' minima; the current window is still filling
+                slope = (n * sxy - sx * sy) / den
+                intercept = (sy - slope * sx) / n
+                out[a:b] = np.minimum(device_s[a:b] + intercept + slope * d[a:b], host_s[a:b])
+                self.drift, self.offset_s = slope, intercept
+            else:
+                floor = min((p[1] for p in self._points), default=np.inf)
+                if self._win_point is not None:
+                    floor = min(floor, self._win_point[1])
+                lowest = np.minimum(np.minimum.accumulate(run_off), floor)
+                out[a:b] = np.minimum(device_s[a:b] + lowest + 0.0 * d[a:b], host_s[a:b])
+                self.drift, self.offset_s = 0.0, float(lowest[-1])
+            k = int(np.argmin(run_off))  # the first of the window's least-delayed samples
+            if self._win_point is None or run_off[k] < self._win_point[1]:
+                self._win_point = (float(d[a + k]), float(run_off[k]))
 
     def state(self) -> dict[str, float | int]:
         """JSON-able current estimate: offset (s, host - device at the epoch), drift (ppm), resets."""

@@ -1,4 +1,8 @@
-"""Decoding of CAN frames into readings, by a configured layout or a DBC file (cantools)."""
+"""Decoding of CAN frames into readings, by a configured layout or a DBC file (cantools).
+
+``decode`` takes one record; ``decode_batch`` the rows of a RecordBatch at once (numpy over the
+frames of each configured id), with the same values and the same rejections, record for record.
+"""
 
 from __future__ import annotations
 
@@ -6,8 +10,10 @@ import math
 import struct
 from dataclasses import dataclass
 
+import numpy as np
 from stemflex.config.sources import CanSignalSettings, CanSourceSettings, FieldSettings
-from stemflex.drivers.reading import Reading
+from stemflex.drivers.reading import Reading, Readings, decode_each
+from stemflex.drivers.record_batch import RecordBatch
 from stemflex.drivers.records import CanFlags, RawRecord, RecordKind, Rejection
 
 # where a role's value goes in a Reading (the roles of a decoded signal; "ignore" ones are left out)
@@ -21,6 +27,7 @@ class _Signal:
     start: int
     end: int
     fmt: struct.Struct | None  # floats and ints of 1, 2, 4 or 8 bytes; 3-byte ints use int.from_bytes
+    dtype: np.dtype | None  # the numpy form of fmt (batch decoding)
     byteorder: str
     signed: bool
     field: FieldSettings
@@ -46,8 +53,12 @@ def _compile(sig: CanSignalSettings) -> _Signal:
     end = sig.start_byte + sig.length
     low = -math.inf if sig.min is None else sig.min
     high = math.inf if sig.max is None else sig.max
+    dtype = None
+    if fmt is not None:
+        kind = "f" if sig.type == "float" else ("i" if sig.signed else "u")
+        dtype = np.dtype(f"{order}{kind}{sig.length}")
     return _Signal(
-        sig.role, _SLOTS[sig.role], sig.start_byte, end, fmt, sig.byte_order, sig.signed, sig,
+        sig.role, _SLOTS[sig.role], sig.start_byte, end, fmt, dtype, sig.byte_order, sig.signed, sig,
         sig.scale, sig.offset, sig.factor, low, high,
     )  # fmt: skip
 
@@ -117,6 +128,87 @@ class CanDecoder:
             values[s.slot] = v
         return Reading(*values)
 
+    def decode_batch(self, batch: RecordBatch, rows: np.ndarray) -> Readings:
+        """``decode`` of each of ``rows`` (indices into ``batch``), as columns."""
+        out = Readings(len(rows))
+        kind = batch.kind[rows]
+        flags = batch.flags[rows]
+        can_id = batch.can_id[rows]
+        length = batch.data_length[rows]
+        extended = (flags & _EXTENDED_ID) != 0
+        bad = (kind != _CAN_FRAME) | ((flags & (_ERROR_FRAME | _REMOTE)) != 0)
+        for k in np.flatnonzero(bad).tolist():  # rare: one record at a time, same texts
+            rejection = _common(batch.record(int(rows[k])))
+            assert rejection is not None
+            out.rejected[k] = rejection
+        known = np.zeros(len(rows), bool)
+        for (frame_id, frame_ext), (dlc, need, sigs) in self._frames.items():
+            mine = ~bad & (can_id == frame_id) & (extended == frame_ext)
+            if not mine.any():
+                continue
+            known |= mine
+            short = mine & (length < need)
+            if dlc is not None:
+                short |= mine & (length != dlc)
+            for k in np.flatnonzero(short).tolist():
+                out.rejected[k] = Rejection("wrong_dlc", f"id {frame_id:#x}: {int(length[k])} bytes")
+            idx = np.flatnonzero(mine & ~short)
+            if idx.size:
+                self._signals_batch(batch, rows[idx], idx, sigs, out)
+        unknown = np.flatnonzero(~bad & ~known)
+        if unknown.size and self._dbc is not None:
+            part = self._dbc.decode_batch(batch, rows[unknown])
+            out.values[unknown] = part.values
+            out.present[unknown] = part.present
+            for k, why in part.rejected.items():
+                out.rejected[int(unknown[k])] = why
+        else:
+            for k in unknown.tolist():
+                out.rejected[k] = Rejection("unknown_id", f"{int(can_id[k]):#x}")
+        return out
+
+    @staticmethod
+    def _signals_batch(
+        batch: RecordBatch, rows: np.ndarray, idx: np.ndarray, sigs: list[_Signal], out: Readings
+    ) -> None:
+        """The signals of one frame layout for ``rows`` of the batch (``idx``: their rows in ``out``)."""
+        need = max((s.end for s in sigs), default=0)
+        data = batch.data_matrix(rows, need)
+        ok = np.ones(idx.size, bool)
+        values = []
+        for s in sigs:
+            field_bytes = np.ascontiguousarray(data[:, s.start : s.end])
+            if s.dtype is not None:
+                raw = field_bytes.view(s.dtype)[:, 0].astype(np.float64)
+            else:
+                raw = _int_from_bytes(field_bytes, s.byteorder, s.signed)
+            v = (raw * s.scale + s.offset) * s.factor
+            fault = ~((s.low <= v) & (v <= s.high) & np.isfinite(v)) & ok
+            for k in np.flatnonzero(fault).tolist():
+                checked = _check(float(v[k]), s.field)
+                if isinstance(checked, Rejection):
+                    out.rejected[int(idx[k])] = checked
+                    ok[k] = False
+            values.append((s.slot, v))
+        keep = idx[ok]
+        for slot, v in values:
+            out.values[keep, slot] = v[ok]
+            out.present[keep, slot] = True
+
+
+def _int_from_bytes(field_bytes: np.ndarray, byteorder: str, signed: bool) -> np.ndarray:
+    """``int.from_bytes`` of each row (the 3-byte fields struct has no code for) as float64."""
+    cols = field_bytes.astype(np.int64)
+    if byteorder == "big":
+        cols = cols[:, ::-1]
+    n = cols.shape[1]
+    value = np.zeros(cols.shape[0], np.int64)
+    for b in range(n):
+        value |= cols[:, b] << (8 * b)
+    if signed:
+        value = np.where(value >= 1 << (8 * n - 1), value - (1 << (8 * n)), value)
+    return value.astype(np.float64)
+
 
 class DbcDecoder:
     """Frames described by a DBC file; needs cantools (the ``dbc`` extra)."""
@@ -159,3 +251,7 @@ class DbcDecoder:
         if not values:
             return Rejection("unknown_id", f"{record.can_id:#x}: no configured signal")
         return Reading(values.get("force"), values.get("position"), values.get("device_time"))
+
+    def decode_batch(self, batch: RecordBatch, rows: np.ndarray) -> Readings:
+        """``decode`` of each of ``rows``: cantools decodes one frame at a time."""
+        return decode_each(self.decode, batch, rows)

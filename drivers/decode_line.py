@@ -5,8 +5,10 @@ from __future__ import annotations
 import math
 import re
 
+import numpy as np
 from stemflex.config.sources import FieldSettings, SerialSourceSettings
-from stemflex.drivers.reading import Reading
+from stemflex.drivers.reading import Reading, Readings, decode_each
+from stemflex.drivers.record_batch import RecordBatch
 from stemflex.drivers.records import RawRecord, RecordFlags, RecordKind, Rejection
 
 # what a device prints as a number; Python's float() is laxer ("1_0", "infinity", " 1")
@@ -94,3 +96,7 @@ class LineDecoder:
                 return v
             values[role] = v
         return Reading(values.get("force"), values.get("position"), values.get("device_time"))
+
+    def decode_batch(self, batch: RecordBatch, rows: np.ndarray) -> Readings:
+        """``decode`` of each of ``rows`` (text parsing goes one line at a time)."""
+        return decode_each(self.decode, batch, rows)

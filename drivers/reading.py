@@ -1,8 +1,15 @@
-"""What a decoder makes of one record: values in the fields' units, before calibration."""
+"""What a decoder makes of records: values in the fields' units, before calibration."""
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+from stemflex.drivers.records import RawRecord, Rejection
+
+if TYPE_CHECKING:
+    from stemflex.drivers.record_batch import RecordBatch
 
 
 class Reading(NamedTuple):
@@ -15,3 +22,49 @@ class Reading(NamedTuple):
     force: float | None = None
     position: float | None = None
     device_time_s: float | None = None
+
+
+class Readings:
+    """Decoded values of a set of records, in columns (the batch form of :class:`Reading`).
+
+    ``values[:, k]`` holds force (k = 0), position (1) and device time (2) in the fields' units;
+    ``present[:, k]`` says which are in the record. ``rejected`` maps a row to why it was refused
+    (its values are then absent).
+    """
+
+    __slots__ = ("present", "rejected", "values")
+
+    def __init__(self, n: int) -> None:
+        self.values = np.zeros((n, 3))
+        self.present = np.zeros((n, 3), bool)
+        self.rejected: dict[int, Rejection] = {}
+
+    def __len__(self) -> int:
+        return int(self.values.shape[0])
+
+    def set(self, row: int, item: Reading | Rejection) -> None:
+        """Row ``row`` from one record's decoder result."""
+        if isinstance(item, Rejection):
+            self.rejected[row] = item
+            return
+        for k, v in enumerate(item):
+            if v is not None:
+                self.values[row, k] = v
+                self.present[row, k] = True
+
+    def item(self, row: int) -> Reading | Rejection:
+        """Row ``row`` as one record's decoder result."""
+        if row in self.rejected:
+            return self.rejected[row]
+        vals = [float(v) if p else None for v, p in zip(self.values[row], self.present[row], strict=True)]
+        return Reading(*vals)
+
+
+def decode_each(
+    decode: Callable[[RawRecord], Reading | Rejection], batch: RecordBatch, rows: np.ndarray
+) -> Readings:
+    """``Readings`` of ``rows`` of a batch by a decoder that takes one record at a time."""
+    out = Readings(len(rows))
+    for k, i in enumerate(rows.tolist()):
+        out.set(k, decode(batch.record(i)))
+    return out

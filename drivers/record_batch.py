@@ -1,0 +1,131 @@
+"""Raw records in columns: the unit in which the chain and the pipeline process records.
+
+A batch holds consecutive records (of one or several sources) in the order they were received:
+one numpy array per header field and the data bytes of all records in one buffer. Live, a batch is
+what the acquisition queue held at one moment (often one record); in a replay, a run of records of
+one MCAP chunk (thousands). Everything downstream is written so that the way a stream is cut into
+batches never changes a result, which is what makes a replay reproduce the live run bit for bit.
+Units: host timestamps in integer ns.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from stemflex.drivers.records import CanFlags, RawRecord, RecordKind
+
+# RawRecord.encode's header as a numpy record (packed, little-endian): see records._HEADER
+HEADER_DTYPE = np.dtype(
+    [("kind", "u1"), ("host_mono_ns", "<i8"), ("host_wall_ns", "<i8"), ("can_id", "<u4"), ("dlc", "u1"),
+     ("flags", "u1"), ("length", "<u2")]
+)  # fmt: skip
+HEADER_BYTES = HEADER_DTYPE.itemsize  # 25
+_KINDS = {int(k): k for k in RecordKind}
+_FLAGS: dict[int, CanFlags] = {}
+
+
+@dataclass(frozen=True, eq=False)
+class RecordBatch:
+    """Records ``0..n-1``; record ``i`` came from source ``names[source[i]]`` and its data bytes are
+    ``buffer[data_start[i] : data_start[i] + data_length[i]]``."""
+
+    names: tuple[str, ...]
+    source: np.ndarray  # intp, index into names
+    kind: np.ndarray  # uint8, RecordKind
+    host_mono_ns: np.ndarray  # int64
+    host_wall_ns: np.ndarray  # int64
+    can_id: np.ndarray  # int64
+    dlc: np.ndarray  # int64
+    flags: np.ndarray  # int64, CanFlags bits
+    data_start: np.ndarray  # int64 offsets into buffer
+    data_length: np.ndarray  # int64
+    buffer: bytes | memoryview
+
+    def __len__(self) -> int:
+        return int(self.kind.size)
+
+    @classmethod
+    def from_records(cls, items: Sequence[tuple[str, RawRecord]]) -> RecordBatch:
+        """A batch of (source name, record) pairs, in the given order."""
+        names: dict[str, int] = {}
+        codes = [names.setdefault(name, len(names)) for name, _ in items]
+        records = [r for _, r in items]
+        lengths = np.fromiter((len(r.data) for r in records), np.int64, len(records))
+        starts = np.zeros(len(records), np.int64)
+        if len(records) > 1:
+            np.cumsum(lengths[:-1], out=starts[1:])
+        return cls(
+            tuple(names),
+            np.asarray(codes, np.intp),
+            np.fromiter((r.kind for r in records), np.uint8, len(records)),
+            np.fromiter((r.host_mono_ns for r in records), np.int64, len(records)),
+            np.fromiter((r.host_wall_ns for r in records), np.int64, len(records)),
+            np.fromiter((r.can_id for r in records), np.int64, len(records)),
+            np.fromiter((r.dlc for r in records), np.int64, len(records)),
+            np.fromiter((r.flags for r in records), np.int64, len(records)),
+            starts,
+            lengths,
+            b"".join(r.data for r in records),
+        )
+
+    @classmethod
+    def from_encoded(
+        cls, buffer: bytes, offsets: np.ndarray, sizes: np.ndarray, source: np.ndarray, names: tuple[str, ...]
+    ) -> tuple[RecordBatch, np.ndarray]:
+        """Records stored by ``RawRecord.encode`` at ``buffer[offsets[i] : offsets[i] + sizes[i]]``.
+
+        Returns the batch of the well-formed ones and a mask (over the inputs) of those that were
+        not (too short, data length not the header's, unknown kind): ``RawRecord.decode`` would
+        refuse them.
+        """
+        offsets = np.asarray(offsets, np.int64)
+        sizes = np.asarray(sizes, np.int64)
+        raw = np.frombuffer(buffer, np.uint8)
+        ok = sizes >= HEADER_BYTES
+        head = raw[np.where(ok, offsets, 0)[:, None] + np.arange(HEADER_BYTES)]
+        h = head.view(HEADER_DTYPE)[:, 0] if head.size else np.zeros(0, HEADER_DTYPE)
+        length = h["length"].astype(np.int64)
+        ok &= (length == sizes - HEADER_BYTES) & np.isin(h["kind"], list(_KINDS))
+        h = h[ok]
+        batch = cls(
+            names,
+            np.asarray(source, np.intp)[ok],
+            h["kind"].copy(),
+            h["host_mono_ns"].astype(np.int64),
+            h["host_wall_ns"].astype(np.int64),
+            h["can_id"].astype(np.int64),
+            h["dlc"].astype(np.int64),
+            h["flags"].astype(np.int64),
+            offsets[ok] + HEADER_BYTES,
+            length[ok],
+            buffer,
+        )
+        return batch, ~ok
+
+    def record(self, i: int) -> RawRecord:
+        """Record ``i`` as a RawRecord (for decoders that work one record at a time)."""
+        start = int(self.data_start[i])
+        flags = int(self.flags[i])
+        flag = _FLAGS.get(flags)
+        if flag is None:
+            flag = _FLAGS[flags] = CanFlags(flags)
+        return RawRecord(
+            _KINDS[int(self.kind[i])],
+            int(self.host_mono_ns[i]),
+            int(self.host_wall_ns[i]),
+            bytes(self.buffer[start : start + int(self.data_length[i])]),
+            int(self.can_id[i]),
+            int(self.dlc[i]),
+            flag,
+        )
+
+    def source_name(self, i: int) -> str:
+        return self.names[int(self.source[i])]
+
+    def data_matrix(self, rows: np.ndarray, width: int) -> np.ndarray:
+        """The first ``width`` data bytes of ``rows`` as a (len(rows), width) uint8 array (every
+        row must have at least ``width`` bytes)."""
+        raw = np.frombuffer(self.buffer, np.uint8)
+        return raw[self.data_start[rows][:, None] + np.arange(width)]
