@@ -119,6 +119,11 @@ class RecordedMessage:
 Input = tuple[str, int, str, Any]
 # (buffer, start, end, log_time_ns, publish_time_ns) -> the item to yield
 Converter = Callable[[bytes, int, int, int, int], Any]
+ChunkReader = Callable[
+    ["McapScan", bytes, Callable[[ChannelInfo], Converter | None], dict[int, Converter | None],
+     list[tuple[int, bytes]]],
+    Iterator[Any],
+]  # fmt: skip
 
 
 def _as_message(info: ChannelInfo) -> Converter:
@@ -153,6 +158,9 @@ class McapScan:
         self.metadata: dict[str, dict[str, str]] = {}
         self._schemas: dict[int, Schema] = {}
         self.position = 0  # byte offset the pass has reached (for progress bars)
+        # reads a chunk's records instead of _chunk_messages (see stemflex.daemon.mcap_batches):
+        # (scan, records, wanted, selected, the chunk's message indexes) -> items
+        self.chunk_reader: ChunkReader | None = None
 
     # -- public
     def messages(
@@ -232,7 +240,11 @@ class McapScan:
                         pending_lost = d
                     else:
                         self.report.chunks += 1
-                        yield from self._chunk_messages(records, wanted, selected)
+                        if self.chunk_reader is not None:
+                            indexes = _following_indexes(buf, body_end, size)
+                            yield from self.chunk_reader(self, records, wanted, selected, indexes)
+                        else:
+                            yield from self._chunk_messages(records, wanted, selected)
                 else:
                     self.report.chunks += 1
             elif op == _OP_MESSAGE_INDEX:
@@ -365,6 +377,22 @@ class McapScan:
         return None
 
 
+def _following_indexes(buf: mmap.mmap, pos: int, size: int) -> list[tuple[int, bytes]]:
+    """The message index records right after a chunk: (channel id, its (log time, offset) pairs as
+    16-byte little-endian entries). Stops at anything else or at a torn record."""
+    out = []
+    while pos + 9 + 6 <= size:
+        op, length = _REC.unpack_from(buf, pos)
+        if op != _OP_MESSAGE_INDEX or pos + 9 + length > size:
+            break
+        channel, nbytes = struct.unpack_from("<HI", buf, pos + 9)
+        if 6 + nbytes > length or nbytes % 16:
+            break
+        out.append((channel, bytes(buf[pos + 15 : pos + 15 + nbytes])))
+        pos += 9 + length
+    return out
+
+
 def _file_size(fh: Any) -> int:
     fh.seek(0, 2)
     size = fh.tell()
@@ -491,7 +519,8 @@ def _gap(buf: bytes, start: int, end: int, log_time: int, publish_time: int) -> 
     return ("gap", log_time, str(gap.get("source", "")), gap)
 
 
-def _input_converter(info: ChannelInfo) -> Converter | None:
+def input_converter(info: ChannelInfo) -> Converter | None:
+    """How a channel's messages become pipeline inputs (None: not an input)."""
     source = topics.source_of(info.topic)
     if source is not None:
         if info.message_encoding != topics.RAW_ENCODING:
@@ -507,7 +536,7 @@ def _input_converter(info: ChannelInfo) -> Converter | None:
 def decode_inputs(scan: McapScan) -> Iterator[Input]:
     """The pipeline inputs of a scan, decoded; undecodable ones are counted in the report
     (``rejected_inputs``, by topic and error) and skipped."""
-    return scan.messages(convert=_input_converter)
+    return scan.messages(convert=input_converter)
 
 
 def read_inputs(path: Path | str, report: list[ReadReport] | None = None) -> Iterator[Input]:

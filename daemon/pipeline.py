@@ -14,25 +14,25 @@ import time
 from collections.abc import Mapping
 from typing import Any, Protocol
 
+import numpy as np
 from stemflex.config.processing import ProcessingSettings
 from stemflex.daemon import output_topics as topics
 from stemflex.daemon.control_events import ControlEvent
 from stemflex.daemon.plot_result import PlotResult, compute_plot_result, csv_row
 from stemflex.daemon.plot_tracker import OpenPlot, PlotGeometry
-from stemflex.daemon.sink import PipelineSink
-from stemflex.drivers.records import RawRecord, Rejection, Sample, Signal
+from stemflex.daemon.sink import PipelineSink, emit_samples
+from stemflex.drivers.chain import ChainOutput, SampleColumns
+from stemflex.drivers.record_batch import RecordBatch
+from stemflex.drivers.records import RawRecord, Rejection, Signal
 
 log = logging.getLogger(__name__)
 
-# the signals as module constants: an enum member read off its class costs ~0.1 us on every sample
-_FORCE = Signal.FORCE
-_POSITION = Signal.POSITION
 
 
 class Chain(Protocol):
     """What the pipeline needs of stemflex.drivers.chain.SignalChain."""
 
-    def feed(self, source_name: str, record: RawRecord) -> list[Sample] | Rejection: ...
+    def feed_batch(self, batch: RecordBatch) -> ChainOutput: ...
 
     def tare(self) -> dict[str, Any]: ...
 
@@ -54,6 +54,10 @@ def _gap_fields(gap: Any) -> tuple[str, int | None, int | None, str]:
         getattr(gap, "end_mono_ns", None),
         str(getattr(gap, "reason", "")),
     )
+
+
+# where the open plot ends inside a batch: (record index, reason, end time s, keep samples until s)
+_PlotEnd = tuple[int, str, float, float | None]
 
 
 class Pipeline:
@@ -86,21 +90,101 @@ class Pipeline:
     # -- inputs -------------------------------------------------------------------------------
     def on_raw(self, source_name: str, record: RawRecord) -> None:
         """One raw record of a source (already logged by the caller)."""
-        self.records += 1
-        now = record.host_mono_ns
-        self._clock(now, record.host_wall_ns)
-        if not self._calibration_sent:
-            self._emit_calibration("start", self.chain.calibration(), now)
-        try:
-            out = self.chain.feed(source_name, record)
-        except Exception as exc:  # a decoder bug must not stop the measurement
-            log.exception("decoding a record of %s failed", source_name)
-            out = Rejection("decoder_error", f"{type(exc).__name__}: {exc}")
-        if isinstance(out, Rejection):
-            self._reject(source_name, out, now)
+        self.on_raw_batch(RecordBatch.from_records([(source_name, record)]))
+
+    def on_raw_batch(self, batch: RecordBatch) -> None:
+        """Consecutive raw records (already logged by the caller): the same outputs as giving them
+        to ``on_raw`` one by one, made with numpy over the batch."""
+        n = len(batch)
+        if n == 0:
             return
-        for sample in out:
-            self._sample(source_name, sample, now)
+        self.records += n
+        mono = batch.host_mono_ns
+        if not self._calibration_sent:
+            self._emit_calibration("start", self.chain.calibration(), int(mono[0]))
+        out = self._feed(batch)
+        self.samples["force"] += len(out.forces)
+        self.samples["position"] += len(out.positions)
+        cut = self._advance_plot(batch, out) if self.plot is not None else None
+        if cut is None:
+            self._emit_batch(batch, out, 0, n)
+        else:
+            end_record, reason, end_t_s, until = cut
+            self._emit_batch(batch, out, 0, end_record + 1)
+            now = int(mono[end_record])
+            wall_minus_mono = int(batch.host_wall_ns[end_record]) - now
+            self._end_plot(round(end_t_s * 1e9), round(end_t_s * 1e9) + wall_minus_mono, reason, now, until)
+            self._emit_batch(batch, out, end_record + 1, n)
+        self._clock(int(mono[-1]), int(batch.host_wall_ns[-1]))
+        if len(out.positions):
+            self._last_position = (float(out.positions.t_s[-1]), float(out.positions.value[-1]))
+
+    def _feed(self, batch: RecordBatch) -> ChainOutput:
+        """The chain's output; a decoder bug rejects only the records it fails on."""
+        try:
+            return self.chain.feed_batch(batch)
+        except Exception as exc:  # a decoder bug must not stop the measurement
+            if len(batch) == 1:
+                log.exception("decoding a record of %s failed", batch.names[0])
+                why = Rejection("decoder_error", f"{type(exc).__name__}: {exc}")
+                return ChainOutput([(0, why)], SampleColumns.empty(), SampleColumns.empty())
+            log.exception("decoding a batch of %d records failed: retrying one by one", len(batch))
+        rejections: list[tuple[int, Rejection]] = []
+        positions, forces = [], []
+        for i in range(len(batch)):
+            one = self._feed(RecordBatch.from_records([(batch.source_name(i), batch.record(i))]))
+            rejections += [(i, why) for _, why in one.rejections]
+            code = int(batch.source[i])
+            positions.append(_at_record(one.positions, i, code))
+            forces.append(_at_record(one.forces, i, code))
+        return ChainOutput(rejections, SampleColumns.merge(positions), SampleColumns.merge(forces))
+
+    def _advance_plot(self, batch: RecordBatch, out: ChainOutput) -> _PlotEnd | None:
+        """Give the open plot the batch's samples up to where it ends, if it ends in this batch:
+        (record index, reason, end time s, keep samples until s) of that end, else None."""
+        plot = self.plot
+        assert plot is not None
+        pos, forces = out.positions, out.forces
+        idle = plot.find_idle(pos.t_s, pos.value)
+        overdue = plot.first_overdue(forces.t_s)
+        cut: _PlotEnd | None = None
+        if idle is not None:
+            cut = (int(pos.record[idle[0]]), "idle", idle[1], idle[1])
+        if overdue is not None and (cut is None or int(forces.record[overdue]) < cut[0]):
+            # open far too long (forgotten): end it so memory stays bounded; flagged plot_too_long
+            cut = (int(forces.record[overdue]), "max_duration", float(forces.t_s[overdue]), None)
+        if cut is None:
+            plot.add_positions(pos.t_s, pos.value)
+            plot.add_forces(forces.t_s, forces.value)
+            for _, why in out.rejections:
+                plot.add_rejection(why.reason, why.detail)
+            return None
+        end_record, reason = cut[0], cut[1]
+        # a record gives its position before its force(s): an idle end comes before its force
+        n_pos = int(np.searchsorted(pos.record, end_record, side="right"))
+        n_force = int(np.searchsorted(forces.record, end_record)) if reason == "idle" else overdue + 1
+        plot.add_positions(pos.t_s[:n_pos], pos.value[:n_pos])
+        plot.add_forces(forces.t_s[:n_force], forces.value[:n_force])
+        for i, why in out.rejections:
+            if i < end_record:
+                plot.add_rejection(why.reason, why.detail)
+        return cut
+
+    def _emit_batch(self, batch: RecordBatch, out: ChainOutput, first: int, end: int) -> None:
+        """The rejections and samples of records ``first..end-1`` to the sink."""
+        if first >= end:
+            return
+        mono = batch.host_mono_ns
+        for i, why in out.rejections:
+            if first <= i < end:
+                self._reject(batch.source_name(i), why, int(mono[i]))
+        for topic, key, cols in (
+            (topics.SAMPLES_POSITION, "position_mm", out.positions),
+            (topics.SAMPLES_FORCE, "force_n", out.forces),
+        ):
+            a, b = np.searchsorted(cols.record, (first, end))
+            if b > a:
+                emit_samples(self.sink, topic, key, batch.names, cols, mono, int(a), int(b))
 
     def on_control(self, event: ControlEvent) -> None:
         """A control event (already logged by the caller)."""
@@ -180,8 +264,6 @@ class Pipeline:
 
     def _reject(self, source_name: str, rejection: Rejection, now: int) -> None:
         self.rejected[rejection.reason] = self.rejected.get(rejection.reason, 0) + 1
-        if self.plot is not None:
-            self.plot.add_rejection(rejection.reason, rejection.detail)
         self.sink.emit(
             topics.REJECTION,
             {"source": source_name, "reason": rejection.reason, "detail": rejection.detail, "t_mono_ns": now},
@@ -191,43 +273,6 @@ class Pipeline:
     def _ignore(self, reason: str, event: ControlEvent, detail: str = "") -> None:
         self.ignored_events[reason] = self.ignored_events.get(reason, 0) + 1
         log.warning("control event %s ignored: %s %s", event.kind, reason, detail)
-
-    def _sample(self, source_name: str, sample: Sample, now: int) -> None:
-        signal = sample.signal
-        if signal == _FORCE:
-            self.samples["force"] += 1
-            self.sink.emit(
-                topics.SAMPLES_FORCE,
-                {
-                    "source": source_name,
-                    "t_s": sample.t_s,
-                    "device_t_s": sample.device_t_s,
-                    "force_n": sample.value,
-                },
-                now,
-            )
-            if self.plot is not None and self.plot.add_force(sample.t_s, sample.value):
-                # open far too long (forgotten): end it so memory stays bounded; flagged plot_too_long
-                end_ns = round(sample.t_s * 1e9)
-                self._end_plot(end_ns, self._wall_at(sample.t_s), "max_duration", now)
-        elif signal == _POSITION:
-            self.samples["position"] += 1
-            self.sink.emit(
-                topics.SAMPLES_POSITION,
-                {
-                    "source": source_name,
-                    "t_s": sample.t_s,
-                    "device_t_s": sample.device_t_s,
-                    "position_mm": sample.value,
-                },
-                now,
-            )
-            self._last_position = (sample.t_s, sample.value)
-            if self.plot is not None:
-                idle_since = self.plot.add_position(sample.t_s, sample.value)
-                if idle_since is not None:
-                    end_ns = round(idle_since * 1e9)
-                    self._end_plot(end_ns, self._wall_at(idle_since), "idle", now, until_t_s=idle_since)
 
     def _start_plot(self, event: ControlEvent) -> None:
         geometry = PlotGeometry.resolve(self.processing.plots, event.overrides)
@@ -294,3 +339,10 @@ class Pipeline:
         self.last_result = result
         self.plots_finished += 1
         self.sink.plot_finished(csv_row(result))
+
+
+def _at_record(cols: SampleColumns, record: int, source: int) -> SampleColumns:
+    """Samples of a one-record batch placed at ``record`` of a larger batch."""
+    n = len(cols)
+    return SampleColumns(np.full(n, record, np.intp), np.full(n, source, np.intp), cols.t_s, cols.device_t_s,
+                         cols.value)  # fmt: skip

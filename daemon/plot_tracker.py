@@ -122,29 +122,62 @@ class OpenPlot:
 
     def add_force(self, t_s: float, force_n: float) -> bool:
         """Record a force; True once the plot has been open longer than ``max_plot_s``."""
-        self._force_t.append(t_s)
-        self._force.append(force_n)
+        t = np.array([t_s])
+        self.add_forces(t, np.array([force_n]))
+        return self.first_overdue(t) is not None
+
+    def add_forces(self, t_s: np.ndarray, force_n: np.ndarray) -> None:
+        """Record forces (host monotonic s, N)."""
+        self._force_t.frombytes(np.ascontiguousarray(t_s, float).tobytes())
+        self._force.frombytes(np.ascontiguousarray(force_n, float).tobytes())
+
+    def first_overdue(self, t_s: np.ndarray) -> int | None:
+        """The first of these sample times at which the plot has been open longer than ``max_plot_s``."""
         limit = self._settings.max_plot_s
-        return limit > 0 and t_s * 1e9 - self.start_mono_ns > limit * 1e9
+        if limit <= 0 or t_s.size == 0:
+            return None
+        over = np.flatnonzero(t_s * 1e9 - self.start_mono_ns > limit * 1e9)
+        return int(over[0]) if over.size else None
 
     def add_position(self, t_s: float, position_mm: float) -> float | None:
         """Record a position; returns the time (s) of the last motion once the bar has stood still
         for ``idle_end_s`` after moving at least ``min_travel_mm`` in this plot, else None."""
-        self._pos_t.append(t_s)
-        self._pos.append(position_mm)
+        t, x = np.array([t_s]), np.array([position_mm])
+        idle = self.find_idle(t, x)
+        self.add_positions(t, x)
+        return None if idle is None else idle[1]
+
+    def add_positions(self, t_s: np.ndarray, position_mm: np.ndarray) -> None:
+        """Record positions (host monotonic s, mm) without looking for the end (see ``find_idle``)."""
+        self._pos_t.frombytes(np.ascontiguousarray(t_s, float).tobytes())
+        self._pos.frombytes(np.ascontiguousarray(position_mm, float).tobytes())
+
+    def find_idle(self, t_s: np.ndarray, position_mm: np.ndarray) -> tuple[int, float] | None:
+        """Follow the bar through these positions: ``(k, t of the last motion)`` at the first one,
+        ``k``, at which it has stood still for ``idle_end_s`` after moving ``min_travel_mm``; None if
+        it has not (the motion state then includes them all)."""
+        ts, xs = t_s.tolist(), position_mm.tolist()
+        if not ts:
+            return None
+        settings = self._settings
+        tol, idle, travel = settings.idle_travel_mm, settings.idle_end_s, settings.min_travel_mm
+        first = 0
         if self._anchor is None:
-            self._start_x = position_mm
-            self._anchor = (t_s, position_mm)
-            return None
-        if abs(position_mm - self._anchor[1]) > self._settings.idle_travel_mm:
-            self._anchor = (t_s, position_mm)
-            if self._start_x is not None and abs(position_mm - self._start_x) >= self._settings.min_travel_mm:
-                self.moved = True
-            return None
-        idle = self._settings.idle_end_s
-        if idle > 0 and self.moved and t_s - self._anchor[0] >= idle:
-            return self._anchor[0]
-        return None
+            self._start_x, self._anchor, first = xs[0], (ts[0], xs[0]), 1
+        anchor_t, anchor_x = self._anchor
+        start_x, moved = self._start_x, self.moved
+        found = None
+        for k in range(first, len(ts)):  # a dead band: each step depends on the one before
+            x = xs[k]
+            if abs(x - anchor_x) > tol:
+                anchor_t, anchor_x = ts[k], x
+                if start_x is not None and abs(x - start_x) >= travel:
+                    moved = True
+            elif idle > 0 and moved and ts[k] - anchor_t >= idle:
+                found = (k, anchor_t)
+                break
+        self._anchor, self.moved = (anchor_t, anchor_x), moved
+        return found
 
     def finish(
         self, end_mono_ns: int, end_wall_ns: int, reason: str, until_t_s: float | None = None

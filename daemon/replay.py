@@ -24,7 +24,11 @@ from pydantic import ValidationError
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource
 from stemflex.config.settings import Settings, read_toml
 from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.mcap_reader import McapScan, ReadReport, decode_inputs, read_metadata
+from stemflex.daemon.mcap_batches import input_batches
+from stemflex.daemon.mcap_reader import McapScan, ReadReport, read_metadata
+from stemflex.daemon.sink import sample_messages
+from stemflex.drivers.chain import SampleColumns
+from stemflex.drivers.record_batch import RecordBatch
 
 log = logging.getLogger(__name__)
 
@@ -247,6 +251,16 @@ class ReplaySink:
         if self.writer is not None:
             self.writer.write_json(topic, message, log_time_ns)
 
+    def emit_samples(
+        self, topic: Any, key: str, names: Sequence[str], cols: SampleColumns, log_time_ns: Any,
+        first: int, end: int,
+    ) -> None:  # fmt: skip
+        """Samples are counted; they are built as messages only for a new log."""
+        self.counts[topic.name] = self.counts.get(topic.name, 0) + end - first
+        if self.writer is not None:
+            for message, log_t in sample_messages(key, names, cols, log_time_ns, first, end):
+                self.writer.write_json(topic, message, log_t)
+
     def plot_finished(self, row: dict[str, str]) -> None:
         if not row.get("mcap_file"):
             row = {**row, "mcap_file": self.mcap_file}
@@ -316,7 +330,7 @@ def replay_recording(
     sink = ReplaySink()
     writer = sink.writer = _new_log(mcap_dir, settings, result.files, change) if mcap_dir else None
     pipeline = Pipeline(settings, sink)
-    on_raw, on_control, on_gap = pipeline.on_raw, pipeline.on_control, pipeline.on_gap
+    on_raw, on_control, on_gap = pipeline.on_raw_batch, pipeline.on_control, pipeline.on_gap
     if writer is not None:
         on_raw, on_control, on_gap = _logging_inputs(writer, on_raw, on_control, on_gap)
     last_t = 0
@@ -325,17 +339,19 @@ def replay_recording(
         scan = McapScan(path)
         sink.mcap_file = recorded_name(path)
         reported = 0
-        for kind, t, source, payload in decode_inputs(scan):
-            inputs += 1
+        for kind, t, _source, payload in input_batches(scan):
             if kind == "raw":
-                records += 1
-                on_raw(source, payload)
+                records += len(payload)
+                inputs += len(payload)
+                on_raw(payload)
             elif kind == "control":
+                inputs += 1
                 on_control(override_event(payload, plot_overrides) if plot_overrides else payload)
             else:
+                inputs += 1
                 on_gap(payload)
             last_t = t
-            if progress is not None and not inputs & 0x3FFF:
+            if progress is not None and scan.position - reported > 1 << 20:
                 progress(scan.position - reported)
                 reported = scan.position
         if progress is not None:
@@ -356,9 +372,10 @@ def replay_recording(
 def _logging_inputs(writer: Any, on_raw: Any, on_control: Any, on_gap: Any) -> tuple[Any, Any, Any]:
     """The pipeline's input methods, each writing its input to the new log first (as live does)."""
 
-    def raw(source: str, record: Any) -> None:
-        writer.write_raw(source, record)
-        on_raw(source, record)
+    def raw(batch: RecordBatch) -> None:
+        for i in range(len(batch)):
+            writer.write_raw(batch.source_name(i), batch.record(i))
+        on_raw(batch)
 
     def control(event: Any) -> None:
         writer.write_json(topics.CONTROL, event.to_dict(), event.t_mono_ns)

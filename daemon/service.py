@@ -39,12 +39,14 @@ from stemflex.daemon.plot_plan import PlotPlan
 from stemflex.daemon.plots_csv import PlotsCsv
 from stemflex.daemon.status import check_health, status_line
 from stemflex.drivers.acquisition import Gap
+from stemflex.drivers.record_batch import RecordBatch
 
 log = logging.getLogger(__name__)
 
 PLOTS_CSV_NAME = "plots.csv"
 COMMAND_WAIT_S = 5.0  # a control client waits this long for the loop to take its command
 LOOP_POLL_S = 0.02  # longest a command waits for the loop while no record arrives
+BATCH_MAX = 1024  # most records the loop takes off the queue to process as one batch
 REPAIR_TIME_USEC = 120_000_000  # start time asked of systemd per MCAP file repaired at start
 
 
@@ -221,24 +223,14 @@ class Service:
     # -- loop ---------------------------------------------------------------------------------
     def _loop(self) -> None:
         acquisition = self.acquisition
-        writer = self.writer
-        pipeline = self.pipeline
-        records = self._records
         commands = self._commands
         while not self._stop.is_set():
             item = acquisition.get(LOOP_POLL_S)
             if item is not None:
-                if type(item) is tuple:  # the hot path, inline
-                    source_name, record = item
-                    writer.write_raw(source_name, record)
-                    try:
-                        pipeline.on_raw(source_name, record)
-                    except Exception:
-                        self._pipeline_failed(source_name)
-                    records[source_name] = records.get(source_name, 0) + 1
-                    self._last_record_mono = time.monotonic()
-                else:
-                    self._handle(item)
+                items = [item]  # and whatever else has queued up meanwhile (never waits for more)
+                while len(items) < BATCH_MAX and (more := acquisition.get(0)) is not None:
+                    items.append(more)
+                self._handle(items)
             if not commands.empty():
                 self._run_commands()
             now = time.monotonic()
@@ -246,19 +238,32 @@ class Service:
             if now - self._last_tick_mono >= self._tick_interval_s():
                 self._tick(now)
 
-    def _handle(self, item: tuple[str, Any] | Gap) -> None:
-        """One acquisition item: raw record (logged, then processed) or gap (logged, then processed)."""
-        if isinstance(item, Gap):
-            self._on_gap(item)
+    def _handle(self, items: list[tuple[str, Any] | Gap]) -> None:
+        """Acquisition items in order: each raw record is logged, then the records are processed
+        as one batch per run between gaps (a gap is logged, then processed, in its place)."""
+        writer = self.writer
+        records = self._records
+        run: list[tuple[str, Any]] = []
+        for item in items:
+            if type(item) is tuple:
+                source_name, record = item
+                writer.write_raw(source_name, record)
+                run.append(item)
+                records[source_name] = records.get(source_name, 0) + 1
+            else:
+                self._process(run)
+                run = []
+                self._on_gap(item)  # type: ignore[arg-type]
+        self._process(run)
+
+    def _process(self, run: list[tuple[str, Any]]) -> None:
+        if not run:
             return
-        source_name, record = item
-        self.writer.write_raw(source_name, record)
-        try:
-            self.pipeline.on_raw(source_name, record)
-        except Exception:
-            self._pipeline_failed(source_name)
-        self._records[source_name] = self._records.get(source_name, 0) + 1
         self._last_record_mono = time.monotonic()
+        try:
+            self.pipeline.on_raw_batch(RecordBatch.from_records(run))
+        except Exception:
+            self._pipeline_failed(run[0][0])
 
     def _pipeline_failed(self, what: str) -> None:
         """A pipeline bug on one input: counted and logged (the input is in the log), never fatal."""
@@ -480,7 +485,7 @@ class Service:
         """Records already read when the stop came are logged and processed too: none is lost."""
         drained = 0
         while (item := self.acquisition.get(0)) is not None:
-            self._handle(item)
+            self._handle([item])
             drained += 1
         if drained:
             log.info("processed %d records read before the stop", drained)

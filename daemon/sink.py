@@ -7,11 +7,14 @@ Live: MCAP writer + plots.csv (``LogSink``). Replay: a new CSV and optionally a 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
 from stemflex.daemon.mcap_topics import JsonTopic
+from stemflex.drivers.chain import SampleColumns
 
 
 class PipelineSink(Protocol):
@@ -81,3 +84,31 @@ class LogSink:
             row = {**row, "mcap_file": os.path.basename(path) if path else ""}
         if self.plots is not None:
             self.plots.append(row)
+
+
+def sample_messages(
+    key: str, names: Sequence[str], cols: SampleColumns, log_time_ns: np.ndarray, first: int, end: int
+) -> Iterator[tuple[dict[str, Any], int]]:
+    """The JSON messages of samples ``first..end-1`` (``key``: "force_n" or "position_mm") and their
+    log times (the host monotonic ns of the record each came with)."""
+    times = log_time_ns[cols.record[first:end]].tolist()
+    sources = cols.source[first:end].tolist()
+    device = cols.device_t_s[first:end].tolist()
+    for t, d, v, src, log_t in zip(
+        cols.t_s[first:end].tolist(), device, cols.value[first:end].tolist(), sources, times, strict=True
+    ):
+        yield {"source": names[src], "t_s": t, "device_t_s": None if d != d else d, key: v}, log_t
+
+
+def emit_samples(
+    sink: Any, topic: JsonTopic, key: str, names: Sequence[str], cols: SampleColumns, log_time_ns: np.ndarray,
+    first: int, end: int,
+) -> None:
+    """Samples ``first..end-1`` of ``cols`` to ``sink``: by its ``emit_samples`` if it has one (a
+    sink that only counts them need not build a message each), else one ``emit`` per sample."""
+    batch_emit = getattr(sink, "emit_samples", None)
+    if batch_emit is not None:
+        batch_emit(topic, key, names, cols, log_time_ns, first, end)
+        return
+    for message, log_t in sample_messages(key, names, cols, log_time_ns, first, end):
+        sink.emit(topic, message, log_t)

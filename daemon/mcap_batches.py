@@ -1,0 +1,201 @@
+"""The recorded pipeline inputs of a log with the raw records in batches, for fast replay.
+
+The same inputs, in the same order, as ``mcap_reader.decode_inputs``, except that each run of
+consecutive raw records (of any sources) comes as one ``("raw", log time of its last record, "",
+RecordBatch)``; control events and gaps come one by one between the runs. A chunk is read through
+its message indexes where they describe it completely (every byte of the chunk is a message they
+list): the messages' headers are then gathered with numpy and the records of the sample topics are
+never touched. Other chunks (the first ones, which define the channels; damaged indexes) are walked
+record by record. Damage is handled and reported by the scan exactly as for ``decode_inputs``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+from stemflex.daemon import mcap_topics as topics
+from stemflex.daemon.mcap_reader import ChannelInfo, Converter, Input, McapScan, input_converter
+from stemflex.drivers.record_batch import RecordBatch
+
+# an MCAP message record's header: opcode, record length, channel, sequence, log and publish time
+_MESSAGE_HEAD = np.dtype(
+    [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log_time", "<u8"),
+     ("publish_time", "<u8")]
+)  # fmt: skip
+_HEAD = _MESSAGE_HEAD.itemsize  # 31
+_OP_MESSAGE = 5
+_RAW = object()  # marks a raw record found by the record-by-record walk
+
+
+def input_batches(scan: McapScan) -> Iterator[Input]:
+    """The scan's pipeline inputs with raw records in batches (see module doc)."""
+    reader = _BatchReader(scan)
+    scan.chunk_reader = reader.chunk
+    for item in scan.messages(convert=reader.converter):
+        if item[0] is _RAW:  # a message outside any chunk
+            _, code, buf, start, end, log_time = item
+            yield from reader.batches(buf, [(code, start, end, log_time)])
+        else:
+            yield item
+
+
+class _BatchReader:
+    def __init__(self, scan: McapScan) -> None:
+        self.scan = scan
+        self.names: list[str] = []  # raw sources in order of appearance
+        self.codes: dict[int, int] = {}  # raw channel id -> index into names
+        self.topics: list[str] = []  # topic of each code
+
+    def converter(self, info: ChannelInfo) -> Converter | None:
+        """Raw channels: a marker that the chunk reader collects; others: the usual converter."""
+        source = topics.source_of(info.topic)
+        if source is None or info.message_encoding != topics.RAW_ENCODING:
+            return input_converter(info)
+        if source not in self.names:
+            self.names.append(source)
+            self.topics.append(info.topic)
+        code = self.names.index(source)
+        self.codes[info.id] = code
+
+        def mark(buf: bytes, start: int, end: int, log_time: int, _publish: int) -> tuple[Any, ...]:
+            return (_RAW, code, buf, start, end, log_time)
+
+        return mark
+
+    # -- one chunk
+    def chunk(
+        self,
+        scan: McapScan,
+        records: bytes,
+        wanted: Callable[[ChannelInfo], Converter | None],
+        selected: dict[int, Converter | None],
+        indexes: list[tuple[int, bytes]],
+    ) -> Iterator[Input]:
+        heads = self._indexed_heads(scan, records, indexes, wanted, selected)
+        if heads is None:
+            yield from self._walk(scan, records, wanted, selected)
+            return
+        offsets, head = heads
+        is_input = np.zeros(65536, bool)
+        is_input[[ch for ch, convert in selected.items() if convert is not None]] = True
+        keep = is_input[head["channel"]]
+        if not keep.any():
+            return
+        offsets, head = offsets[keep], head[keep]
+        report = scan.report
+        log_times = head["log_time"]
+        report.messages += int(offsets.size)
+        low, high = int(log_times.min()), int(log_times.max())
+        report.start_ns = low if report.start_ns is None else min(report.start_ns, low)
+        report.end_ns = high if report.end_ns is None else max(report.end_ns, high)
+        code_of = np.full(65536, -1, np.int64)
+        for channel, code in self.codes.items():
+            code_of[channel] = code
+        codes = code_of[head["channel"]]
+        starts = offsets + _HEAD
+        ends = offsets + 9 + head["length"].astype(np.int64)
+        raw = codes >= 0
+        bounds = np.flatnonzero(np.diff(raw.astype(np.int8))) + 1
+        for a, b in zip([0, *bounds.tolist()], [*bounds.tolist(), raw.size], strict=True):
+            if raw[a]:
+                sizes = ends[a:b] - starts[a:b]
+                yield from self._batch(records, codes[a:b], starts[a:b], sizes, int(log_times[b - 1]))
+                continue
+            for k in range(a, b):  # control events and gaps: one at a time
+                ch = int(head["channel"][k])
+                convert = selected[ch]
+                assert convert is not None
+                try:
+                    yield convert(
+                        records, int(starts[k]), int(ends[k]), int(log_times[k]), int(head["publish_time"][k])
+                    )
+                except ValueError as exc:
+                    self._rejected(scan.channels[ch].topic, exc)
+
+    def _indexed_heads(
+        self,
+        scan: McapScan,
+        records: bytes,
+        indexes: list[tuple[int, bytes]],
+        wanted: Callable[[ChannelInfo], Converter | None],
+        selected: dict[int, Converter | None],
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """(offsets, message headers) of every message of the chunk in record order, from its
+        message indexes; None unless they check out and cover every byte of the chunk."""
+        if not indexes:
+            return None
+        entries = np.concatenate([np.frombuffer(e, "<u8").reshape(-1, 2) for _, e in indexes])
+        if entries.size == 0:
+            return None
+        first = int(entries[:, 1].min())
+        if 0 < first <= len(records):  # the channel definitions that come before the messages
+            counted = scan.report.messages
+            for _ in scan._chunk_messages(records[:first], wanted, selected):
+                scan.report.messages = counted  # the walk of the whole chunk counts it
+                return None  # a message the indexes do not list
+        for ch, _ in indexes:
+            if ch not in selected:
+                info = scan.channels.get(ch)
+                if info is None:
+                    return None  # defined in this chunk (or lost): the walk finds out
+                selected[ch] = wanted(info)
+        channels = np.concatenate([np.full(len(e) // 16, ch, np.int64) for ch, e in indexes])
+        order = np.argsort(entries[:, 1], kind="stable")
+        offsets = entries[order, 1].astype(np.int64)
+        channels = channels[order]
+        if offsets[-1] + _HEAD > len(records):
+            return None
+        u8 = np.frombuffer(records, np.uint8)
+        head = u8[offsets[:, None] + np.arange(_HEAD)].view(_MESSAGE_HEAD)[:, 0]
+        ends = offsets + 9 + head["length"].astype(np.int64)
+        if (
+            np.any(head["op"] != _OP_MESSAGE)
+            or np.any(head["channel"] != channels)
+            or np.any(ends[:-1] != offsets[1:])
+            or ends[-1] != len(records)
+        ):
+            return None
+        return offsets, head
+
+    def _walk(
+        self,
+        scan: McapScan,
+        records: bytes,
+        wanted: Callable[[ChannelInfo], Converter | None],
+        selected: dict[int, Converter | None],
+    ) -> Iterator[Input]:
+        """A chunk record by record (registers the channels it defines); raw runs still batched."""
+        run: list[tuple[int, int, int, int]] = []
+        for item in scan._chunk_messages(records, wanted, selected):
+            if item[0] is _RAW:
+                run.append((item[1], item[3], item[4], item[5]))
+                continue
+            if run:
+                yield from self.batches(records, run)
+                run = []
+            yield item
+        if run:
+            yield from self.batches(records, run)
+
+    def batches(self, buf: bytes, run: list[tuple[int, int, int, int]]) -> Iterator[Input]:
+        """One batch of (code, start, end, log time) raw records of ``buf``."""
+        cols = np.array(run, np.int64).reshape(-1, 4)
+        yield from self._batch(buf, cols[:, 0], cols[:, 1], cols[:, 2] - cols[:, 1], int(cols[-1, 3]))
+
+    def _batch(
+        self, buf: bytes, codes: np.ndarray, starts: np.ndarray, sizes: np.ndarray, last_log: int
+    ) -> Iterator[Input]:
+        present, local = np.unique(codes, return_inverse=True)
+        names = tuple(self.names[int(c)] for c in present)
+        batch, bad = RecordBatch.from_encoded(buf, starts, sizes, local, names)
+        for code in codes[bad].tolist():
+            self._rejected(self.topics[int(code)], ValueError())
+        if len(batch):
+            yield ("raw", last_log, "", batch)
+
+    def _rejected(self, topic: str, exc: Exception) -> None:
+        key = f"{topic}: {type(exc).__name__}"
+        rejected = self.scan.report.rejected_inputs
+        rejected[key] = rejected.get(key, 0) + 1
