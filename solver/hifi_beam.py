@@ -1,13 +1,25 @@
 """One discretized inextensible stem (a discrete elastica) and the geometry its contacts need.
 
 Why a module of its own: `hifi_row` assembles rows of these stems; everything here is a pure function of
-the segment angles, vectorized with numpy, with exact first and second derivatives for Newton.
+the segment angles, vectorized with numpy over many stems and contact heights at once, with exact first
+and second derivatives for Newton.
 
 Dimensionless: stem length 1, EI 1 (lengths in units of l, forces in EI/l^2). A stem of n segments of
 length ds = 1/n, segment angles theta_j (from the vertical, positive toward +x) at the segment
 midpoints. Bending energy U = 1/(2 ds) [2 theta_1^2 + sum_j (theta_j - theta_{j-1})^2]: curvature
 differences between midpoints, the clamp seen from the first midpoint at ds/2 (hence the factor 2),
 no energy in the last half segment (free end). This is second order in ds.
+
+Contact surface (what the bar and the neighbour's nodes touch), `curve`:
+- "spline": the quadratic B-spline of the node polygon: between the midpoints of segments j
+  and j + 1 a parabola with the node between them as its control point, so the tangent turns from
+  theta_j to theta_j+1 along the whole piece (curvature spread as in the elastica), straight in the
+  first and last half segment. A point sliding along it sees the normal turn at the stem's own rate.
+- "blend" (default for now): the polyline, made C1 only within 0.1 ds (in height) of each inner
+  node; the normal turns by the whole angle step over that short stretch (the model of the first
+  shipped reference grid).
+Both are written X(theta, Y) = x_v + G(a, b, Y - y_v): x_v, y_v a node, a, b the angles of the two
+segments of the piece, G a function of three scalars whose gradient and Hessian are closed-form.
 """
 
 from __future__ import annotations
@@ -18,6 +30,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+BLEND = 0.1
+CURVES = ("spline", "blend")
+DEFAULT_CURVE = "blend"
 
 
 def bending_matrix(n_segments: int) -> Array:
@@ -31,11 +48,14 @@ def bending_matrix(n_segments: int) -> Array:
     return k / ds
 
 
-def node_positions(theta: Array, x_base: float) -> tuple[Array, Array]:
-    """Node coordinates (n + 1 each, base first) of the stem with segment angles theta."""
+def node_positions(theta: Array, x_base: float | Array) -> tuple[Array, Array]:
+    """Node coordinates (..., n + 1), base first, of stems with segment angles theta (..., n)."""
+    theta = np.asarray(theta, dtype=float)
     ds = 1.0 / theta.shape[-1]
-    x = np.concatenate(([x_base], x_base + ds * np.cumsum(np.sin(theta))))
-    y = np.concatenate(([0.0], ds * np.cumsum(np.cos(theta))))
+    xb = np.broadcast_to(np.asarray(x_base, dtype=float), theta.shape[:-1])[..., None]
+    zero = np.zeros((*theta.shape[:-1], 1))
+    x = np.concatenate((xb, xb + ds * np.cumsum(np.sin(theta), axis=-1)), axis=-1)
+    y = np.concatenate((zero, ds * np.cumsum(np.cos(theta), axis=-1)), axis=-1)
     return x, y
 
 
@@ -46,20 +66,156 @@ def tip_jacobian(theta: Array) -> tuple[Array, Array]:
 
 
 @dataclass(frozen=True)
-class LevelCrossing:
-    """Where the stem's centreline crosses the height Y: x there, and its derivatives.
+class Crossings:
+    """Where m stems cross the heights Y[m]: X = x_v + G(a, b, w), w = Y - y_v; arrays over the m rows.
 
-    Inside segment j (0-based): X(theta, Y) = x_j + (Y - y_j) tan(theta_j) (x_j, y_j its lower node).
-    Within `blend` * ds of an inner node the two segments' lines are joined by a parabola in Y, so X is
-    C1: a contact point sliding over a node sees the normal turn continuously (a polyline's kink has no
-    equilibrium for a frictionless point and stalls Newton). The gradient of X is the generalized force
-    of a unit *horizontal* component of a force normal to the curve, so a multiplier on a horizontal
-    gap is directly the horizontal contact force.
+    ref: the node v (x_v, y_v depend on the angles below it, 0..v-1); ia, ib: the angles a, b of the
+    piece (ib == ia and G_b = 0 on a straight piece); g: dG/d(a, b, w) (m, 3), g[:, 2] = dX/dY, the
+    local slope dx/dy; hg: the Hessian of G (m, 3, 3); segment: the segment nearest the crossing.
+    """
+
+    x: Array
+    slope: Array
+    ref: IntArray
+    ia: IntArray
+    ib: IntArray
+    g: Array
+    hg: Array
+    segment: IntArray
+
+
+def crossings(
+    theta: Array,
+    x_base: Array,
+    y_level: Array,
+    *,
+    curve: str = DEFAULT_CURVE,
+    segment: int | None = None,
+) -> Crossings:
+    """The crossings of heights y_level (m,) by stems theta (m, n) based at x_base (m,).
+
+    Above the tip the last segment is extended; ``segment`` forces that straight segment for every row
+    (the contact pinned at the tip: the slip state).
+    """
+    theta = np.atleast_2d(np.asarray(theta, dtype=float))
+    m, n = theta.shape
+    ds = 1.0 / n
+    y_lev = np.broadcast_to(np.asarray(y_level, dtype=float), (m,))
+    x, y = node_positions(theta, np.broadcast_to(np.asarray(x_base, dtype=float), (m,)))
+    rows = np.arange(m)
+    ref = np.zeros(m, dtype=np.int64)
+    ia = np.zeros(m, dtype=np.int64)
+    kind = np.zeros(m, dtype=np.int64)  # 0 straight, 1 spline parabola, 2 blend parabola
+    if segment is not None:
+        ia[:] = segment
+        ref[:] = segment
+    elif curve == "spline":
+        mids = y[:, :-1] + 0.5 * ds * np.cos(theta)
+        k = np.sum(mids <= y_lev[:, None], axis=1)
+        inner = (k > 0) & (k < n)
+        ref = np.where(inner, k, np.where(k == 0, 0, n - 1))
+        ia = np.where(inner, k - 1, ref)
+        kind[inner] = 1
+    elif curve == "blend":
+        j = np.minimum(np.sum(y[:, 1:] < y_lev[:, None], axis=1), n - 1)
+        delta = BLEND * ds
+        up = (j < n - 1) & (y[rows, np.minimum(j + 1, n)] - y_lev < delta)
+        down = ~up & (j > 0) & (y_lev - y[rows, j] < delta)
+        ia = np.where(up, j, np.where(down, j - 1, j))
+        ref = np.where(up, j + 1, np.where(down, j, j))
+        kind[up | down] = 2
+    else:
+        raise ValueError(f"curve must be one of {CURVES}, got {curve!r}")
+    ib = np.where(kind > 0, ia + 1, ia)
+    a = theta[rows, ia]
+    b = theta[rows, ib]
+    w = y_lev - y[rows, ref]
+    gx = np.zeros(m)
+    g = np.zeros((m, 3))
+    hg = np.zeros((m, 3, 3))
+    seg = ia.copy()
+    for code, fn in ((0, _straight), (1, _spline_piece), (2, _blend_piece)):
+        sel = kind == code
+        if sel.any():
+            gx[sel], g[sel], hg[sel], upper = fn(a[sel], b[sel], w[sel], ds)
+            seg[sel] = np.where(upper, ib[sel], ia[sel])
+    return Crossings(x[rows, ref] + gx, g[:, 2].copy(), ref, ia, ib, g, hg, seg)
+
+
+def _straight(a: Array, b: Array, w: Array, ds: float) -> tuple[Array, Array, Array, Array]:
+    """G = w tan(a): the line of segment a through its lower node."""
+    t = np.tan(a)
+    sec2 = 1.0 + t * t
+    g = np.zeros((a.size, 3))
+    h = np.zeros((a.size, 3, 3))
+    g[:, 0] = w * sec2
+    g[:, 2] = t
+    h[:, 0, 0] = 2.0 * w * sec2 * t
+    h[:, 0, 2] = h[:, 2, 0] = sec2
+    return w * t, g, h, np.zeros(a.size, dtype=bool)
+
+
+def _blend_piece(a: Array, b: Array, w: Array, ds: float) -> tuple[Array, Array, Array, Array]:
+    """G = tan(a) w + (tan(b) - tan(a)) (w + delta)^2 / (4 delta), |w| <= delta = BLEND ds: C1 at the node."""
+    delta = BLEND * ds
+    ta, tb = np.tan(a), np.tan(b)
+    sa2, sb2 = 1.0 + ta * ta, 1.0 + tb * tb
+    wp = w + delta
+    q = wp * wp / (4.0 * delta)
+    r = wp / (2.0 * delta)
+    g = np.stack([sa2 * (w - q), sb2 * q, ta + (tb - ta) * r], axis=1)
+    h = np.zeros((a.size, 3, 3))
+    h[:, 0, 0] = 2.0 * sa2 * ta * (w - q)
+    h[:, 1, 1] = 2.0 * sb2 * tb * q
+    h[:, 0, 2] = h[:, 2, 0] = sa2 * (1.0 - r)
+    h[:, 1, 2] = h[:, 2, 1] = sb2 * r
+    h[:, 2, 2] = (tb - ta) / (2.0 * delta)
+    return ta * w + (tb - ta) * q, g, h, w >= 0
+
+
+def _spline_piece(a: Array, b: Array, w: Array, ds: float) -> tuple[Array, Array, Array, Array]:
+    """The parabola from the midpoint of segment a over the node to the midpoint of segment b.
+
+    P(u) - node = ds/2 [u^2 (sin b, cos b) - (1 - u)^2 (sin a, cos a)], u in [0, 1]; the height w fixes
+    u (a quadratic), G = the x of P(u). Derivatives by the implicit function theorem: with
+    lam = p_u / r_u (the slope) and L = p - lam r, grad G = L_q and
+    Hess G = L_qq + L_qu u_q^T + u_q L_uq^T + L_uu u_q u_q^T, u_q = -(r_a, r_b, -1) / r_u.
+    """
+    h2 = 0.5 * ds
+    sa, ca, sb, cb = np.sin(a), np.cos(a), np.sin(b), np.cos(b)
+    eta = w / h2
+    u = (ca + eta) / (ca + np.sqrt(np.maximum(ca * ca + (cb - ca) * (ca + eta), 0.0)))
+    v = 1.0 - u
+    p = h2 * (u * u * sb - v * v * sa)
+    p_u = ds * (u * sb + v * sa)
+    r_u = ds * (u * cb + v * ca)
+    lam = p_u / r_u
+    p_a, p_b = -h2 * v * v * ca, h2 * u * u * cb
+    r_a, r_b = h2 * v * v * sa, -h2 * u * u * sb
+    g = np.stack([p_a - lam * r_a, p_b - lam * r_b, lam], axis=1)
+    uq = np.stack([-r_a / r_u, -r_b / r_u, 1.0 / r_u], axis=1)
+    l_uq = np.stack(
+        [ds * v * ca + lam * ds * v * sa, ds * u * cb + lam * ds * u * sb, np.zeros(a.size)], axis=1
+    )
+    l_uu = ds * (sb - sa) - lam * ds * (cb - ca)
+    h = np.zeros((a.size, 3, 3))
+    h[:, 0, 0] = h2 * v * v * (sa - lam * ca)
+    h[:, 1, 1] = -h2 * u * u * (sb - lam * cb)
+    h += l_uq[:, :, None] * uq[:, None, :] + uq[:, :, None] * l_uq[:, None, :]
+    h += l_uu[:, None, None] * uq[:, :, None] * uq[:, None, :]
+    return p, g, h, u >= 0.5
+
+
+@dataclass(frozen=True)
+class LevelCrossing:
+    """Where one stem's contact surface crosses the height Y: x there, and its derivatives.
+
+    The gradient of X is the generalized force of a unit *horizontal* component of a force normal to
+    the curve, so a multiplier on a horizontal gap is directly the horizontal contact force.
     """
 
     x: float
     segment: int
-    tau: float  # fraction along the crossed segment (0 at its lower node); > 1 past the tip
     grad: Array  # dX/dtheta (n,)
     hess: Array  # d2X/dtheta2 (n, n)
     dx_dy: float  # dX/dY, the slope dx/dy of the curve there
@@ -67,100 +223,49 @@ class LevelCrossing:
     d2x_dy2: float
 
 
-BLEND = 0.1
-
-
 def level_crossing(
-    theta: Array, x_base: float, y_level: float, segment: int | None = None, blend: float = BLEND
+    theta: Array,
+    x_base: float,
+    y_level: float,
+    segment: int | None = None,
+    curve: str = DEFAULT_CURVE,
 ) -> LevelCrossing:
-    """The first crossing of height y_level by the stem (extrapolating the last segment past the tip).
+    """The crossing of height y_level by one stem, with dense derivatives (see `crossings`)."""
+    theta = np.asarray(theta, dtype=float)
+    n = theta.size
+    c = crossings(theta[None, :], np.array([x_base]), np.array([y_level]), curve=curve, segment=segment)
+    grad, diag, q = expand(theta, c.ref[0], c.ia[0], c.ib[0], c.g[0])
+    hg = c.hg[0]
+    hess = np.diag(diag) + q.T @ hg @ q
+    del n
+    return LevelCrossing(
+        x=float(c.x[0]),
+        segment=int(c.segment[0]),
+        grad=grad,
+        hess=hess,
+        dx_dy=float(c.slope[0]),
+        d2x_dtheta_dy=q.T @ hg[:, 2],
+        d2x_dy2=float(hg[2, 2]),
+    )
 
-    ``segment`` forces the crossed segment and turns blending off (the contact pinned at the tip).
+
+def expand(theta: Array, ref: int, ia: int, ib: int, g: Array) -> tuple[Array, Array, Array]:
+    """Dense pieces of one crossing: grad X (n,), the diagonal part of Hess X (n,), Q (3, n).
+
+    Hess X = diag + Q^T hg Q, Q the derivatives of (a, b, w) with respect to theta.
     """
-    n = theta.shape[-1]
+    n = theta.size
     ds = 1.0 / n
-    x, y = node_positions(theta, x_base)
-    if segment is None:
-        above = np.nonzero(y[1:] >= y_level)[0]
-        j = int(above[0]) if above.size else n - 1
-        delta = blend * ds
-        if j < n - 1 and y[j + 1] - y_level < delta:
-            return _blended(theta, x, y, j, y_level, delta)
-        if j > 0 and y_level - y[j] < delta:
-            return _blended(theta, x, y, j - 1, y_level, delta)
-    else:
-        j = segment
-    tj = theta[j]
-    cj = np.cos(tj)
-    tan_j = np.tan(tj)
-    sec2 = 1.0 / (cj * cj)
-    rise = y_level - y[j]
+    s, c = np.sin(theta[:ref]), np.cos(theta[:ref])
+    sigma = g[2]
     grad = np.zeros(n)
-    st, ct = np.sin(theta[:j]), np.cos(theta[:j])
-    grad[:j] = ds * (ct + st * tan_j)
-    grad[j] = rise * sec2
-    hess = np.zeros((n, n))
-    idx = np.arange(j)
-    hess[idx, idx] = ds * (-st + ct * tan_j)
-    hess[idx, j] = hess[j, idx] = ds * st * sec2
-    hess[j, j] = 2.0 * rise * sec2 * tan_j
-    d2 = np.zeros(n)
-    d2[j] = sec2
-    return LevelCrossing(
-        x=float(x[j] + rise * tan_j),
-        segment=j,
-        tau=float(rise / (ds * cj)),
-        grad=grad,
-        hess=hess,
-        dx_dy=float(tan_j),
-        d2x_dtheta_dy=d2,
-        d2x_dy2=0.0,
-    )
-
-
-def _blended(theta: Array, x: Array, y: Array, j: int, y_level: float, delta: float) -> LevelCrossing:
-    """X near the node v between segments j and j + 1: x_v + a (Y - y_v) + (b - a) w^2 / (4 delta).
-
-    a, b = tan(theta_j), tan(theta_j+1), w = Y - y_v + delta in [0, 2 delta]; C1 with both lines.
-    """
-    n = theta.shape[-1]
-    ds = 1.0 / n
-    v = j + 1
-    a, b = np.tan(theta[j]), np.tan(theta[j + 1])
-    sa2, sb2 = 1.0 + a * a, 1.0 + b * b  # sec^2
-    dy = y_level - y[v]
-    w = dy + delta
-    q = w * w / (4.0 * delta)
-    r = w / (2.0 * delta)
-    sigma = a + (b - a) * r  # local slope dX/dY
-    c = np.zeros(n)
-    e = np.zeros(n)
-    c[:v] = ds * np.cos(theta[:v])  # d x_v / d theta
-    e[:v] = -ds * np.sin(theta[:v])  # d y_v / d theta
-    big_a = np.zeros(n)
-    big_b = np.zeros(n)
-    big_a[j] = sa2
-    big_b[j + 1] = sb2
-    grad = c - sigma * e + (dy - q) * big_a + q * big_b
-    d_c = np.zeros(n)
-    d_e = np.zeros(n)
-    d_c[:v] = -ds * np.sin(theta[:v])
-    d_e[:v] = -ds * np.cos(theta[:v])
-    hess = np.diag(d_c - sigma * d_e)
-    hess[j, j] += (dy - q) * 2.0 * sa2 * a
-    hess[j + 1, j + 1] += q * 2.0 * sb2 * b
-    diff = big_b - big_a
-    hess -= np.outer(e, big_a) + np.outer(big_a, e)
-    hess -= r * (np.outer(diff, e) + np.outer(e, diff))
-    hess += (b - a) / (2.0 * delta) * np.outer(e, e)
-    d_sigma = big_a + diff * r - (b - a) * e / (2.0 * delta)
-    return LevelCrossing(
-        x=float(x[v] + a * dy + (b - a) * q),
-        segment=j if dy < 0 else j + 1,
-        tau=float((y_level - y[j]) / (ds * np.cos(theta[j])) if dy < 0 else dy / (ds * np.cos(theta[j + 1]))),
-        grad=grad,
-        hess=hess,
-        dx_dy=float(sigma),
-        d2x_dtheta_dy=d_sigma,
-        d2x_dy2=float((b - a) / (2.0 * delta)),
-    )
+    diag = np.zeros(n)
+    q = np.zeros((3, n))
+    grad[:ref] = ds * (c + sigma * s)
+    grad[ia] += g[0]
+    grad[ib] += g[1]
+    diag[:ref] = ds * (sigma * c - s)
+    q[0, ia] = 1.0
+    q[1, ib] = 1.0
+    q[2, :ref] = ds * s
+    return grad, diag, q

@@ -27,14 +27,17 @@ from numpy.typing import NDArray
 from scipy.linalg import LinAlgError, lu_factor, lu_solve
 from scipy.optimize import minimize_scalar
 from stemflex.solver.hifi_beam import (
-    LevelCrossing,
+    DEFAULT_CURVE,
+    Crossings,
     bending_matrix,
+    crossings,
     level_crossing,
     node_positions,
     tip_jacobian,
 )
 
 Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 DEFAULT_SEGMENTS = 32
 _GAP_TOL = 1e-10
@@ -151,6 +154,7 @@ class RowModel:
         stems: int,
         segments: int = DEFAULT_SEGMENTS,
         penalty: float = 1e4,
+        curve: str = DEFAULT_CURVE,
     ) -> None:
         if not 0.0 < height < 1.0:
             raise ValueError("bar height must be between 0 and the stem length")
@@ -164,6 +168,7 @@ class RowModel:
         self.k = bending_matrix(self.n)
         self.kappa = float(penalty)
         self.eps = 1e-6
+        self.curve = curve
 
     # ----- geometry of one state -----
     def base_x(self, i: int) -> float:
@@ -171,25 +176,38 @@ class RowModel:
 
     def node_gaps(self, theta: Array, i: int) -> Array:
         """Horizontal gaps (n,) between nodes 1..n of stem i and the body of stem i + 1 (inf above it)."""
-        return self._gaps(theta[i], theta[i + 1], i)[0]
+        return self.block_gaps(theta[i : i + 2], i)
 
-    def _gaps(self, th_a: Array, th_b: Array, i: int) -> tuple[Array, dict[int, LevelCrossing]]:
-        """Gaps of stem i's nodes to stem i + 1 and the crossings of the nodes that may touch."""
-        xa, ya = node_positions(th_a, self.base_x(i))
-        xn, yn = node_positions(th_b, self.base_x(i + 1))
-        gaps = np.interp(ya[1:], yn, xn) - xa[1:]  # the polyline: within ds^2 of the blended curve
-        gaps[ya[1:] > yn[-1]] = np.inf
-        near: dict[int, LevelCrossing] = {}
-        for k in np.nonzero(gaps < 0.05 * self.ds)[0]:
-            lc = level_crossing(th_b, self.base_x(i + 1), ya[k + 1])
-            near[int(k)] = lc
-            gaps[k] = lc.x - xa[k + 1]
-        return gaps, near
+    def block_gaps(self, th: Array, front: int) -> Array:
+        """Gaps (nb - 1, n) of the nodes 1..n of each stem of a block to the next stem's contact surface."""
+        x, y = node_positions(th, self.s * (front + np.arange(th.shape[0])))
+        gaps, pb, node, cr = self._candidates(th, x, y, front)
+        if pb.size:
+            gaps[pb, node - 1] = cr.x - x[pb, node]
+        return gaps
+
+    def _candidates(
+        self, th: Array, x: Array, y: Array, front: int
+    ) -> tuple[Array, IntArray, IntArray, Crossings | None]:
+        """Polyline gaps of every node of the block to the next stem, and the crossings of the nodes
+        within 0.05 ds (the only ones that may touch): pair index, node index (1..n), crossings."""
+        nb, n = th.shape
+        if nb < 2:
+            return np.zeros((0, n)), np.zeros(0, np.int64), np.zeros(0, np.int64), None
+        off = 4.0 * np.arange(nb)[:, None]  # stacks the stems' (monotone) heights into one table
+        yq = y[:-1, 1:] + off[1:]
+        gaps = np.interp(yq.ravel(), (y + off).ravel(), x.ravel()).reshape(nb - 1, n) - x[:-1, 1:]
+        gaps[y[:-1, 1:] > y[1:, -1:]] = np.inf
+        pb, k = np.nonzero(gaps < 0.05 * self.ds)
+        if not pb.size:
+            return gaps, pb, k, None
+        node = k + 1
+        cr = crossings(th[pb + 1], self.s * (front + pb + 1), y[pb, node], curve=self.curve)
+        return gaps, pb, node, cr
 
     def shapes(self, theta: Array) -> Array:
         out = np.empty((self.t, self.n + 1, 2))
-        for i in range(self.t):
-            out[i, :, 0], out[i, :, 1] = node_positions(theta[i], self.base_x(i))
+        out[..., 0], out[..., 1] = node_positions(theta, self.s * np.arange(self.t))
         return out
 
     # ----- the equations of one block -----
@@ -198,6 +216,7 @@ class RowModel:
 
         z = [theta of the block stems, mu_bar, (xb if pinned)]. pinned: the bar touches the front stem's
         tip exactly (the slip state); the bar position is then an unknown and the tip height an equation.
+        Stem-stem contacts are evaluated for all candidate nodes of the block at once (numpy).
         """
         n, ds = self.n, self.ds
         nb = last - front + 1
@@ -207,12 +226,13 @@ class RowModel:
         size = z.size
         r = np.zeros(size)
         jac = np.zeros((size, size))
+        r[:nt] = (th @ self.k).ravel()  # K is symmetric
         for b in range(nb):
-            sl = slice(b * n, (b + 1) * n)
-            r[sl] = self.k @ th[b]
-            jac[sl, sl] = self.k
+            jac[b * n : (b + 1) * n, b * n : (b + 1) * n] = self.k
         xbar = z[-1] if pinned else xb
-        lc = level_crossing(th[0], self.base_x(front), self.h, segment=n - 1 if pinned else None)
+        lc = level_crossing(
+            th[0], self.base_x(front), self.h, segment=n - 1 if pinned else None, curve=self.curve
+        )
         r[:n] -= mu_bar * lc.grad
         jac[:n, :n] -= mu_bar * lc.hess
         jac[:n, nt] = -lc.grad
@@ -222,29 +242,46 @@ class RowModel:
             r[-1] = node_positions(th[0], 0.0)[1][-1] - self.h
             jac[-1, :n] = tip_jacobian(th[0])[1]
             jac[nt, -1] = -1.0
-        for b in range(nb - 1):
-            i = front + b
-            gaps, near = self._gaps(th[b], th[b + 1], i)
-            tha = th[b]
-            sb = slice((b + 1) * n, (b + 2) * n)
-            for k, lcb in near.items():
-                g = gaps[k]
-                ia = np.arange(b * n, b * n + k + 1)
-                sa_, ca_ = np.sin(tha[: k + 1]), np.cos(tha[: k + 1])
-                dyk = -ds * sa_
-                grad_a = lcb.dx_dy * dyk - ds * ca_
-                f, df = self._contact_law(g)  # contact force (horizontal component), > 0
-                r[ia] -= f * grad_a
-                r[sb] -= f * lcb.grad
-                full = np.concatenate([grad_a, lcb.grad])
-                idx = np.concatenate([ia, np.arange((b + 1) * n, (b + 2) * n)])
-                jac[np.ix_(idx, idx)] -= df * np.outer(full, full)
-                jac[ia, ia] -= f * ds * (sa_ - lcb.dx_dy * ca_)
-                jac[np.ix_(ia, ia)] -= f * lcb.d2x_dy2 * np.outer(dyk, dyk)
-                jac[sb, sb] -= f * lcb.hess
-                cross = np.outer(lcb.d2x_dtheta_dy, dyk)
-                jac[sb, ia] -= f * cross
-                jac[ia, sb] -= f * cross.T
+        if nb < 2:
+            return r, jac
+        x, y = node_positions(th, self.s * (front + np.arange(nb)))
+        _, pb, node, cr = self._candidates(th, x, y, front)
+        if cr is None:
+            return r, jac
+        m = pb.size
+        rows = np.arange(m)
+        f, df = self._contact_law(cr.x - x[pb, node])  # contact force (horizontal component), > 0
+        th_a, th_b = th[pb], th[pb + 1]
+        s_a, c_a, s_b, c_b = np.sin(th_a), np.cos(th_a), np.sin(th_b), np.cos(th_b)
+        ar = np.arange(n)
+        below_a = ar < node[:, None]  # angles that move node k of stem A
+        below_b = ar < cr.ref[:, None]  # angles that move the reference node of stem B's piece
+        sig = cr.slope[:, None]
+        # local coordinates of a pair: stem A's n angles, then stem B's
+        grad = np.zeros((m, 2 * n))
+        grad[:, :n] = np.where(below_a, -ds * (sig * s_a + c_a), 0.0)
+        grad[:, n:] = np.where(below_b, ds * (c_b + sig * s_b), 0.0)
+        grad[rows, n + cr.ia] += cr.g[:, 0]
+        grad[rows, n + cr.ib] += cr.g[:, 1]
+        diag = np.zeros((m, 2 * n))
+        diag[:, :n] = np.where(below_a, ds * (s_a - sig * c_a), 0.0)
+        diag[:, n:] = np.where(below_b, ds * (sig * c_b - s_b), 0.0)
+        q = np.zeros((m, 3, 2 * n))  # d(a, b, w)/d(theta_A, theta_B)
+        q[rows, 0, n + cr.ia] = 1.0
+        q[rows, 1, n + cr.ib] = 1.0
+        q[:, 2, :n] = np.where(below_a, -ds * s_a, 0.0)
+        q[:, 2, n:] = np.where(below_b, ds * s_b, 0.0)
+        fq = np.einsum("cpq,cqj->cpj", f[:, None, None] * cr.hg, q)
+        bounds = np.searchsorted(pb, np.arange(nb))
+        for b in np.unique(pb):
+            c0, c1 = bounds[b], bounds[b + 1] if b + 1 < nb else m
+            sl = slice(b * n, (b + 2) * n)
+            gl = grad[c0:c1]
+            r[sl] -= f[c0:c1] @ gl
+            block = gl.T @ (df[c0:c1, None] * gl)
+            block += q[c0:c1].reshape(-1, 2 * n).T @ fq[c0:c1].reshape(-1, 2 * n)
+            block[np.diag_indices(2 * n)] += f[c0:c1] @ diag[c0:c1]
+            jac[sl, sl] -= block
         return r, jac
 
     def _contact_law(self, gap: float) -> tuple[float, float]:
@@ -277,10 +314,11 @@ class RowModel:
     def contact_forces(self, theta: Array, front: int, last: int) -> Array:
         """Penalty contact forces (t - 1, n) of every node on the next stem (horizontal components)."""
         mu = np.zeros((max(self.t - 1, 0), self.n))
-        for i in range(front, min(last, self.t - 1)):
-            gaps = self.node_gaps(theta, i)
+        hi = min(last, self.t - 1)
+        if hi > front:
+            gaps = self.block_gaps(theta[front : hi + 1], front)
             band = gaps < 0.05 * self.ds
-            mu[i, band] = self._contact_law(gaps[band])[0]
+            mu[front:hi][band] = self._contact_law(gaps[band])[0]
         return mu
 
     def equilibrium(self, prev: _State, xb: float, pinned: bool = False) -> tuple[_State, float] | None:
@@ -330,7 +368,7 @@ class RowModel:
         """(Fx, Fy) the stems exert on the bar in state st: Fx against its travel, Fy upward."""
         if not st.bar_active or st.front >= self.t:
             return 0.0, 0.0
-        lc = level_crossing(st.theta[st.front], self.base_x(st.front), self.h)
+        lc = level_crossing(st.theta[st.front], self.base_x(st.front), self.h, curve=self.curve)
         return st.mu_bar, st.mu_bar * lc.dx_dy
 
     def slipped(self, st: _State) -> bool:
@@ -425,6 +463,7 @@ def run_row(
     first_only: bool = False,
     keep_shapes: bool = False,
     min_step: float = 1e-5,
+    curve: str = DEFAULT_CURVE,
 ) -> RowTrace:
     """Follow the bar from x = 0 until the last stem (or, first_only, the first stem) has slipped.
 
@@ -432,7 +471,7 @@ def run_row(
     peak is located to 1e-10 l in bar position (bounded Brent search around the largest sample), so
     the peaks do not depend on max_step.
     """
-    model = RowModel(height, spacing, stems, segments)
+    model = RowModel(height, spacing, stems, segments, curve=curve)
     tr = RowTrace(height=model.h, spacing=model.s, stems=model.t, segments=model.n)
     peak_fx = np.zeros(model.t)
     peak_f = np.zeros(model.t)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from stemflex.solver.hifi_beam import DEFAULT_CURVE
 from stemflex.solver.hifi_row import DEFAULT_SEGMENTS, RowSolveError, run_row
 
 Array = NDArray[np.float64]
@@ -43,7 +44,7 @@ class GridPeaks:
     fx_peak_hat, f_peak_hat: dimensionless Fx and F peaks (* l^2 / EI); slip_fx_hat: Fx when the first
     stem went under the bar (tip at the bar, or the fold), the state the PRBM describes; in_contact:
     stems in the chain at the peak; folded: the front stem snapped at a fold before its tip reached the
-    bar; failed: no result (NaN peaks).
+    bar; failed: no result (NaN peaks); curve: the stems' contact surface (`hifi_beam.CURVES`).
     """
 
     height_ratios: Array
@@ -57,16 +58,18 @@ class GridPeaks:
     in_contact: NDArray[np.int64]
     folded: NDArray[np.bool_]
     failed: NDArray[np.bool_]
+    curve: str = DEFAULT_CURVE
 
 
+Job = tuple[float, float, int, int, str]
 RunResult = tuple[float, float, float, float, int, bool]
 
 
-def first_peak(args: tuple[float, float, int, int]) -> RunResult:
+def first_peak(args: Job) -> RunResult:
     """(Fx peak, F peak, bar position, Fx at the slip, stems in contact, folded) of the first stem."""
-    h, s, t, n = args
+    h, s, t, n, curve = args
     try:
-        tr = run_row(h, s, t, segments=n, first_only=True)
+        tr = run_row(h, s, t, segments=n, first_only=True, curve=curve)
     except RowSolveError:
         return np.nan, np.nan, np.nan, np.nan, 0, False
     folded = 0 in tr.fold_slips
@@ -81,15 +84,24 @@ def grid_peaks(
     *,
     segments: int = DEFAULT_SEGMENTS,
     workers: int = 1,
-    runner: Callable[[tuple[float, float, int, int]], RunResult] = first_peak,
+    curve: str = DEFAULT_CURVE,
+    runner: Callable[[Job], RunResult] = first_peak,
 ) -> GridPeaks:
-    """Run the reference for every (h/l, s/l) pair (workers > 1: a process pool)."""
+    """Run the reference for every (h/l, s/l) pair (workers > 1: a process pool).
+
+    The pool gets the runs longest first (lowest bar, closest spacing: the longest contact chains), one
+    at a time, so no process is left with a long run at the end.
+    """
     hs = np.asarray(height_ratios, dtype=float)
     ss = np.asarray(spacing_ratios, dtype=float)
-    jobs = [(float(h), float(s), int(stems), int(segments)) for h in hs for s in ss]
+    jobs = [(float(h), float(s), int(stems), int(segments), curve) for h in hs for s in ss]
     if workers > 1:
+        order = sorted(range(len(jobs)), key=lambda k: (jobs[k][0] + 2.0 * jobs[k][1], k))
+        out: list[RunResult] = [(np.nan, np.nan, np.nan, np.nan, 0, False)] * len(jobs)
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            out = list(pool.map(runner, jobs, chunksize=1))
+            futures = {pool.submit(runner, jobs[k]): k for k in order}
+            for fut, k in futures.items():
+                out[k] = fut.result()
     else:
         out = [runner(j) for j in jobs]
     arr = np.array([o[:4] for o in out], dtype=float).reshape(hs.size, ss.size, 4)
@@ -107,6 +119,7 @@ def grid_peaks(
         in_contact=u,
         folded=folded,
         failed=~np.isfinite(arr[..., 0]),
+        curve=curve,
     )
 
 

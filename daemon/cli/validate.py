@@ -39,9 +39,13 @@ def _load_grid(path: Path | None) -> tuple[Any, float | None]:
             return _load_grid(Path(p))
     with np.load(path) as d:
         scalars = {"stems", "segments"}
-        grid = GridPeaks(
-            **{f.name: int(d[f.name]) if f.name in scalars else d[f.name] for f in fields(GridPeaks)}
-        )
+        values = {
+            f.name: int(d[f.name]) if f.name in scalars else d[f.name]
+            for f in fields(GridPeaks)
+            if f.name != "curve"
+        }
+        curve = str(d["curve"]) if "curve" in d else "blend"  # grids saved before the choice existed
+        grid = GridPeaks(**values, curve=curve)
         wall = float(d["wall_s"]) if "wall_s" in d else None
     return grid, wall
 
