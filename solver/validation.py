@@ -13,8 +13,11 @@ and later peaks drop, so only the first peak matches the closed form's geometry 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import multiprocessing
+import os
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,6 +80,29 @@ def first_peak(args: Job) -> RunResult:
     return (*peak, int(tr.peak_in_contact[0]), folded)
 
 
+_BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextmanager
+def _one_blas_thread_per_process() -> Iterator[None]:
+    """Environment for worker processes: one BLAS thread each.
+
+    The reference's matrices are small (<= 260 unknowns); with two processes each running a BLAS
+    thread pool on a 2-core machine the pools spin against each other and a run takes 15-20x longer.
+    Spawned workers read these variables when they import numpy.
+    """
+    saved = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
+    os.environ.update(dict.fromkeys(_BLAS_THREAD_VARS, "1"))
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def grid_peaks(
     height_ratios: Sequence[float],
     spacing_ratios: Sequence[float],
@@ -89,8 +115,9 @@ def grid_peaks(
 ) -> GridPeaks:
     """Run the reference for every (h/l, s/l) pair (workers > 1: a process pool).
 
-    The pool gets the runs longest first (lowest bar, closest spacing: the longest contact chains), one
-    at a time, so no process is left with a long run at the end.
+    The pool (spawned processes, one BLAS thread each) gets the runs longest first (lowest bar,
+    closest spacing: the longest contact chains), one at a time, so no process is left with a long
+    run at the end.
     """
     hs = np.asarray(height_ratios, dtype=float)
     ss = np.asarray(spacing_ratios, dtype=float)
@@ -98,7 +125,8 @@ def grid_peaks(
     if workers > 1:
         order = sorted(range(len(jobs)), key=lambda k: (jobs[k][0] + 2.0 * jobs[k][1], k))
         out: list[RunResult] = [(np.nan, np.nan, np.nan, np.nan, 0, False)] * len(jobs)
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        ctx = multiprocessing.get_context("spawn")
+        with _one_blas_thread_per_process(), ProcessPoolExecutor(workers, mp_context=ctx) as pool:
             futures = {pool.submit(runner, jobs[k]): k for k in order}
             for fut, k in futures.items():
                 out[k] = fut.result()
