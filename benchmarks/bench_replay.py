@@ -5,9 +5,10 @@ at 2 kHz, plots of 8 stems every few seconds) is recorded with the LogWriter, an
 are written to a BLF file with ``can.BLFWriter``. Then, in one run:
 
 - BLFReader: bare read of every frame (the baseline);
-- MCAP decode: the recorded inputs decoded (``read_inputs``), no pipeline;
+- MCAP decode: the recorded inputs decoded in batches (``input_batches``, what replay reads), and
+  one message at a time (``read_inputs``), no pipeline;
 - replay: decode + the live Pipeline + the plots.csv (``replay_recording`` + ``write_rows_csv``);
-- (each of the three: the best of three interleaved runs)
+- (each: the best of three interleaved runs)
 - writer: ``write_raw`` for both sources plus ``write_json`` for the decoded samples (what the live
   service writes at 2+2 kHz), as records/s and the CPU share that 2+2 kHz costs.
 
@@ -30,7 +31,8 @@ from stemflex.config.settings import Settings
 from stemflex.config.sources import CAN_ENCODER_ID, CAN_FORCE_ID, can_settings, profile_calibration
 from stemflex.daemon import mcap_topics as topics
 from stemflex.daemon.control_events import ControlEvent
-from stemflex.daemon.mcap_reader import read_inputs
+from stemflex.daemon.mcap_batches import input_batches
+from stemflex.daemon.mcap_reader import McapScan, read_inputs
 from stemflex.daemon.mcap_writer import LogWriter, software_metadata
 from stemflex.daemon.output_topics import SAMPLES_FORCE, SAMPLES_POSITION
 from stemflex.daemon.replay import replay_recording, write_rows_csv
@@ -118,6 +120,12 @@ def bench_decode(path: Path) -> tuple[int, float]:
     return n, time.perf_counter() - t0
 
 
+def bench_batches(path: Path) -> tuple[int, float]:
+    t0 = time.perf_counter()
+    n = sum(len(batch) for kind, _t, _s, batch in input_batches(McapScan(path)) if kind == "raw")
+    return n, time.perf_counter() - t0
+
+
 def bench_replay(path: Path, folder: Path) -> tuple[int, int, float]:
     import stemflex.daemon.pipeline  # noqa: F401  (scipy and the solver load once, not per record)
 
@@ -162,20 +170,24 @@ def main() -> None:
             f"BLF {mb_blf:.1f} MB (made in {time.perf_counter() - t0:.1f} s)"
         )
         # best of 3 runs each, interleaved, so a busy machine penalizes all of them alike
-        blf_runs, dec_runs, rep_runs = [], [], []
+        blf_runs, bat_runs, dec_runs, rep_runs = [], [], [], []
         for _ in range(3):
             blf_runs.append(bench_blf(blf_path))
+            bat_runs.append(bench_batches(mcap_path))
             dec_runs.append(bench_decode(mcap_path))
             rep_runs.append(bench_replay(mcap_path, folder))
         n_blf, t_blf = min(blf_runs, key=lambda r: r[1])
+        n_bat, t_bat = min(bat_runs, key=lambda r: r[1])
         n_dec, t_dec = min(dec_runs, key=lambda r: r[1])
         n_rep, plots, t_rep = min(rep_runs, key=lambda r: r[2])
-        assert n_blf == n_dec == n_rep == frames, (n_blf, n_dec, n_rep, frames)
-        blf_rate, dec_rate, rep_rate = n_blf / t_blf, n_dec / t_dec, n_rep / t_rep
+        assert n_blf == n_bat == n_dec == n_rep == frames, (n_blf, n_bat, n_dec, n_rep, frames)
+        blf_rate, bat_rate, dec_rate = n_blf / t_blf, n_bat / t_bat, n_dec / t_dec
+        rep_rate = n_rep / t_rep
         print(f"BLFReader bare read:          {blf_rate:12,.0f} frames/s")
-        print(f"MCAP decode (read_inputs):    {dec_rate:12,.0f} records/s = {dec_rate / blf_rate:5.2f} x BLF")
+        print(f"MCAP inputs, batched:         {bat_rate:12,.0f} records/s = {bat_rate / blf_rate:5.2f} x BLF")
+        print(f"MCAP inputs, one by one:      {dec_rate:12,.0f} records/s = {dec_rate / blf_rate:5.2f} x BLF")
         print(f"replay (decode+pipeline+CSV): {rep_rate:12,.0f} records/s = {rep_rate / blf_rate:5.2f} x BLF")
-        print(f"  replay made {plots} plots; pipeline alone ~{1e6 / rep_rate - 1e6 / dec_rate:.1f} us/record")
+        print(f"  {plots} plots; chain + pipeline ~{1e6 / rep_rate - 1e6 / bat_rate:.2f} us/record")
         for label, per_s in (("2 kHz total", 2000), ("2+2 kHz", 4000)):
             hour = 3600 * per_s / rep_rate
             mark = "ok" if hour < 30 else "OVER 30 s"

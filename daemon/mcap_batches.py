@@ -29,9 +29,10 @@ _OP_MESSAGE = 5
 _RAW = object()  # marks a raw record found by the record-by-record walk
 
 
-def input_batches(scan: McapScan) -> Iterator[Input]:
-    """The scan's pipeline inputs with raw records in batches (see module doc)."""
-    reader = _BatchReader(scan)
+def input_batches(scan: McapScan, chunks: dict[str, int] | None = None) -> Iterator[Input]:
+    """The scan's pipeline inputs with raw records in batches (see module doc). ``chunks``, if
+    given, counts the chunks read through their indexes ("indexed") and record by record ("walked")."""
+    reader = _BatchReader(scan, chunks if chunks is not None else {})
     scan.chunk_reader = reader.chunk
     for item in scan.messages(convert=reader.converter):
         if item[0] is _RAW:  # a message outside any chunk
@@ -42,8 +43,9 @@ def input_batches(scan: McapScan) -> Iterator[Input]:
 
 
 class _BatchReader:
-    def __init__(self, scan: McapScan) -> None:
+    def __init__(self, scan: McapScan, chunks: dict[str, int]) -> None:
         self.scan = scan
+        self.chunks = chunks
         self.names: list[str] = []  # raw sources in order of appearance
         self.codes: dict[int, int] = {}  # raw channel id -> index into names
         self.topics: list[str] = []  # topic of each code
@@ -74,6 +76,8 @@ class _BatchReader:
         indexes: list[tuple[int, bytes]],
     ) -> Iterator[Input]:
         heads = self._indexed_heads(scan, records, indexes, wanted, selected)
+        way = "walked" if heads is None else "indexed"
+        self.chunks[way] = self.chunks.get(way, 0) + 1
         if heads is None:
             yield from self._walk(scan, records, wanted, selected)
             return

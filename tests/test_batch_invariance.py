@@ -1,0 +1,212 @@
+"""However a stream of records is cut into batches, the pipeline gives the same outputs bit for bit.
+
+Live, a batch is whatever queued up (often one record); a replay hands on thousands at once. The
+replay reproduces the live CSV only because cutting the stream never changes a number: these
+tests feed the same CAN and serial streams (plots that end by command, by the bar standing still
+and by running too long inside a batch, the start tare holding forces back, a tare on command,
+counter wraps, an encoder reset, a device clock reset, garbage, error and unknown frames) one
+record at a time and in random batches, and compare every output message and row.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from stemflex.config.processing import PlotSettings, ProcessingSettings
+from stemflex.config.sources import (
+    CAN_ENCODER_ID,
+    CAN_FORCE_ID,
+    CalibrationSettings,
+    can_settings,
+    profile_calibration,
+    socem_settings,
+)
+from stemflex.daemon.control_events import ControlEvent
+from stemflex.daemon.pipeline import Pipeline
+from stemflex.daemon.sink import MemorySink
+from stemflex.drivers.chain import SignalChain
+from stemflex.drivers.emulators.trace import Trace
+from stemflex.drivers.record_batch import RecordBatch
+from stemflex.drivers.records import CanFlags, RawRecord, RecordKind
+from stemflex.solver.curve import force_curve
+
+WALL0 = 1_780_000_000_000_000_000
+GEOMETRY = {"length_mm": 180.0, "height_mm": 150.0, "spacing_mm": 24.9}
+TRACE = Trace.from_curve(force_curve(*GEOMETRY.values(), 8, 2.0e5))  # the model's Fx(x), EI 2e5 N*mm^2
+Item = tuple[str, Any]  # ("raw", (source, RawRecord)) or ("control", ControlEvent)
+
+
+def _can_stream(seed: int) -> list[Item]:
+    """Three plots at 1 kHz per frame: one ended by command, one by the bar standing still, one
+    by max_plot_s; a tare on command between them, a clock reset and an encoder reset in the third."""
+    rng = np.random.default_rng(seed)
+    items: list[Item] = []
+    device_us = 4_294_000_000  # the uint32 microsecond counter wraps after ~1 s
+    x_mm = 0.0
+    t_ns = tick_ns = 2 * 10**9
+    phases = [
+        ("rest", 0.3, ""), ("P1", 2.0, "command"), ("rest", 0.3, ""), ("P2", 2.5, "idle"), ("tare", 0.2, ""),
+        ("P3", 3.0, ""),
+    ]  # fmt: skip
+    for name, seconds, end in phases:
+        if name.startswith("P"):
+            items.append(("control", ControlEvent.plot_start(name, t_ns, WALL0 + t_ns)))
+        elif name == "tare":
+            items.append(("control", ControlEvent.tare(t_ns, WALL0 + t_ns)))
+        plot_x0 = x_mm
+        for k in range(int(seconds * 1000)):
+            tick_ns += 1_000_000
+            t_ns = tick_ns + int(rng.integers(0, 200_000))  # arrival: sampling time + latency
+            device_us = (device_us + 1000) % 2**32
+            moving = name.startswith("P") and not (name == "P2" and k > 1500)  # P2: the bar stops
+            if moving:
+                x_mm += 0.15
+            if name == "P3" and k == 1500:
+                device_us = 5_000  # the device rebooted: its clock starts again
+                x_mm = 0.0  # and so did the encoder
+                plot_x0 = 0.0
+            force_mn = round(1000 * float(TRACE.force_at(np.array([x_mm - plot_x0]))[0])) if moving else 0
+            force_mn += int(rng.integers(-3, 4))
+            counts = round(x_mm * 40.0) % 65536
+            frames = [
+                (CAN_FORCE_ID, struct.pack("<iI", force_mn, device_us)),
+                (CAN_ENCODER_ID, struct.pack("<HHI", counts, 0, device_us)),
+            ]
+            if rng.random() < 0.01:
+                frames.append((0x555, b"\x00" * 8))  # unknown id
+            if rng.random() < 0.01:
+                frames.append((CAN_FORCE_ID, b"\x01\x02"))  # short
+            for can_id, data in frames:
+                flags = CanFlags.ERROR_FRAME if rng.random() < 0.003 else CanFlags.NONE
+                items.append(("raw", ("can", RawRecord(RecordKind.CAN_FRAME, t_ns, WALL0 + t_ns, data, can_id,
+                                                       len(data), flags))))  # fmt: skip
+        if end == "command":
+            items.append(("control", ControlEvent.plot_end(t_ns, WALL0 + t_ns)))
+    return items
+
+
+def _serial_stream(seed: int) -> list[Item]:
+    """A SOCEM session (a line carries position and force): the start tare holds the first forces
+    back; garbage lines; a plot ended by command, one by the bar standing still."""
+    rng = np.random.default_rng(seed)
+    items: list[Item] = []
+    t_ns = 10**9
+    inches = 0.0
+    for plot in ("A", "B"):
+        items.append(("control", ControlEvent.plot_start(plot, t_ns, WALL0 + t_ns)))
+        x0_mm = inches * 25.4
+        for k in range(1500):
+            t_ns += 2_500_000
+            if plot == "A" or k < 1100:  # then plot B's bar stands still: it ends as idle
+                inches += 0.01
+            force = float(TRACE.force_at(np.array([inches * 25.4 - x0_mm]))[0]) + float(rng.normal(0, 0.003))
+            line = f"{inches:.2f}|{force:.3f}|{t_ns // 1_000_000}".encode()
+            if rng.random() < 0.02:
+                line = bytes(rng.integers(0, 256, 12, dtype=np.uint8))
+            if k == 700:
+                line = b"Stopped!"
+            items.append(("raw", ("socem", RawRecord(RecordKind.SERIAL_LINE, t_ns, WALL0 + t_ns, line))))
+        if plot == "A":
+            items.append(("control", ControlEvent.plot_end(t_ns, WALL0 + t_ns)))
+    return items
+
+
+def _pipeline(profile: str) -> tuple[Pipeline, MemorySink]:
+    sink = MemorySink()
+    plots = PlotSettings(**GEOMETRY, idle_end_s=0.5, max_plot_s=2.4 if profile == "can" else 0.0)
+    processing = ProcessingSettings(plots=plots)
+    if profile == "can":
+        chain = SignalChain([can_settings("bench")], profile_calibration("can"))
+    else:
+        chain = SignalChain([socem_settings("/dev/null")], CalibrationSettings(tare_samples=40))
+    return Pipeline(processing, sink, chain=chain), sink
+
+
+def _run(items: list[Item], profile: str, cuts: set[int] | None) -> MemorySink:
+    """Feed the stream one record at a time (``cuts`` None) or in batches cut at ``cuts``."""
+    pipeline, sink = _pipeline(profile)
+    run: list[tuple[str, RawRecord]] = []
+
+    def flush() -> None:
+        if run:
+            pipeline.on_raw_batch(RecordBatch.from_records(run))
+            run.clear()
+
+    for i, (kind, payload) in enumerate(items):
+        if kind == "control":
+            flush()
+            pipeline.on_control(payload)
+        elif cuts is None:
+            pipeline.on_raw(*payload)
+        else:
+            if i in cuts:
+                flush()
+            run.append(payload)
+    flush()
+    pipeline.finish(10**12)
+    sink.messages.append(("chain", pipeline.chain.calibration(), 0))  # the chain's final state too
+    return sink
+
+
+def _by_topic(sink: MemorySink) -> dict[str, list[tuple[Any, int]]]:
+    out: dict[str, list[tuple[Any, int]]] = {}
+    for topic, message, t in sink.messages:
+        out.setdefault(topic, []).append((message, t))
+    return out
+
+
+_REFERENCE: dict[tuple[str, int], MemorySink] = {}
+
+
+def _reference(profile: str, seed: int) -> MemorySink:
+    key = (profile, seed)
+    if key not in _REFERENCE:
+        _REFERENCE[key] = _run(_stream(profile, seed), profile, None)
+    return _REFERENCE[key]
+
+
+def _stream(profile: str, seed: int) -> list[Item]:
+    return _can_stream(seed) if profile == "can" else _serial_stream(seed)
+
+
+def test_the_streams_exercise_what_batches_could_break() -> None:
+    can = _reference("can", 0)
+    reasons = [m["reason"] for m, _ in _by_topic(can)["/plot"] if m["event"] == "end"]
+    assert reasons == ["command", "idle", "max_duration"]
+    assert {"unknown_id", "wrong_dlc", "error_frame"} <= {m["reason"] for m in can.on_topic("/rejection")}
+    calibration = can.on_topic("chain")[0]["sources"]["can"]
+    assert calibration["encoder_resets"] == 1 and calibration["tares_applied"] == 2
+    assert {c["resets"] for c in calibration["clocks"].values()} == {1}
+    serial = _reference("serial", 0)
+    assert {"status_line", "encoding"} & {m["reason"] for m in serial.on_topic("/rejection")}
+    ends = [m for m in serial.on_topic("/plot") if m["event"] == "end"]
+    assert [m["reason"] for m in ends] == ["command", "idle"] and all(m["samples"] > 1000 for m in ends)
+    for row in (can.rows[0], *serial.rows):  # solved plots (EI 2e5 N*mm^2 in the trace), not only flags
+        assert abs(float(row["ei_n_mm2"]) / 2.0e5 - 1) < 0.05
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    profile=st.sampled_from(["can", "serial"]),
+    cuts=st.one_of(
+        st.sets(st.integers(0, 20_000), max_size=60),  # a few long batches
+        st.integers(1, 700).map(lambda step: set(range(0, 20_000, step))),  # regular ones, any size
+    ),
+)
+def test_any_cut_into_batches_gives_the_same_outputs(profile: str, cuts: set[int]) -> None:
+    reference = _reference(profile, 0)
+    got = _run(_stream(profile, 0), profile, cuts)
+    assert got.rows == reference.rows
+    assert _by_topic(got) == _by_topic(reference)
+
+
+def test_one_batch_for_the_whole_stream_gives_the_same_outputs() -> None:
+    for profile in ("can", "serial"):
+        reference = _reference(profile, 1)
+        got = _run(_stream(profile, 1), profile, set())
+        assert got.rows == reference.rows
+        assert _by_topic(got) == _by_topic(reference)

@@ -1,0 +1,74 @@
+"""Batched input reading gives exactly the inputs of the record-by-record reader, damaged files too."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.reader import make_reader
+from stemflex.daemon.mcap_batches import input_batches
+from stemflex.daemon.mcap_reader import McapScan, decode_inputs
+
+DATA = Path(__file__).parent / "replay_data"
+SESSIONS = sorted(DATA.glob("*.mcap"))
+
+
+def _flat(path: Path, chunks: dict[str, int] | None = None) -> tuple[list[Any], Any]:
+    """The inputs of input_batches with every batch opened into (kind, source, RawRecord)."""
+    scan = McapScan(path)
+    out: list[Any] = []
+    for kind, t, source, payload in input_batches(scan, chunks):
+        if kind == "raw":
+            out += [("raw", payload.source_name(i), payload.record(i)) for i in range(len(payload))]
+            assert t == int(payload.host_mono_ns[-1])  # a batch's time is its last record's
+        else:
+            out.append((kind, source, payload, t))
+    return out, scan.report
+
+
+def _reference(path: Path) -> tuple[list[Any], Any]:
+    scan = McapScan(path)
+    out = [("raw", s, p) if k == "raw" else (k, s, p, t) for k, t, s, p in decode_inputs(scan)]
+    return out, scan.report
+
+
+@pytest.mark.parametrize("path", SESSIONS, ids=[p.stem for p in SESSIONS])
+def test_batches_hold_the_same_inputs_in_the_same_order(path: Path) -> None:
+    chunks: dict[str, int] = {}
+    got, report = _flat(path, chunks)
+    want, want_report = _reference(path)
+    assert got == want and report == want_report
+    assert sum(1 for item in got if item[0] == "raw") > 1000
+    assert chunks.get("indexed", 0) >= 1  # the numpy path was taken, not only the walk
+
+
+def _chunk_indexes(path: Path) -> list[Any]:
+    with open(path, "rb") as fh:
+        return list(make_reader(fh).get_summary().chunk_indexes)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "bad_chunk", "bad_message_index"])
+def test_damaged_copies_read_the_same(damage: str, tmp_path: Path) -> None:
+    source = DATA / "socem_session.mcap"
+    data = bytearray(source.read_bytes())
+    chunks = _chunk_indexes(source)
+    assert len(chunks) >= 3
+    middle = chunks[len(chunks) // 2]
+    if damage == "truncated":
+        data = data[: len(data) * 2 // 3]
+    elif damage == "bad_chunk":
+        data[middle.chunk_start_offset + middle.chunk_length - 50] ^= 0xFF
+    else:  # an offset in the message index after the middle chunk points elsewhere
+        index_start = middle.chunk_start_offset + middle.chunk_length
+        data[index_start + 9 + 6 + 16 + 8] ^= 0x01  # the second entry's offset, low byte
+    copy = tmp_path / f"{damage}.mcap"
+    copy.write_bytes(bytes(data))
+    chunks_read: dict[str, int] = {}
+    got, report = _flat(copy, chunks_read)
+    want, want_report = _reference(copy)
+    assert got == want and report == want_report
+    if damage == "bad_message_index":
+        assert report.ok and chunks_read["walked"] >= 2  # the first chunk, and the one whose index lies
+    else:
+        assert report.damage
