@@ -12,8 +12,10 @@ are written to a BLF file with ``can.BLFWriter``. Then, in one run:
 - writer: ``write_raw`` for both sources plus ``write_json`` for the decoded samples (what the live
   service writes at 2+2 kHz), as records/s and the CPU share that 2+2 kHz costs.
 
-The one-hour figure is extrapolated linearly from the measured rate (replay cost is per record:
-the pipeline keeps one plot in memory at a time). Run: ``.venv/bin/python benchmarks/bench_replay.py
+The one-hour figures are extrapolated linearly from the measured rate (replay cost is per record:
+the pipeline keeps one plot in memory at a time); ``--hour`` also records a real one-hour session
+(about 3 minutes to make, 0.4 GB in the temporary folder) and replays it.
+Run: ``.venv/bin/python benchmarks/bench_replay.py
 [--seconds 60]``.
 """
 
@@ -53,7 +55,7 @@ def _force_n(x_mm: float) -> float:
     return 3.0 * min(phase / 0.8, (1.0 - phase) / 0.2)
 
 
-def make_session(folder: Path, seconds: float) -> tuple[Path, Path, int]:
+def make_session(folder: Path, seconds: float, blf_too: bool = True) -> tuple[Path, Path, int]:
     """The MCAP recording and the BLF file of the same frames; returns (mcap, blf, frames)."""
     source = can_settings("bench", name="can")
     settings = Settings.model_validate(
@@ -69,7 +71,7 @@ def make_session(folder: Path, seconds: float) -> tuple[Path, Path, int]:
     }
     writer = LogWriter(settings.recording, folder, metadata, flusher=False)
     blf_path = folder / "session.blf"
-    blf = can.BLFWriter(str(blf_path))
+    blf = can.BLFWriter(str(blf_path)) if blf_too else None
     plot_s = STEMS * SPACING_MM / SPEED_MM_S + 1.0
     period_s = plot_s + 1.0
     n = int(seconds * RATE_HZ)
@@ -101,11 +103,28 @@ def make_session(folder: Path, seconds: float) -> tuple[Path, Path, int]:
             record = RawRecord(RecordKind.CAN_FRAME, t_ns, WALL0 + t_ns, data, can_id, 8)
             writer.write_raw("can", record)
             stamp = (WALL0 + t_ns) / 1e9
-            blf.on_message_received(can.Message(timestamp=stamp, arbitration_id=can_id, data=data))
+            if blf is not None:
+                blf.on_message_received(can.Message(timestamp=stamp, arbitration_id=can_id, data=data))
             frames += 1
     writer.close()
-    blf.stop()
+    if blf is not None:
+        blf.stop()
     return writer.files[0], blf_path, frames
+
+
+def bench_hour(folder: Path) -> None:
+    """A real one-hour 2+2 kHz recording (14.4 M frames) reprocessed end to end, and its peak memory."""
+    import resource
+
+    t0 = time.perf_counter()
+    path, _, frames = make_session(folder, 3600.0, blf_too=False)
+    made = time.perf_counter() - t0
+    records, plots, took = bench_replay(path, folder)
+    assert records == frames
+    rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"one hour at 2+2 kHz, measured: {frames} frames, MCAP {path.stat().st_size / 1e6:.0f} MB "
+          f"(made in {made:.0f} s): replayed in {took:.1f} s = {frames / took:,.0f} records/s, "
+          f"{plots} plots; peak RSS of the benchmark process {rss_mib:.0f} MiB")
 
 
 def bench_blf(path: Path) -> tuple[int, float]:
@@ -159,6 +178,7 @@ def bench_writer(folder: Path, records: int) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0, help="length of the synthetic session (s)")
+    parser.add_argument("--hour", action="store_true", help="also record and replay a real one-hour session")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -198,6 +218,8 @@ def main() -> None:
             f"writer: {w_rate:12,.0f} raw records/s (+1 sample each); CPU at 2+2 kHz raw + samples: "
             f"{cpu_share * 100:.1f} % of one core"
         )
+        if args.hour:
+            bench_hour(folder / "hour")
 
 
 if __name__ == "__main__":

@@ -127,25 +127,14 @@ class _BatchReader:
         selected: dict[int, Converter | None],
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """(offsets, message headers) of every message of the chunk in record order, from its
-        message indexes; None unless they check out and cover every byte of the chunk."""
+        message indexes; None unless they check out and every byte between the messages they
+        list is a record that is not a message (the schema and channel definitions, read here)."""
         if not indexes:
             return None
         entries = np.concatenate([np.frombuffer(e, "<u8").reshape(-1, 2) for _, e in indexes])
+        channels = np.concatenate([np.full(len(e) // 16, ch, np.int64) for ch, e in indexes])
         if entries.size == 0:
             return None
-        first = int(entries[:, 1].min())
-        if 0 < first <= len(records):  # the channel definitions that come before the messages
-            counted = scan.report.messages
-            for _ in scan._chunk_messages(records[:first], wanted, selected):
-                scan.report.messages = counted  # the walk of the whole chunk counts it
-                return None  # a message the indexes do not list
-        for ch, _ in indexes:
-            if ch not in selected:
-                info = scan.channels.get(ch)
-                if info is None:
-                    return None  # defined in this chunk (or lost): the walk finds out
-                selected[ch] = wanted(info)
-        channels = np.concatenate([np.full(len(e) // 16, ch, np.int64) for ch, e in indexes])
         order = np.argsort(entries[:, 1], kind="stable")
         offsets = entries[order, 1].astype(np.int64)
         channels = channels[order]
@@ -154,13 +143,24 @@ class _BatchReader:
         u8 = np.frombuffer(records, np.uint8)
         head = u8[offsets[:, None] + np.arange(_HEAD)].view(_MESSAGE_HEAD)[:, 0]
         ends = offsets + 9 + head["length"].astype(np.int64)
-        if (
-            np.any(head["op"] != _OP_MESSAGE)
-            or np.any(head["channel"] != channels)
-            or np.any(ends[:-1] != offsets[1:])
-            or ends[-1] != len(records)
-        ):
+        if np.any(head["op"] != _OP_MESSAGE) or np.any(head["channel"] != channels):
             return None
+        gap_start = np.concatenate(([0], ends))
+        gap_end = np.concatenate((offsets, [len(records)]))
+        if np.any(gap_end < gap_start):  # messages that overlap or run past the chunk
+            return None
+        counted = scan.report.messages
+        between = gap_end > gap_start
+        for a, b in zip(gap_start[between].tolist(), gap_end[between].tolist(), strict=True):
+            for _ in scan._chunk_messages(records[a:b], wanted, selected):
+                scan.report.messages = counted  # the walk of the whole chunk counts it
+                return None  # a message the indexes do not list
+        for ch, _ in indexes:
+            if ch not in selected:
+                info = scan.channels.get(ch)
+                if info is None:
+                    return None  # its definition was lost: the walk reports it
+                selected[ch] = wanted(info)
         return offsets, head
 
     def _walk(

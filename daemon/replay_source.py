@@ -5,7 +5,9 @@ clocks at the moment they are handed on, exactly as a live source stamps what it
 running service records and processes them like live data. All sources of one file share a
 :class:`ReplayClock`, so their records keep their recorded interleaving. The recorded control
 events (plot start/end, tare) can be played to the service's control socket at their recorded
-times by :class:`ControlPlayer`, so a demo gets the same plots.
+times by :class:`ControlPlayer`, so a demo gets the same plots: a record is not handed on before
+the control events recorded before it have reached the service, and a control event is not sent
+before the records recorded before it are in the service's queue, whatever the rate.
 """
 
 from __future__ import annotations
@@ -26,6 +28,9 @@ from stemflex.drivers.source import Source, SourceLost
 log = logging.getLogger(__name__)
 
 
+SOURCE_WAIT_S = 5.0  # longest a recorded control event waits for a source that lags behind
+
+
 class ReplayClock:
     """Recorded monotonic ns -> the monotonic second at which to hand the record on."""
 
@@ -39,6 +44,10 @@ class ReplayClock:
         self._released = threading.Event()
         if not held:
             self._released.set()
+        self._control_due: list[int] = []  # recorded times of control events not delivered yet
+        self._control = threading.Condition()
+        # per source: recorded time of its next record not yet in the service's queue (+inf: ended)
+        self._pending: dict[str, float] = {}
 
     def release(self) -> None:
         """Start the playback of a clock made ``held`` (e.g. once the service's socket listens)."""
@@ -51,6 +60,45 @@ class ReplayClock:
         with self._lock:
             if self._start is None and self._released.is_set():
                 self._start = time.monotonic()
+
+    def expect_control(self, recorded_mono_ns: list[int]) -> None:
+        """Control events that will be delivered (``control_delivered``) in this order: no record
+        recorded after one of them is handed on before it has been delivered."""
+        with self._control:
+            self._control_due = sorted(recorded_mono_ns)
+            self._control.notify_all()
+
+    def control_delivered(self) -> None:
+        with self._control:
+            if self._control_due:
+                self._control_due.pop(0)
+            self._control.notify_all()
+
+    def wait_control(self, recorded_mono_ns: int, timeout_s: float) -> bool:
+        """Wait until every control event recorded at or before ``recorded_mono_ns`` has been
+        delivered; False on timeout."""
+        with self._control:
+            return self._control.wait_for(
+                lambda: not self._control_due or self._control_due[0] > recorded_mono_ns, timeout_s
+            )
+
+    def register(self, source_name: str) -> None:
+        """A source that plays on this clock: control events wait for it (``wait_sources``)."""
+        with self._control:
+            self._pending[source_name] = float("-inf")
+
+    def publish(self, source_name: str, next_recorded_ns: float) -> None:
+        """Every record of the source before ``next_recorded_ns`` is in the service's queue."""
+        with self._control:
+            self._pending[source_name] = next_recorded_ns
+            self._control.notify_all()
+
+    def wait_sources(self, recorded_mono_ns: int, timeout_s: float) -> bool:
+        """Wait until every source has queued its records recorded before ``recorded_mono_ns``."""
+        with self._control:
+            return self._control.wait_for(
+                lambda: all(t >= recorded_mono_ns for t in self._pending.values()), timeout_s
+            )
 
     def due_s(self, recorded_mono_ns: int) -> float:
         """When to hand on a record (monotonic s); +inf while the clock is held."""
@@ -86,6 +134,7 @@ class ReplaySource(Source):
         self.ended = False
         self._records: Iterator[RawRecord] | None = None
         self._next: RawRecord | None = None
+        clock.register(source_name)
 
     def open(self) -> None:
         if not self.path.is_file():
@@ -109,6 +158,8 @@ class ReplaySource(Source):
             raise SourceLost(f"replay source {self.name} is not open")
         if self._next is None:
             self._next = next(self._records, None)
+            # the record returned before is queued by now (the reader queues it before asking again)
+            self.clock.publish(self.name, float("inf") if self._next is None else self._next.host_mono_ns)
             if self._next is None:
                 if not self.ended:
                     self.ended = True
@@ -125,6 +176,8 @@ class ReplaySource(Source):
             return None
         if wait > 0:
             time.sleep(wait)
+        if not self.clock.wait_control(self._next.host_mono_ns, timeout_s):
+            return None  # a plot command recorded before this record is still on its way
         record, self._next = self._next, None
         self.played += 1
         if self.restamp:
@@ -179,27 +232,37 @@ class ControlPlayer(threading.Thread):
     def run(self) -> None:
         from stemflex.daemon.control_socket import ControlError, request
 
+        events: list[ControlEvent] = []
+        for msg in McapScan(self.path).messages([topics.CONTROL.name]):
+            try:
+                events.append(ControlEvent.from_json(msg.data))
+            except ControlEventError as exc:
+                self.errors.append(str(exc))
         deadline = time.monotonic() + 30.0
         while not Path(self.socket_path).exists():  # the service is still starting
             if self._stop.wait(0.05) or time.monotonic() > deadline:
                 self.errors.append(f"no control socket at {self.socket_path}")
                 self.clock.release()
                 return
+        self.clock.expect_control([e.t_mono_ns for e in events])
         self.clock.release()
-        for msg in McapScan(self.path).messages([topics.CONTROL.name]):
-            try:
-                event = ControlEvent.from_json(msg.data)
-            except ControlEventError as exc:
-                self.errors.append(str(exc))
-                continue
-            wait = self.clock.due_s(event.t_mono_ns) - time.monotonic()
-            if wait > 0 and self._stop.wait(wait):
-                return
-            fields: dict[str, object] = {}
-            if event.kind == "plot_start":
-                fields = {"plot_id": event.plot_id, "overrides": dict(event.overrides)}
-            try:
-                request(self.socket_path, event.kind, **fields)
-                self.sent += 1
-            except (ControlError, OSError) as exc:
-                self.errors.append(f"{event.kind}: {exc}")
+        try:
+            for event in events:
+                wait = self.clock.due_s(event.t_mono_ns) - time.monotonic()
+                if wait > 0 and self._stop.wait(wait):
+                    return
+                # the records recorded before the event reach the service first, even if a source lags
+                if not self.clock.wait_sources(event.t_mono_ns, SOURCE_WAIT_S):
+                    log.warning("control event %s sent before a lagging source caught up", event.kind)
+                fields: dict[str, object] = {}
+                if event.kind == "plot_start":
+                    fields = {"plot_id": event.plot_id, "overrides": dict(event.overrides)}
+                    fields["extra"] = dict(event.extra)  # the plan's columns, carried as recorded
+                try:
+                    request(self.socket_path, event.kind, **fields)
+                    self.sent += 1
+                except (ControlError, OSError) as exc:
+                    self.errors.append(f"{event.kind}: {exc}")
+                self.clock.control_delivered()
+        finally:
+            self.clock.expect_control([])  # stopped or done: nothing holds the records back

@@ -46,7 +46,10 @@ log = logging.getLogger(__name__)
 PLOTS_CSV_NAME = "plots.csv"
 COMMAND_WAIT_S = 5.0  # a control client waits this long for the loop to take its command
 LOOP_POLL_S = 0.02  # longest a command waits for the loop while no record arrives
-BATCH_MAX = 1024  # most records the loop takes off the queue to process as one batch
+# records are logged as they are taken off the queue and processed in batches: at most this many,
+# at most this long after the first of them (numpy's cost per batch, not per record, at 2-4 kHz)
+BATCH_MAX = 1024
+BATCH_WINDOW_S = 0.02
 REPAIR_TIME_USEC = 120_000_000  # start time asked of systemd per MCAP file repaired at start
 
 
@@ -92,6 +95,8 @@ class Service:
         self._rates: dict[str, float] = {}
         self._gaps = 0
         self._last_record_mono = 0.0
+        self._run: list[tuple[str, Any]] = []  # logged records not processed yet
+        self._run_since = 0.0
         self._last_tick_mono = 0.0
         self._last_watchdog_mono = 0.0
         self._last_loop_mono = time.monotonic()
@@ -225,41 +230,43 @@ class Service:
         acquisition = self.acquisition
         commands = self._commands
         while not self._stop.is_set():
-            item = acquisition.get(LOOP_POLL_S)
-            if item is not None:
-                items = [item]  # and whatever else has queued up meanwhile (never waits for more)
-                while len(items) < BATCH_MAX and (more := acquisition.get(0)) is not None:
-                    items.append(more)
-                self._handle(items)
-            if not commands.empty():
-                self._run_commands()
+            wait = LOOP_POLL_S
+            if self._run:
+                wait = max(0.0, min(wait, self._run_since + BATCH_WINDOW_S - time.monotonic()))
+            item = acquisition.get(wait)
+            while item is not None:  # everything that has queued up, without waiting for more
+                self._take(item)
+                item = acquisition.get(0) if len(self._run) < BATCH_MAX else None
             now = time.monotonic()
+            if self._run and (now - self._run_since >= BATCH_WINDOW_S or len(self._run) >= BATCH_MAX):
+                self._process()
+            if not commands.empty():
+                self._process()  # the records that came before a command are processed before it
+                self._run_commands()
             self._last_loop_mono = now
             if now - self._last_tick_mono >= self._tick_interval_s():
                 self._tick(now)
 
-    def _handle(self, items: list[tuple[str, Any] | Gap]) -> None:
-        """Acquisition items in order: each raw record is logged, then the records are processed
-        as one batch per run between gaps (a gap is logged, then processed, in its place)."""
-        writer = self.writer
-        records = self._records
-        run: list[tuple[str, Any]] = []
-        for item in items:
-            if type(item) is tuple:
-                source_name, record = item
-                writer.write_raw(source_name, record)
-                run.append(item)
-                records[source_name] = records.get(source_name, 0) + 1
-            else:
-                self._process(run)
-                run = []
-                self._on_gap(item)  # type: ignore[arg-type]
-        self._process(run)
+    def _take(self, item: tuple[str, Any] | Gap) -> None:
+        """One acquisition item: a raw record is logged at once and joins the run to process; a
+        gap is logged and processed in its place (after the records before it)."""
+        if type(item) is tuple:
+            source_name, record = item
+            self.writer.write_raw(source_name, record)
+            if not self._run:
+                self._run_since = time.monotonic()
+            self._run.append(item)
+            self._records[source_name] = self._records.get(source_name, 0) + 1
+            self._last_record_mono = time.monotonic()
+        else:
+            self._process()
+            self._on_gap(item)  # type: ignore[arg-type]
 
-    def _process(self, run: list[tuple[str, Any]]) -> None:
+    def _process(self) -> None:
+        """The pipeline processes the logged records of the run as one batch."""
+        run, self._run = self._run, []
         if not run:
             return
-        self._last_record_mono = time.monotonic()
         try:
             self.pipeline.on_raw_batch(RecordBatch.from_records(run))
         except Exception:
@@ -485,8 +492,9 @@ class Service:
         """Records already read when the stop came are logged and processed too: none is lost."""
         drained = 0
         while (item := self.acquisition.get(0)) is not None:
-            self._handle([item])
+            self._take(item)
             drained += 1
+        self._process()
         if drained:
             log.info("processed %d records read before the stop", drained)
 

@@ -40,7 +40,7 @@ def test_batches_hold_the_same_inputs_in_the_same_order(path: Path) -> None:
     want, want_report = _reference(path)
     assert got == want and report == want_report
     assert sum(1 for item in got if item[0] == "raw") > 1000
-    assert chunks.get("indexed", 0) >= 1  # the numpy path was taken, not only the walk
+    assert chunks.get("indexed", 0) >= 3 and not chunks.get("walked")  # numpy over every chunk
 
 
 def _chunk_indexes(path: Path) -> list[Any]:
@@ -69,6 +69,6 @@ def test_damaged_copies_read_the_same(damage: str, tmp_path: Path) -> None:
     want, want_report = _reference(copy)
     assert got == want and report == want_report
     if damage == "bad_message_index":
-        assert report.ok and chunks_read["walked"] >= 2  # the first chunk, and the one whose index lies
+        assert report.ok and chunks_read["walked"] == 1  # the chunk whose index lies
     else:
         assert report.damage

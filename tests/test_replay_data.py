@@ -101,22 +101,24 @@ def test_truncated_and_corrupted_copies(tmp_path: Path) -> None:
 
 
 def test_realtime_replay_into_the_live_service_gives_the_same_results(tmp_path: Path) -> None:
-    """`replay --realtime`: the service runs with the recorded source played at 2x and the recorded
-    plot commands sent to its control socket; the plots come out as they did live. (The commands
-    reach the service through its socket, some tens of ms late: at 2x that is well inside the
-    0.6 s the operator left between a plot start and the bar's first stem.)"""
+    """`replay --realtime`: the service runs with the recorded source played at 30x and the recorded
+    plot commands sent to its control socket; the plots come out as they did live, with the plan's
+    columns. (A command takes milliseconds through the socket, a second of recorded time at 30x:
+    the source holds back every record recorded after a command until the command has arrived,
+    and a command waits for the records recorded before it.)"""
     import subprocess
     import sys
 
     data_dir = tmp_path / "data"
-    cmd = [sys.executable, "-m", "stemflex.daemon.cli", "replay", "--realtime", "--rate", "2"]
+    cmd = [sys.executable, "-m", "stemflex.daemon.cli", "replay", "--realtime", "--rate", "30"]
     cmd += [str(DATA / "socem_session.mcap"), "--data-dir", str(data_dir)]
     cmd += ["--socket", str(tmp_path / "c.sock")]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     live = read_rows(DATA / "socem_session.csv")
     again = read_rows(data_dir / "plots.csv")
-    keys = ["plot_id", "length_mm", "beams", "u", "m", "fx_peaks_n", "ei_n_mm2", "flags"]
+    keys = [k for k in live[0] if k not in ("start_time", "end_time", "mcap_file")]
+    assert {"trial", "rep", "entry"} <= set(keys)  # the plan's columns
     assert [{k: r[k] for k in keys} for r in again] == [{k: r[k] for k in keys} for r in live]
     assert [r["mcap_file"] for r in again] != [r["mcap_file"] for r in live]  # a new log was written
     [new_log] = data_dir.glob("*.mcap")
