@@ -1,11 +1,14 @@
-"""Benchmark of the high-fidelity reference: the paper's 100-run grid, exact-mode inversion, mesh study.
+"""Benchmark of the high-fidelity reference: the paper's 100-run grid, exact mode, mesh study, round bar.
 
 Prints figures, asserts nothing. Run: .venv/bin/python benchmarks/bench_hifi.py [--quick]
 - grid: the 10 x 10 validation grid (8 stems, first-stem peak) on 2 processes, wall time and runs per
-  minute, beside the paper's "more than 1 h" for 100 Abaqus runs; baseline in the same run: 10 of
-  the runs on 1 process, so the ratio is the parallel speed-up.
-- exact mode: 10^5 inversions through models.MODELS["hifi"] vs prbm.solve on the same rows.
-- mesh: first-stem peaks at 32 vs 64 segments on a few grid points (< 0.2 % is the criterion).
+  minute, beside the paper's "more than 1 h" for 100 Abaqus runs; baseline in the same run: a subset
+  of the runs on 1 process and on 2, so the ratio is the parallel speed-up.
+- exact mode: 10^5 inversions through models.MODELS["hifi"] vs prbm.solve on the same rows, and the
+  table's EI error against direct reference runs at 12 points off its nodes (target 1 %).
+- mesh: first-stem peaks at 16, 32, 64 segments on a few grid points, for the spline contact surface
+  (the default) and the blended polyline of the first reference (< 0.2 % per doubling is the criterion).
+- round bar: a lone stem's peak for bar radii R -> 0 (must approach the point bar linearly).
 """
 
 from __future__ import annotations
@@ -14,11 +17,18 @@ import argparse
 import time
 
 import numpy as np
-from stemflex.solver import prbm, validation
+from stemflex.solver import exact_table, prbm, validation
 from stemflex.solver.hifi_row import run_row
 from stemflex.solver.models import MODELS
 
 PAPER_FEA_S = 3600.0
+# off-node points of the exact-mode table (h/l, s/l): cell centres of the 19 x 19 table spread over the
+# range, biased to the deep bars and close spacings where the chain length changes
+OFF_NODE_POINTS = (
+    (0.511, 0.0170), (0.532, 0.0639), (0.553, 0.1344), (0.595, 0.0287), (0.627, 0.0991),
+    (0.669, 0.1755), (0.711, 0.0522), (0.742, 0.1579), (0.775, 0.0815), (0.817, 0.2046),
+    (0.849, 0.0404), (0.870, 0.1168),
+)  # fmt: skip
 
 
 def bench_grid(workers: int) -> None:
@@ -57,23 +67,48 @@ def bench_exact(n: int = 100_000) -> None:
         print(f"exact mode: {name:4s} {n} inversions in {dt * 1e3:.1f} ms = {dt / n * 1e6:.2f} us/row")
 
 
+def bench_exact_off_nodes() -> None:
+    table = exact_table.shipped_table()
+    errs = []
+    for h, s in OFF_NODE_POINTS:
+        direct = run_row(h, s, table.stems, segments=table.segments, first_only=True).peak_fx[0]
+        res = exact_table.solve(1.0, h, s, beams=table.stems, fx_peak_n=direct, errors="mark")
+        errs.append(100.0 * (float(res.ei_nmm2[0]) - 1.0))
+        print(f"exact mode off the nodes: h/l={h:.3f} s/l={s:.4f}: EI error {errs[-1]:+.3f} %")
+    a = np.abs(errs)
+    print(f"exact mode off the nodes: {a.size} points, max |EI error| {a.max():.3f} %, mean {a.mean():.3f} %")
+
+
 def bench_mesh() -> None:
-    for h, s in ((0.88, 40 / 180), (0.7, 10 / 180), (0.6, 24 / 180), (0.5, 40 / 180)):
-        p = {n: run_row(h, s, 8, segments=n, first_only=True).peak_fx[0] for n in (16, 32, 64)}
-        print(
-            f"mesh: h/l={h:.2f} s/l={s:.3f}: peak 16->32 {100 * (p[32] / p[16] - 1):+.3f} %, "
-            f"32->64 {100 * (p[64] / p[32] - 1):+.3f} %"
-        )
+    for curve in ("spline", "blend"):
+        for h, s in ((0.88, 40 / 180), (0.7, 10 / 180), (0.6, 24 / 180), (0.5, 40 / 180), (0.5, 2 / 180)):
+            p = {
+                n: run_row(h, s, 8, segments=n, first_only=True, curve=curve).peak_fx[0] for n in (16, 32, 64)
+            }
+            print(
+                f"mesh ({curve}): h/l={h:.2f} s/l={s:.3f}: peak 16->32 {100 * (p[32] / p[16] - 1):+.3f} %, "
+                f"32->64 {100 * (p[64] / p[32] - 1):+.3f} %"
+            )
+
+
+def bench_radius() -> None:
+    base = run_row(0.7, 5.0, 1).peak_fx[0]
+    for r in (1e-4, 1e-3, 1e-2, 5e-2):
+        p = run_row(0.7, 5.0, 1, bar_radius=r).peak_fx[0]
+        print(f"round bar: lone stem h/l=0.7, R/l={r:g}: peak {p:.6f} vs point bar {base:.6f}: "
+              f"{100 * (p / base - 1):+.4f} %")  # fmt: skip
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--quick", action="store_true", help="skip the 100-run grid")
+    parser.add_argument("--quick", action="store_true", help="skip the 100-run grid and the mesh study")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
     bench_exact()
-    bench_mesh()
+    bench_exact_off_nodes()
+    bench_radius()
     if not args.quick:
+        bench_mesh()
         bench_grid(args.workers)
 
 

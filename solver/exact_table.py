@@ -35,8 +35,9 @@ from stemflex.solver.result import SolveResult
 Array = NDArray[np.float64]
 
 TABLE_FILE = "hifi_table.npz"
-TABLE_HEIGHT_RATIOS: Array = np.linspace(0.50, 0.88, 10)  # the paper's validation grid
-TABLE_SPACING_RATIOS: Array = np.linspace(2.0, 40.0, 10) / 180.0
+# the paper's validation grid (h/l 0.50..0.88, s 2..40 mm at l = 180 mm) with a node between each pair
+TABLE_HEIGHT_RATIOS: Array = np.linspace(0.50, 0.88, 19)
+TABLE_SPACING_RATIOS: Array = np.linspace(2.0, 40.0, 19) / 180.0
 WIDE_HEIGHT_RATIOS: Array = np.round(np.linspace(0.48, 0.92, 10), 4)
 WIDE_SPACING_RATIOS: Array = np.geomspace(0.0095, 0.24, 10)
 TABLE_STEMS = 8
@@ -55,6 +56,7 @@ class ExactTable:
     f_peak_hat: Array  # (n_h, n_s) F_peak l^2 / EI
     in_contact: NDArray[np.int64]  # (n_h, n_s) stems in the chain at the first peak
     method: str = INTERPOLATION
+    curve: str = "spline"  # the reference's contact surface (hifi_beam.CURVES)
 
     @functools.cached_property
     def _interp(self) -> tuple[RegularGridInterpolator, RegularGridInterpolator]:
@@ -105,6 +107,7 @@ class ExactTable:
             fx_peak_hat=self.fx_peak_hat,
             f_peak_hat=self.f_peak_hat,
             in_contact=self.in_contact,
+            curve=self.curve,
         )
 
     @classmethod
@@ -122,6 +125,7 @@ class ExactTable:
                 f_peak_hat=d["f_peak_hat"],
                 in_contact=d["in_contact"].astype(np.int64),
                 method=method,
+                curve=str(d["curve"]) if "curve" in d else "blend",
             )
 
 
@@ -148,7 +152,14 @@ def build_table(
         bad = [(float(height_ratios[i]), float(spacing_ratios[j])) for i, j in np.argwhere(g.failed)]
         raise RuntimeError(f"reference runs failed at (h/l, s/l) = {bad}")
     return ExactTable(
-        g.height_ratios, g.spacing_ratios, stems, g.segments, g.fx_peak_hat, g.f_peak_hat, g.in_contact
+        g.height_ratios,
+        g.spacing_ratios,
+        stems,
+        g.segments,
+        g.fx_peak_hat,
+        g.f_peak_hat,
+        g.in_contact,
+        curve=g.curve,
     )
 
 
@@ -266,6 +277,7 @@ def main(argv: list[str] | None = None) -> int:
                 d["fx_peak_hat"],
                 d["f_peak_hat"],
                 d["in_contact"].astype(np.int64),
+                curve=str(d["curve"]) if "curve" in d else "blend",
             )
     elif args.wide:
         table = build_table(WIDE_HEIGHT_RATIOS, WIDE_SPACING_RATIOS, workers=args.workers)

@@ -11,13 +11,14 @@ differences between midpoints, the clamp seen from the first midpoint at ds/2 (h
 no energy in the last half segment (free end). This is second order in ds.
 
 Contact surface (what the bar and the neighbour's nodes touch), `curve`:
-- "spline": the quadratic B-spline of the node polygon: between the midpoints of segments j
+- "spline" (default): the quadratic B-spline of the node polygon: between the midpoints of segments j
   and j + 1 a parabola with the node between them as its control point, so the tangent turns from
   theta_j to theta_j+1 along the whole piece (curvature spread as in the elastica), straight in the
   first and last half segment. A point sliding along it sees the normal turn at the stem's own rate.
-- "blend" (default for now): the polyline, made C1 only within 0.1 ds (in height) of each inner
-  node; the normal turns by the whole angle step over that short stretch (the model of the first
-  shipped reference grid).
+- "blend": the polyline, made C1 only within 0.1 ds (in height) of each inner node; the normal turns
+  by the whole angle step over that short stretch, so a sliding contact catches at every node and
+  Fx(x) gets a saw-tooth of about 3 % (the model of the first shipped reference grid; its peaks moved
+  by up to 1.8 % per mesh doubling, the spline's by < 0.2 %).
 Both are written X(theta, Y) = x_v + G(a, b, Y - y_v): x_v, y_v a node, a, b the angles of the two
 segments of the piece, G a function of three scalars whose gradient and Hessian are closed-form.
 """
@@ -34,7 +35,7 @@ IntArray = NDArray[np.int64]
 
 BLEND = 0.1
 CURVES = ("spline", "blend")
-DEFAULT_CURVE = "blend"
+DEFAULT_CURVE = "spline"
 
 
 def bending_matrix(n_segments: int) -> Array:
@@ -91,11 +92,14 @@ def crossings(
     *,
     curve: str = DEFAULT_CURVE,
     segment: int | None = None,
+    radius: float = 0.0,
 ) -> Crossings:
     """The crossings of heights y_level (m,) by stems theta (m, n) based at x_base (m,).
 
     Above the tip the last segment is extended; ``segment`` forces that straight segment for every row
-    (the contact pinned at the tip: the slip state).
+    (the contact pinned at the tip: the slip state). radius > 0 (spline only): the crossings of the
+    curve offset by `radius` toward -x, the path of the centre of a round bar of that radius touching
+    the stem, closed over the tip by a circular cap (see `_offset_crossings`).
     """
     theta = np.atleast_2d(np.asarray(theta, dtype=float))
     m, n = theta.shape
@@ -103,6 +107,10 @@ def crossings(
     y_lev = np.broadcast_to(np.asarray(y_level, dtype=float), (m,))
     x, y = node_positions(theta, np.broadcast_to(np.asarray(x_base, dtype=float), (m,)))
     rows = np.arange(m)
+    if radius > 0.0:
+        if curve != "spline" or segment is not None:
+            raise ValueError("a bar radius needs the spline surface and no pinned segment")
+        return _offset_crossings(theta, x, y, y_lev, float(radius))
     ref = np.zeros(m, dtype=np.int64)
     ia = np.zeros(m, dtype=np.int64)
     kind = np.zeros(m, dtype=np.int64)  # 0 straight, 1 spline parabola, 2 blend parabola
@@ -206,6 +214,126 @@ def _spline_piece(a: Array, b: Array, w: Array, ds: float) -> tuple[Array, Array
     return p, g, h, u >= 0.5
 
 
+def _offset_crossings(theta: Array, x: Array, y: Array, y_lev: Array, radius: float) -> Crossings:
+    """Crossings of the stems' spline offset by R to the bar's side, and of the cap around the tip.
+
+    A round bar of radius R touches the stem where its centre lies on the curve O = P + R n (n the
+    normal toward -x). O is parallel to P, so the gradient of its horizontal gap is again the virtual
+    displacement of a force normal to the stem at the touched point (horizontal component = the
+    multiplier). Above the tip's offset point the bar touches the tip itself: the centre then lies on
+    the circle of radius R around the tip (the cap, ref node = the tip), until the tip passes under
+    the bar's circle (tip height + R < bar height).
+    """
+    m, n = theta.shape
+    ds = 1.0 / n
+    rows = np.arange(m)
+    sin_t = np.sin(theta)
+    mids = y[:, :-1] + 0.5 * ds * np.cos(theta) + radius * sin_t
+    k = np.sum(mids <= y_lev[:, None], axis=1)
+    inner = (k > 0) & (k < n)
+    cap = (k == n) & (y_lev >= y[:, -1] + radius * sin_t[:, -1])
+    ref = np.where(inner, k, np.where(k == 0, 0, np.where(cap, n, n - 1)))
+    ia = np.where(inner, k - 1, np.where(k == 0, 0, n - 1))
+    ib = np.where(inner, ia + 1, ia)
+    a, b = theta[rows, ia], theta[rows, ib]
+    w = y_lev - y[rows, ref]
+    gx = np.zeros(m)
+    g = np.zeros((m, 3))
+    hg = np.zeros((m, 3, 3))
+    seg = ia.copy()
+    straight = ~inner & ~cap
+    if straight.any():
+        gx[straight], g[straight], hg[straight] = _offset_straight(a[straight], w[straight], radius)
+    if inner.any():
+        gx[inner], g[inner], hg[inner], upper = _offset_spline_piece(a[inner], b[inner], w[inner], ds, radius)
+        seg[inner] = np.where(upper, ib[inner], ia[inner])
+    if cap.any():
+        gx[cap], g[cap], hg[cap] = _cap(w[cap], radius)
+    return Crossings(x[rows, ref] + gx, g[:, 2].copy(), ref, ia, ib, g, hg, seg)
+
+
+def _offset_straight(a: Array, w: Array, radius: float) -> tuple[Array, Array, Array]:
+    """G = w tan(a) - R sec(a): the line of segment a shifted by R along its normal toward -x."""
+    t = np.tan(a)
+    sec = 1.0 / np.cos(a)
+    sec2 = sec * sec
+    g = np.zeros((a.size, 3))
+    h = np.zeros((a.size, 3, 3))
+    g[:, 0] = w * sec2 - radius * sec * t
+    g[:, 2] = t
+    h[:, 0, 0] = 2.0 * w * sec2 * t - radius * sec * (t * t + sec2)
+    h[:, 0, 2] = h[:, 2, 0] = sec2
+    return w * t - radius * sec, g, h
+
+
+def _cap(w: Array, radius: float) -> tuple[Array, Array, Array]:
+    """G = -sqrt(R^2 - w^2): the left half of the circle of radius R around the tip (w = Y - y_tip)."""
+    q = np.maximum(radius * radius - w * w, (1e-9 * radius) ** 2)
+    root_ = np.sqrt(q)
+    g = np.zeros((w.size, 3))
+    h = np.zeros((w.size, 3, 3))
+    g[:, 2] = w / root_
+    h[:, 2, 2] = radius * radius / (q * root_)
+    return -root_, g, h
+
+
+def _offset_solve(a: Array, b: Array, w: Array, ds: float, radius: float) -> tuple[Array, Array]:
+    """G and dG/d(a, b, w) on the offset spline piece (u found by Newton; the slope is tan(psi))."""
+    h2 = 0.5 * ds
+    sa, ca, sb, cb = np.sin(a), np.cos(a), np.sin(b), np.cos(b)
+    mid = np.sin(0.5 * (a + b))
+    eta = (w - radius * mid) / h2
+    u = (ca + eta) / (ca + np.sqrt(np.maximum(ca * ca + (cb - ca) * (ca + eta), 0.0)))
+
+    def parts(u: Array) -> tuple[Array, ...]:
+        v = 1.0 - u
+        dx, dy = u * sb + v * sa, u * cb + v * ca
+        d2 = dx * dx + dy * dy
+        dn = np.sqrt(d2)
+        sin_p, cos_p = dx / dn, dy / dn
+        psi_u = ((sb - sa) * dy - dx * (cb - ca)) / d2
+        r = h2 * (u * u * cb - v * v * ca) + radius * sin_p
+        r_u = ds * dy + radius * cos_p * psi_u
+        return v, dx, dy, d2, sin_p, cos_p, psi_u, r, r_u
+
+    for _ in range(20):
+        *_, r, r_u = parts(u)
+        du = (w - r) / r_u
+        u = np.clip(u + du, -0.5, 1.5)
+        if float(np.max(np.abs(du))) < 1e-15:
+            break
+    v, dx, dy, d2, sin_p, cos_p, *_ = parts(u)
+    p = h2 * (u * u * sb - v * v * sa) - radius * cos_p
+    lam = sin_p / cos_p  # p_u / r_u: the offset curve is parallel to the stem
+    psi_a = v * (ca * dy + sa * dx) / d2
+    psi_b = u * (cb * dy + sb * dx) / d2
+    p_a = -h2 * v * v * ca + radius * sin_p * psi_a
+    p_b = h2 * u * u * cb + radius * sin_p * psi_b
+    r_a = h2 * v * v * sa + radius * cos_p * psi_a
+    r_b = -h2 * u * u * sb + radius * cos_p * psi_b
+    return p, np.stack([p_a - lam * r_a, p_b - lam * r_b, lam], axis=1)
+
+
+def _offset_spline_piece(
+    a: Array, b: Array, w: Array, ds: float, radius: float
+) -> tuple[Array, Array, Array, Array]:
+    """The offset of a spline piece: value and gradient exact, the 3 x 3 Hessian of G by central
+    differences of the exact gradient (step 1e-6: error ~1e-10, enough for Newton's quadratic range)."""
+    m = a.size
+    step = 1e-6
+    shifts = np.vstack([np.zeros(3), np.eye(3) * step, -np.eye(3) * step])  # (7, 3)
+    aa = (a[None, :] + shifts[:, 0:1]).ravel()
+    bb = (b[None, :] + shifts[:, 1:2]).ravel()
+    ww = (w[None, :] + shifts[:, 2:3]).ravel()
+    p, g = _offset_solve(aa, bb, ww, ds, radius)
+    g = g.reshape(7, m, 3)
+    h = np.transpose((g[1:4] - g[4:7]) / (2.0 * step), (1, 0, 2))  # (m, 3 shifted, 3 components)
+    h = 0.5 * (h + np.transpose(h, (0, 2, 1)))
+    mid = np.sin(0.5 * (a + b))
+    upper = w - radius * mid >= 0.0
+    return p[:m], g[0], h, upper
+
+
 @dataclass(frozen=True)
 class LevelCrossing:
     """Where one stem's contact surface crosses the height Y: x there, and its derivatives.
@@ -229,15 +357,16 @@ def level_crossing(
     y_level: float,
     segment: int | None = None,
     curve: str = DEFAULT_CURVE,
+    radius: float = 0.0,
 ) -> LevelCrossing:
     """The crossing of height y_level by one stem, with dense derivatives (see `crossings`)."""
     theta = np.asarray(theta, dtype=float)
-    n = theta.size
-    c = crossings(theta[None, :], np.array([x_base]), np.array([y_level]), curve=curve, segment=segment)
+    c = crossings(
+        theta[None, :], np.array([x_base]), np.array([y_level]), curve=curve, segment=segment, radius=radius
+    )
     grad, diag, q = expand(theta, c.ref[0], c.ia[0], c.ib[0], c.g[0])
     hg = c.hg[0]
     hess = np.diag(diag) + q.T @ hg @ q
-    del n
     return LevelCrossing(
         x=float(c.x[0]),
         segment=int(c.segment[0]),

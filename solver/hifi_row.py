@@ -40,6 +40,7 @@ Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 DEFAULT_SEGMENTS = 32
+MAX_BAR_RADIUS = 0.1  # of the stem length: the offset curve stays regular (R * curvature < 1)
 _GAP_TOL = 1e-10
 _MU_TOL = 1e-10
 
@@ -66,8 +67,10 @@ def _newton(
     for it in range(max_iter):
         r, jac = fun(z, *args)
         norm = float(np.max(np.abs(r)))
-        if not np.isfinite(norm) or norm > 1e8 or (it >= 12 and norm > 1e-6):
-            return None  # diverging, or not in Newton's quadratic range after 12 steps: give up early
+        if not np.isfinite(norm) or norm > 1e8 or (it >= 6 and norm > 2.0) or (it >= 12 and norm > 1e-6):
+            # diverging, far off after 6 steps or not in Newton's quadratic range after 12: give up early
+            # (converging solves of this system are below 0.1 by step 6; failing ones stay above 3)
+            return None
         if norm < tol:
             return z
         try:
@@ -132,9 +135,11 @@ class _State:
     last: int
     mu: Array  # (t - 1, n)
     bar_active: bool
+    fy_tip: float = 0.0  # round bar, slip state: the vertical force on the tip right under the bar
 
     def copy(self) -> _State:
-        return _State(self.front, self.theta.copy(), self.mu_bar, self.last, self.mu.copy(), self.bar_active)
+        theta, mu = self.theta.copy(), self.mu.copy()
+        return _State(self.front, theta, self.mu_bar, self.last, mu, self.bar_active, self.fy_tip)
 
 
 class RowModel:
@@ -155,11 +160,16 @@ class RowModel:
         segments: int = DEFAULT_SEGMENTS,
         penalty: float = 1e4,
         curve: str = DEFAULT_CURVE,
+        bar_radius: float = 0.0,
     ) -> None:
         if not 0.0 < height < 1.0:
             raise ValueError("bar height must be between 0 and the stem length")
         if spacing <= 0 or stems < 1 or segments < 2:
             raise ValueError("spacing > 0, stems >= 1 and segments >= 2 required")
+        if not 0.0 <= bar_radius <= MAX_BAR_RADIUS:
+            raise ValueError(f"bar radius must be between 0 and {MAX_BAR_RADIUS:g} of the stem length")
+        if bar_radius > 0.0 and curve != "spline":
+            raise ValueError("a round bar needs the spline contact surface")
         self.h = float(height)
         self.s = float(spacing)
         self.t = int(stems)
@@ -169,10 +179,15 @@ class RowModel:
         self.kappa = float(penalty)
         self.eps = 1e-6
         self.curve = curve
+        self.r_bar = float(bar_radius)
 
     # ----- geometry of one state -----
     def base_x(self, i: int) -> float:
         return i * self.s
+
+    def contact_x(self, i: int) -> float:
+        """Bar position at which the bar (its centre) meets upright stem i."""
+        return i * self.s - self.r_bar
 
     def node_gaps(self, theta: Array, i: int) -> Array:
         """Horizontal gaps (n,) between nodes 1..n of stem i and the body of stem i + 1 (inf above it)."""
@@ -230,18 +245,36 @@ class RowModel:
         for b in range(nb):
             jac[b * n : (b + 1) * n, b * n : (b + 1) * n] = self.k
         xbar = z[-1] if pinned else xb
-        lc = level_crossing(
-            th[0], self.base_x(front), self.h, segment=n - 1 if pinned else None, curve=self.curve
-        )
-        r[:n] -= mu_bar * lc.grad
-        jac[:n, :n] -= mu_bar * lc.hess
-        jac[:n, nt] = -lc.grad
-        jac[nt, :n] = lc.grad
-        r[nt] = lc.x - xbar
-        if pinned:
-            r[-1] = node_positions(th[0], 0.0)[1][-1] - self.h
-            jac[-1, :n] = tip_jacobian(th[0])[1]
+        if pinned and self.r_bar > 0.0:
+            # round bar, slip state: the tip right under the bar's circle, a vertical force mu_bar on it
+            tip_x, tip_y = node_positions(th[0], self.base_x(front))
+            dx_tip, dy_tip = tip_jacobian(th[0])
+            r[:n] += mu_bar * dy_tip
+            jac[np.arange(n), np.arange(n)] -= mu_bar * ds * np.cos(th[0])
+            jac[:n, nt] = dy_tip
+            jac[nt, :n] = dx_tip
             jac[nt, -1] = -1.0
+            r[nt] = tip_x[-1] - xbar
+            r[-1] = tip_y[-1] - (self.h - self.r_bar)
+            jac[-1, :n] = dy_tip
+        else:
+            lc = level_crossing(
+                th[0],
+                self.base_x(front),
+                self.h,
+                segment=n - 1 if pinned else None,
+                curve=self.curve,
+                radius=self.r_bar,
+            )
+            r[:n] -= mu_bar * lc.grad
+            jac[:n, :n] -= mu_bar * lc.hess
+            jac[:n, nt] = -lc.grad
+            jac[nt, :n] = lc.grad
+            r[nt] = lc.x - xbar
+            if pinned:
+                r[-1] = node_positions(th[0], 0.0)[1][-1] - self.h
+                jac[-1, :n] = tip_jacobian(th[0])[1]
+                jac[nt, -1] = -1.0
         if nb < 2:
             return r, jac
         x, y = node_positions(th, self.s * (front + np.arange(nb)))
@@ -321,18 +354,24 @@ class RowModel:
             mu[front:hi][band] = self._contact_law(gaps[band])[0]
         return mu
 
-    def equilibrium(self, prev: _State, xb: float, pinned: bool = False) -> tuple[_State, float] | None:
+    def equilibrium(
+        self, prev: _State, xb: float, pinned: bool = False, guess: Array | None = None
+    ) -> tuple[_State, float] | None:
         """The equilibrium at bar position xb (or, pinned, the slip state near it) from the warm start prev.
 
+        guess: predicted angles (t, n) and bar multiplier to start Newton from instead of prev's.
         Returns the new state and the bar position, or None when Newton does not converge.
         """
         st = prev.copy()
         front = st.front
         if front >= self.t:
             return st, xb
-        if not pinned and self.base_x(front) - xb > 0 and not np.any(st.theta[front]):
+        if not pinned and self.contact_x(front) - xb > 0 and not np.any(st.theta[front]):
             st.bar_active = False  # the bar has not reached the upright front stem yet
             return st, xb
+        if guess is not None:
+            st.theta = guess[:-1].reshape(self.t, self.n).copy()
+            st.mu_bar = float(guess[-1])
         last = min(self.t - 1, max(st.last, front) + 1)  # one upright stem ahead: contact onset inside Newton
         for _ in range(self.t + 1):
             ok, z = self._solve_block(st, last, xb, pinned)
@@ -343,6 +382,9 @@ class RowModel:
             theta[front : last + 1] = z[: nb * n].reshape(nb, n)
             theta[last + 1 :] = 0.0
             mu_bar = float(z[nb * n])
+            fy_tip = 0.0
+            if pinned and self.r_bar > 0.0:
+                mu_bar, fy_tip = 0.0, mu_bar  # the force on the tip right under the bar is vertical
             if mu_bar < -_MU_TOL and not pinned:
                 # the bar would pull: it has left the front stem, which then stands upright with the rest
                 st.theta[:] = 0.0
@@ -355,7 +397,7 @@ class RowModel:
                 st.theta = theta
                 last += 1  # the chain reaches one more stem
                 continue
-            st.theta, st.mu_bar, st.bar_active = theta, mu_bar, True
+            st.theta, st.mu_bar, st.bar_active, st.fy_tip = theta, mu_bar, True, fy_tip
             st.mu = self.contact_forces(theta, front, last)
             while last > front and not st.mu[last - 1].any():
                 last -= 1  # unloaded stems at the end of the block stand upright
@@ -368,14 +410,18 @@ class RowModel:
         """(Fx, Fy) the stems exert on the bar in state st: Fx against its travel, Fy upward."""
         if not st.bar_active or st.front >= self.t:
             return 0.0, 0.0
-        lc = level_crossing(st.theta[st.front], self.base_x(st.front), self.h, curve=self.curve)
+        if st.fy_tip:
+            return 0.0, st.fy_tip
+        lc = level_crossing(
+            st.theta[st.front], self.base_x(st.front), self.h, curve=self.curve, radius=self.r_bar
+        )
         return st.mu_bar, st.mu_bar * lc.dx_dy
 
     def slipped(self, st: _State) -> bool:
-        """True when the front stem's tip is below the bar (it can no longer hold it)."""
+        """True when the front stem's tip is below the bar (below its circle: it can no longer hold it)."""
         if not st.bar_active or st.front >= self.t:
             return False
-        return node_positions(st.theta[st.front], 0.0)[1][-1] < self.h
+        return node_positions(st.theta[st.front], 0.0)[1][-1] + self.r_bar < self.h
 
     def chain_length(self, st: _State) -> int:
         """Stems in the contact chain that starts at the front stem (0 when the bar touches nothing)."""
@@ -396,6 +442,7 @@ class RowModel:
         out.front = f + 1
         out.last = max(out.last, out.front)
         out.mu_bar = 0.0
+        out.fy_tip = 0.0
         return out
 
     def initial_state(self) -> _State:
@@ -411,7 +458,7 @@ def _refine_peak(model: RowModel, start: _State, lo: float, hi: float) -> tuple[
     def neg_fx(x: float) -> float:
         res = model.equilibrium(start, x)
         if res is None or model.slipped(res[0]):
-            return np.inf
+            return 1e10  # no state on this branch there (finite: Brent's parabola step needs one)
         cache[x] = res[0]
         return -model.bar_force(res[0])[0]
 
@@ -433,7 +480,7 @@ def _after_release(model: RowModel, released: _State, xb: float, max_step: float
     st = model.initial_state()
     st.front = released.front
     st.last = released.front
-    x = model.base_x(st.front)
+    x = model.contact_x(st.front)
     if x >= xb:
         st.bar_active = False
         return st
@@ -464,6 +511,7 @@ def run_row(
     keep_shapes: bool = False,
     min_step: float = 1e-5,
     curve: str = DEFAULT_CURVE,
+    bar_radius: float = 0.0,
 ) -> RowTrace:
     """Follow the bar from x = 0 until the last stem (or, first_only, the first stem) has slipped.
 
@@ -471,7 +519,7 @@ def run_row(
     peak is located to 1e-10 l in bar position (bounded Brent search around the largest sample), so
     the peaks do not depend on max_step.
     """
-    model = RowModel(height, spacing, stems, segments, curve=curve)
+    model = RowModel(height, spacing, stems, segments, curve=curve, bar_radius=bar_radius)
     tr = RowTrace(height=model.h, spacing=model.s, stems=model.t, segments=model.n)
     peak_fx = np.zeros(model.t)
     peak_f = np.zeros(model.t)
@@ -513,15 +561,29 @@ def run_row(
         if state.bar_active and state.front < model.t:
             phase.append((x, model.bar_force(state)[0], state))
 
+    def predict(trial: float) -> Array | None:
+        """Secant extrapolation of angles and bar force from the last two states of the same phase."""
+        if before is None or before[1].front != st.front or not before[1].bar_active:
+            return None
+        x0, s0 = before
+        if xb - x0 <= 0.0:
+            return None
+        f = (trial - xb) / (xb - x0)
+        z1 = np.append(st.theta.ravel(), st.mu_bar)
+        z0 = np.append(s0.theta.ravel(), s0.mu_bar)
+        return z1 + f * (z1 - z0)
+
     st = model.initial_state()
-    xb = 0.0
+    xb = model.contact_x(0)  # 0 for a point bar; a round bar's centre starts R before the first stem
+    before: tuple[float, _State] | None = None  # the state before st on the path, for the predictor
     record(st, xb)
     step = max_step
     while st.front < model.t:
         if not st.bar_active:  # jump to where the bar meets the upright front stem
-            xb = max(xb, model.base_x(st.front))
+            xb = max(xb, model.contact_x(st.front))
             st.bar_active = True
             st.mu_bar = 0.0
+            before = None
             record(st, xb)
             continue
         trial = xb + step
@@ -534,12 +596,13 @@ def run_row(
                 slip_xb[st.front] = x_slip
                 slip_fx[st.front] = model.bar_force(slip_state)[0]
                 close_phase(st.front)
+                if first_only:
+                    break
                 st, xb = _after_release(model, model.release_front(slip_state), x_slip, max_step), x_slip
+                before = None
                 phase.clear()
                 record(st, xb)
                 step = max_step
-                if first_only:
-                    break
                 continue
             res = None  # the slip lies in this step but was not resolved: refine the step
         if res is None:
@@ -554,13 +617,15 @@ def run_row(
             slip_fx[st.front] = model.bar_force(st)[0]
             records[-1] = (xb, st, True)
             close_phase(st.front)
+            if first_only:
+                break
             st = _after_release(model, model.release_front(st), xb, max_step)
+            before = None
             phase.clear()
             record(st, xb)
             step = max_step
-            if first_only:
-                break
             continue
+        before = (xb, st)
         st, xb = res[0], trial
         record(st, xb)
         step = min(max_step, step * 2.0)
@@ -608,8 +673,12 @@ def simulate_row(
     segments: int = DEFAULT_SEGMENTS,
     max_step_mm: float | None = None,
     keep_shapes: bool = False,
+    bar_radius_mm: float = 0.0,
 ) -> RowSimulation:
-    """Simulate the bar's pass through a row of `beams` stems; forces in N, positions in mm."""
+    """Simulate the bar's pass through a row of `beams` stems; forces in N, positions in mm.
+
+    bar_radius_mm: a round bar (0: a point); x_mm is then the position of its centre.
+    """
     if length_mm <= 0 or ei_nmm2 <= 0:
         raise ValueError("length and EI must be > 0")
     step = 0.005 if max_step_mm is None else max_step_mm / length_mm
@@ -620,6 +689,7 @@ def simulate_row(
         segments=segments,
         max_step=step,
         keep_shapes=keep_shapes,
+        bar_radius=bar_radius_mm / length_mm,
     )
     f_scale = ei_nmm2 / length_mm**2
     return RowSimulation(

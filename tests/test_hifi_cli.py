@@ -43,7 +43,8 @@ def test_simulate_writes_trace_and_prints_peaks(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     "bad",
-    [["--height", "200"], ["--bar-radius", "5"], ["--spacing", "-1"], ["--segments", "2"]],
+    [["--height", "200"], ["--bar-radius", "20"], ["--bar-radius", "-1"], ["--spacing", "-1"],
+     ["--segments", "2"]],
 )
 def test_simulate_rejects_bad_input_in_one_line(bad: list[str]) -> None:
     argv = list(ARGS)
@@ -55,3 +56,17 @@ def test_simulate_rejects_bad_input_in_one_line(bad: list[str]) -> None:
     proc = _stemflex("simulate", *argv)
     assert proc.returncode == 2
     assert proc.stderr.startswith("stemflex simulate: error:") and proc.stderr.count("\n") == 1
+
+
+def test_simulate_with_a_round_bar() -> None:
+    argv = ["--length", "180", "--height", "126", "--spacing", "900", "--beams", "1", "--ei", "63000",
+            "--segments", "16", "--json"]  # fmt: skip
+    point = json.loads(_stemflex("simulate", *argv).stdout)
+    proc = _stemflex("simulate", *argv, "--bar-radius", "5")
+    assert proc.returncode == 0, proc.stderr
+    round_bar = json.loads(proc.stdout)
+    assert round_bar["bar_radius_mm"] == 5.0 and point["bar_radius_mm"] == 0.0
+    sim = simulate_row(180.0, 126.0, 900.0, 1, 63000.0, segments=16, bar_radius_mm=5.0)
+    np.testing.assert_allclose(round_bar["fx_peaks"], sim.fx_peaks_n, rtol=1e-8)
+    assert round_bar["fx_peaks"][0] > point["fx_peaks"][0]
+    assert round_bar["fx_peak_x_mm"][0] < point["fx_peak_x_mm"][0]  # the bar's centre stays R back

@@ -120,14 +120,97 @@ def test_physical_units_scale_with_ei_over_l_squared() -> None:
     np.testing.assert_allclose(b.fx_peak_x_mm, a.fx_peak_x_mm / 2.0, rtol=1e-9)
 
 
-def test_level_crossing_gradient_is_the_normal_force() -> None:
+@pytest.mark.parametrize(("curve", "radius", "on_cap"), [("spline", 0.0, False), ("blend", 0.0, False),
+                                                        ("spline", 0.04, False), ("spline", 0.04, True)])
+def test_level_crossing_derivatives_match_finite_differences(curve: str, radius: float, on_cap: bool) -> None:
     theta = np.linspace(0.05, 0.6, 8)
-    lc = level_crossing(theta, 0.0, 0.5)
     _, y = node_positions(theta, 0.0)
-    eps = 1e-7
-    def x_at(th: np.ndarray) -> float:
-        return level_crossing(th, 0.0, 0.5).x
+    # on_cap: a round bar's centre between the tip's offset point and the top of the circle round the tip
+    level = y[-1] + radius * 0.5 * (np.sin(theta[-1]) + 1.0) if on_cap else 0.5
+    eps = 1e-6
 
-    fd = [(x_at(theta + eps * e) - x_at(theta - eps * e)) / (2 * eps) for e in np.eye(8)]
-    np.testing.assert_allclose(lc.grad, fd, atol=1e-8)
-    assert y[lc.segment] <= 0.5 <= y[lc.segment + 1]
+    def at(th: np.ndarray, yy: float = level):
+        return level_crossing(th, 0.0, yy, curve=curve, radius=radius)
+
+    lc = at(theta)
+    grad = [(at(theta + eps * e).x - at(theta - eps * e).x) / (2 * eps) for e in np.eye(8)]
+    hess = [(at(theta + eps * e).grad - at(theta - eps * e).grad) / (2 * eps) for e in np.eye(8)]
+    slope = (at(theta, level + eps).x - at(theta, level - eps).x) / (2 * eps)
+    cross = (at(theta, level + eps).grad - at(theta, level - eps).grad) / (2 * eps)
+    np.testing.assert_allclose(lc.grad, grad, atol=1e-8)
+    np.testing.assert_allclose(lc.hess, hess, atol=1e-7)
+    assert lc.dx_dy == pytest.approx(slope, abs=1e-8)
+    np.testing.assert_allclose(lc.d2x_dtheta_dy, cross, atol=1e-6)
+    if radius == 0.0:
+        assert y[lc.segment] - 0.1 / 8 <= level <= y[lc.segment + 1] + 0.1 / 8
+
+def _spline_points(nodes: np.ndarray, per_piece: int = 200) -> np.ndarray:
+    """Dense points of the quadratic B-spline of a node polygon (straight first and last half segments),
+    built from the node coordinates alone, independently of the model's own crossing code."""
+    mids = 0.5 * (nodes[1:] + nodes[:-1])
+    u = np.linspace(0.0, 1.0, per_piece)[:, None]
+    pieces = [nodes[0] + u * (mids[0] - nodes[0])]
+    for j in range(len(mids) - 1):
+        pieces.append((1 - u) ** 2 * mids[j] + 2 * u * (1 - u) * nodes[j + 1] + u**2 * mids[j + 1])
+    pieces.append(mids[-1] + u * (nodes[-1] - mids[-1]))
+    return np.vstack(pieces)  # in order from the base to the tip
+
+
+def test_round_bar_touches_at_its_radius_and_pushes_along_the_normal() -> None:
+    radius = 0.05
+    tr = run_row(0.75, 0.1, 3, segments=16, max_step=0.01, keep_shapes=True, bar_radius=radius)
+    side = tip = 0
+    for shapes, xb, fx, fy, front in zip(tr.shapes, tr.xb, tr.fx, tr.fy, tr.front, strict=True):
+        if front < 0 or fx < 1e-2:
+            continue
+        pts = _spline_points(shapes[front])
+        d = np.hypot(pts[:, 0] - xb, pts[:, 1] - 0.75)
+        k = int(np.argmin(d))
+        # the stem's surface touches the bar's circle (sampling resolution ~ 1e-4 of a segment)
+        assert d[k] == pytest.approx(radius, abs=2e-5)
+        # the bar's force on the stem (fx, -fy) points from the bar's centre to the touched point: on
+        # the stem's side that is its normal, at the tip (the bar rolling over it) the line to the tip
+        force = np.array([fx, -fy]) / np.hypot(fx, fy)
+        assert force @ (pts[k] - [xb, 0.75]) / d[k] > 1.0 - 1e-4
+        if k < len(pts) - 1:
+            tangent = pts[k + 1] - pts[k - 1]
+            assert abs(force @ tangent) / np.linalg.norm(tangent) < 1e-3
+            side += 1
+        else:
+            tip += 1
+    assert side > 10 and tip > 0
+    point = run_row(0.75, 0.1, 3, segments=16, max_step=0.01)
+    assert tr.peak_fx[0] > point.peak_fx[0]  # a round bar touches lower on the stem: a shorter lever
+
+
+def test_round_bar_converges_to_the_point_bar() -> None:
+    point = run_row(0.7, 5.0, 1, segments=16)
+    same = run_row(0.7, 5.0, 1, segments=16, bar_radius=0.0)
+    assert same.peak_fx[0] == point.peak_fx[0] and same.xb == point.xb  # R = 0 is the point bar
+    p1, p2 = (run_row(0.7, 5.0, 1, segments=16, bar_radius=r).peak_fx[0] for r in (2e-4, 4e-4))
+    # smooth in R: the peak moves linearly away from the point bar's
+    assert abs(p1 / point.peak_fx[0] - 1.0) < 1e-3
+    assert (p2 - point.peak_fx[0]) / (p1 - point.peak_fx[0]) == pytest.approx(2.0, rel=0.05)
+
+
+def test_round_bar_work_equals_stored_energy_before_the_first_slip() -> None:
+    tr = run_row(0.7, 5.0, 1, segments=16, max_step=0.002, keep_shapes=True, bar_radius=0.03)
+    first_slip = tr.slip.index(True)
+    xs, fx = np.asarray(tr.xb[: first_slip + 1]), np.asarray(tr.fx[: first_slip + 1])
+    work = float(np.sum(0.5 * (fx[1:] + fx[:-1]) * np.diff(xs)))
+    shapes = tr.shapes[first_slip]
+    theta = np.arctan2(np.diff(shapes[0, :, 0]), np.diff(shapes[0, :, 1]))
+    energy = 0.5 * theta @ bending_matrix(16) @ theta
+    assert work == pytest.approx(energy, rel=2e-3)
+
+
+def test_spline_surface_peaks_converge_where_the_blended_polyline_does_not() -> None:
+    # deep bar, 4 stems in the chain: the polyline's normal jumps at every node and Fx(x) is a
+    # saw-tooth whose top moves with the mesh; the spline's peak moves < 0.2 % per doubling
+    def peak(n: int, curve: str) -> float:
+        return run_row(0.55, 0.15, 4, segments=n, first_only=True, curve=curve).peak_fx[0]
+
+    spline = [peak(n, "spline") for n in (16, 32)]
+    blend = [peak(n, "blend") for n in (16, 32)]
+    assert abs(spline[1] / spline[0] - 1.0) < 2e-3
+    assert abs(blend[1] / blend[0] - 1.0) > 2.0 * abs(spline[1] / spline[0] - 1.0)

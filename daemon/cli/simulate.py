@@ -21,7 +21,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--beams", type=int, required=True, metavar="T", help="stems in the row t")
     parser.add_argument("--ei", type=float, required=True, metavar="X", help="flexural rigidity EI, N*mm^2")
     parser.add_argument(
-        "--bar-radius", type=float, default=0.0, metavar="R", help="bar radius, mm (only 0: a point bar)"
+        "--bar-radius",
+        type=float,
+        default=0.0,
+        metavar="R",
+        help="bar radius, mm (default 0: a point bar; at most l/10); x_mm is then the bar's centre",
     )
     parser.add_argument("--segments", type=int, default=None, metavar="N", help="segments per stem (32)")
     parser.add_argument(
@@ -32,14 +36,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from stemflex.solver.hifi_row import DEFAULT_SEGMENTS, RowSolveError, simulate_row
+    from stemflex.solver.hifi_row import DEFAULT_SEGMENTS, MAX_BAR_RADIUS, RowSolveError, simulate_row
 
-    if args.bar_radius != 0.0:
-        raise CommandError("only a point bar (--bar-radius 0) is modelled so far")
     if not 0 < args.height < args.length:
         raise CommandError("the bar height must be between 0 and the stem length")
     if args.spacing <= 0 or args.beams < 1 or args.ei <= 0:
         raise CommandError("spacing and EI must be > 0 and beams >= 1")
+    if not 0.0 <= args.bar_radius <= MAX_BAR_RADIUS * args.length:
+        raise CommandError(
+            f"--bar-radius must be between 0 and {MAX_BAR_RADIUS * args.length:g} mm (l/10), "
+            f"got {args.bar_radius:g}"
+        )
     segments = DEFAULT_SEGMENTS if args.segments is None else args.segments
     if segments < 4:
         raise CommandError("--segments must be >= 4")
@@ -54,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
             args.ei,
             segments=segments,
             max_step_mm=args.step,
+            bar_radius_mm=args.bar_radius,
         )
     except (ValueError, RowSolveError) as exc:
         raise CommandError(str(exc)) from None
@@ -70,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         "spacing_mm": args.spacing,
         "beams": args.beams,
         "ei_nmm2": args.ei,
+        "bar_radius_mm": args.bar_radius,
         "segments": segments,
         "fx_peaks": [round(float(v), 9) for v in sim.fx_peaks_n],
         "fx_peak_x_mm": [round(float(v), 9) for v in sim.fx_peak_x_mm],
