@@ -2,7 +2,8 @@
 
 The emulator runs as a separate process (``stemflex emulate``), so the CPU time measured here is the
 acquisition's alone: reader thread, framing / python-can, queue, and (in the "decoded" runs) the
-signal chain. Each transport runs twice in the same session: transport only (the baseline) and with
+signal chain, fed in batches of 20 ms of records as the service does. Each transport runs twice in
+the same session: transport only (the baseline) and with
 decoding, and the ratio is printed. Checks: records received = records sent (0 dropped), CPU time per
 second of data (target < 25 % of one core), resident memory flat over the run.
 
@@ -23,9 +24,10 @@ import time
 from pathlib import Path
 
 from stemflex.config.sources import CalibrationSettings, can_settings, socem_settings
+from stemflex.daemon.service import BATCH_MAX, BATCH_WINDOW_S
 from stemflex.drivers.acquisition import Acquisition, Gap
 from stemflex.drivers.chain import SignalChain
-from stemflex.drivers.records import Rejection
+from stemflex.drivers.record_batch import RecordBatch
 
 
 def rss_mb() -> float:
@@ -70,10 +72,21 @@ def run(
     records = data_records = samples = 0
     rss: list[float] = []
 
+    run: list[tuple[str, object]] = []
+    run_since = 0.0
+
+    def decode() -> None:  # as the service does: the records of up to 20 ms in one batch
+        nonlocal samples, run
+        if chain is not None and run:
+            out = chain.feed_batch(RecordBatch.from_records(run))  # type: ignore[arg-type]
+            samples += len(out.forces) + len(out.positions)
+        run = []
+
     def take(timeout: float) -> bool:
-        nonlocal records, data_records, samples
+        nonlocal records, data_records, run_since
         item = acq.get(timeout)
         if item is None:
+            decode()
             return False
         if isinstance(item, Gap):
             raise RuntimeError(f"gap during the benchmark: {item}")
@@ -83,10 +96,11 @@ def run(
             data_records += rec.data.count(b"|") == 2 and not rec.flags
         else:
             data_records += 1
-        if chain is not None:
-            out = chain.feed(item[0], rec)
-            if not isinstance(out, Rejection):
-                samples += len(out)
+        if not run:
+            run_since = time.monotonic()
+        run.append(item)
+        if time.monotonic() - run_since >= BATCH_WINDOW_S or len(run) >= BATCH_MAX:
+            decode()
         return True
 
     while not take(0.5):  # wait for the first record before the clock starts

@@ -7,7 +7,8 @@
 2. Long run: plots with pauses, fed at full rate (no sleeping) for --hours of simulated time
    (default 6 h, a scaled day: --hours 24 runs the whole day); RSS and live Python objects (or the
    traced heap with --tracemalloc) every simulated 10 minutes. Target: flat.
-3. Throughput: CPU per record of the pipeline beside the decoder alone (SignalChain.feed).
+3. Throughput: CPU per record of the pipeline beside the decoder alone (SignalChain.feed_batch).
+Records go in as the service hands them on: in batches of 20 ms of arrival time.
 
 Usage: .venv/bin/python benchmarks/bench_pipeline.py [--hours H] [--plots N]
 """
@@ -31,8 +32,10 @@ from stemflex.daemon.control_events import ControlEvent
 from stemflex.daemon.mcap_topics import JsonTopic
 from stemflex.daemon.pipeline import Pipeline
 from stemflex.daemon.plots_csv import PlotsCsv
+from stemflex.daemon.service import BATCH_WINDOW_S
 from stemflex.daemon.sink import LogSink
 from stemflex.drivers.chain import SignalChain
+from stemflex.drivers.record_batch import RecordBatch
 from stemflex.drivers.records import RawRecord, RecordKind
 from stemflex.solver.curve import force_curve
 
@@ -107,6 +110,24 @@ def rss_bytes() -> int:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
+def batches(records: list[RawRecord]) -> list[RecordBatch]:
+    """The records in the batches the service makes of them (20 ms of arrival time each)."""
+    out, run = [], []
+    for record in records:
+        if run and record.host_mono_ns - run[0][1].host_mono_ns >= BATCH_WINDOW_S * 1e9:
+            out.append(RecordBatch.from_records(run))
+            run = []
+        run.append(("socem", record))
+    if run:
+        out.append(RecordBatch.from_records(run))
+    return out
+
+
+def feed(pipeline: Pipeline, records: list[RawRecord]) -> None:
+    for batch in batches(records):
+        pipeline.on_raw_batch(batch)
+
+
 def make_pipeline(csv_path: Path) -> tuple[Pipeline, CountingSink]:
     sink = CountingSink(PlotsCsv(csv_path))
     chain = SignalChain([socem_settings("/dev/null")], CalibrationSettings())
@@ -117,19 +138,16 @@ def latency(tmp: Path, plots: int, rate_hz: float, speed_mm_s: float = SPEED_MM_
     pipeline, sink = make_pipeline(tmp / f"latency_{int(rate_hz)}_{int(speed_mm_s)}.csv")
     device = Device(rate_hz, 1, speed_mm_s)
     took = []
-    for record in device.still(0.5):  # free bar: the chain tares at start
-        pipeline.on_raw("socem", record)
+    feed(pipeline, device.still(0.5))  # free bar: the chain tares at start
     for k in range(plots):
         pipeline.on_control(ControlEvent.plot_start(f"L{k}", *device.event_times(), GEOMETRY))
         records = device.plot()
-        for record in records:
-            pipeline.on_raw("socem", record)
+        feed(pipeline, records)
         end = ControlEvent.plot_end(*device.event_times())
         t0 = time.perf_counter()
         pipeline.on_control(end)
         took.append(time.perf_counter() - t0)
-        for record in device.still(0.5):
-            pipeline.on_raw("socem", record)
+        feed(pipeline, device.still(0.5))
     # baseline: append + fsync of the same row to a fresh file, nothing computed
     bare = PlotsCsv(tmp / f"bare_{int(rate_hz)}_{int(speed_mm_s)}.csv")
     row = sink.last_row
@@ -152,12 +170,10 @@ def latency(tmp: Path, plots: int, rate_hz: float, speed_mm_s: float = SPEED_MM_
 def feed_cycle(pipeline: Pipeline, device: Device, plot_no: int, pause_s: float) -> int:
     """One plot and the pause before it; returns the records fed."""
     records = device.still(pause_s)
-    for record in records:
-        pipeline.on_raw("socem", record)
+    feed(pipeline, records)
     pipeline.on_control(ControlEvent.plot_start(f"D{plot_no}", *device.event_times(), GEOMETRY))
     plot = device.plot()
-    for record in plot:
-        pipeline.on_raw("socem", record)
+    feed(pipeline, plot)
     pipeline.on_control(ControlEvent.plot_end(*device.event_times()))
     return len(records) + len(plot)
 
@@ -180,9 +196,9 @@ def throughput(tmp: Path, seconds: float) -> None:
     t0 = time.process_time()
     n = 0
     for _ in range(cycles):
-        for record in device.still(pause_s) + device.plot():
-            chain.feed("socem", record)
-            n += 1
+        for batch in batches(device.still(pause_s) + device.plot()):
+            chain.feed_batch(batch)
+            n += len(batch)
     decoder = (time.process_time() - t0) / n - gen
     print(
         f"throughput: {fed} records ({cycles} plots + pauses): pipeline {per * 1e6:.1f} us/record "

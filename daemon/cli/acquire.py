@@ -64,14 +64,16 @@ class _Recorder:
         self.gaps = 0
         self.last_force: float | None = None
         self.last_position: float | None = None
+        self.run: list[Any] = []  # logged records not decoded yet
+        self.run_since = 0.0
 
     def handle(self, item: Any) -> None:
+        """One acquisition item: a raw record is logged at once and waits in the run to decode."""
         from stemflex.daemon import mcap_topics as topics
-        from stemflex.daemon import output_topics as out
         from stemflex.drivers.acquisition import Gap
-        from stemflex.drivers.records import Rejection, Signal
 
         if isinstance(item, Gap):
+            self.process()
             self.gaps += 1
             msg = {
                 "source": item.source_name,
@@ -85,25 +87,39 @@ class _Recorder:
         name, record = item
         self.writer.write_raw(name, record)
         self.records += 1
-        now = record.host_mono_ns
-        result = self.chain.feed(name, record)
-        if isinstance(result, Rejection):
-            self.rejected[result.reason] += 1
-            self.writer.write_json(
-                out.REJECTION,
-                {"source": name, "reason": result.reason, "detail": result.detail, "t_mono_ns": now},
-                now,
-            )
+        if not self.run:
+            self.run_since = time.monotonic()
+        self.run.append(item)
+
+    def process(self) -> None:
+        """Decode the logged records of the run as one batch; log their samples and rejections."""
+        from stemflex.daemon import output_topics as out
+        from stemflex.daemon.sink import sample_messages
+        from stemflex.drivers.record_batch import RecordBatch
+
+        run, self.run = self.run, []
+        if not run:
             return
-        for s in result:
-            base = {"source": name, "t_s": s.t_s, "device_t_s": s.device_t_s}
-            if s.signal is Signal.FORCE:
-                self.writer.write_json(out.SAMPLES_FORCE, {**base, "force_n": s.value}, now)
-                self.last_force = s.value
-            else:
-                self.writer.write_json(out.SAMPLES_POSITION, {**base, "position_mm": s.value}, now)
-                self.last_position = s.value
-            self.samples[s.signal.value] += 1
+        batch = RecordBatch.from_records(run)
+        result = self.chain.feed_batch(batch)
+        mono = batch.host_mono_ns
+        for i, why in result.rejections:
+            now = int(mono[i])
+            self.rejected[why.reason] += 1
+            source = batch.source_name(i)
+            message = {"source": source, "reason": why.reason, "detail": why.detail, "t_mono_ns": now}
+            self.writer.write_json(out.REJECTION, message, now)
+        for kind, topic, key, cols in (
+            ("position", out.SAMPLES_POSITION, "position_mm", result.positions),
+            ("force", out.SAMPLES_FORCE, "force_n", result.forces),
+        ):
+            for message, log_t in sample_messages(key, batch.names, cols, mono, 0, len(cols)):
+                self.writer.write_json(topic, message, log_t)
+            self.samples[kind] += len(cols)
+        if len(result.forces):
+            self.last_force = float(result.forces.value[-1])
+        if len(result.positions):
+            self.last_position = float(result.positions.value[-1])
 
     def calibration(self, now_ns: int) -> None:
         import json
@@ -169,10 +185,13 @@ def run(args: argparse.Namespace) -> int:
     last_show, last_records = t0, 0
     try:
         while not stop["now"] and time.monotonic() < end:
-            item = acq.get(0.1)
-            if item is not None:
+            item = acq.get(0.02)
+            while item is not None:  # what has queued up; decoded in batches of up to 20 ms
                 recorder.handle(item)
+                item = acq.get(0) if len(recorder.run) < 1024 else None
             now = time.monotonic()
+            if recorder.run and (now - recorder.run_since >= 0.02 or len(recorder.run) >= 1024):
+                recorder.process()
             if live and now - last_show >= 0.5:
                 rate = (recorder.records - last_records) / (now - last_show)
                 sys.stderr.write("\r" + recorder.readout(now - t0, rate))
@@ -183,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
         acq.close()
         while (item := acq.get(0)) is not None:  # what the readers still had (and their close gaps)
             recorder.handle(item)
+        recorder.process()
         signal.signal(signal.SIGTERM, old_term)
         recorder.calibration(time.monotonic_ns())
         partial = writer.current_path
