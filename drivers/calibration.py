@@ -13,6 +13,16 @@ from collections import deque
 import numpy as np
 
 
+def previous(values: np.ndarray, last: float | None) -> np.ndarray:
+    """Each value's predecessor in the stream: ``last`` (the value before this array) for the first,
+    the first itself when there was none (a step of zero)."""
+    prev = np.empty(values.size)
+    prev[1:] = values[:-1]
+    if values.size:
+        prev[0] = values[0] if last is None else last
+    return prev
+
+
 class Unwrapper:
     """Undoes the wrap-around of a counter of period ``modulus`` (same unit as the values)."""
 
@@ -28,10 +38,7 @@ class Unwrapper:
         """The continuous values: a step of more than half the modulus is a wrap."""
         if values.size == 0:
             return values.astype(float)
-        prev = np.empty_like(values)
-        prev[1:] = values[:-1]
-        prev[0] = values[0] if self._last is None else self._last
-        step = values - prev
+        step = values - previous(values, self._last)
         half = self.modulus / 2
         turns = self._turns + np.cumsum((step < -half).astype(np.int64) - (step > half))
         self._last = float(values[-1])
@@ -73,10 +80,7 @@ class PositionTracker:
         """``update`` of each value, in order."""
         if raw_mm.size == 0:
             return raw_mm.astype(float)
-        last = np.empty_like(raw_mm)
-        last[1:] = raw_mm[:-1]
-        last[0] = raw_mm[0] if self._last_raw is None else self._last_raw
-        resets = self._is_reset(last, raw_mm)
+        resets = self._is_reset(previous(raw_mm, self._last_raw), raw_mm)
         if self._last_raw is None:
             resets[0] = False
         self._last_raw = float(raw_mm[-1])

@@ -29,7 +29,7 @@ from stemflex.config.sources import (
     CanSourceSettings,
     SerialSourceSettings,
 )
-from stemflex.drivers.calibration import ForceTare, PositionTracker
+from stemflex.drivers.calibration import ForceTare, PositionTracker, previous
 from stemflex.drivers.clock import ClockAlignment
 from stemflex.drivers.decode_can import CanDecoder
 from stemflex.drivers.decode_line import LineDecoder
@@ -320,9 +320,7 @@ class SignalChain:
         if modulus is None:
             return device_t
         last = state.time_last.get(key)
-        prev = np.empty_like(device_t)
-        prev[1:] = device_t[:-1]
-        prev[0] = device_t[0] if last is None else last
+        prev = previous(device_t, last)
         turns = state.time_turns.get(key, 0) + np.cumsum(device_t < prev - modulus / 2)
         state.time_turns[key] = int(turns[-1])
         state.time_last[key] = float(device_t[-1])

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
+from stemflex.drivers.calibration import previous
 
 
 class ClockAlignment:
@@ -48,9 +49,7 @@ class ClockAlignment:
         n = device_s.size
         if n == 0:
             return np.zeros(0)
-        prev = np.empty(n)
-        prev[1:] = device_s[:-1]
-        prev[0] = self._last_device
+        prev = previous(device_s, self._last_device)
         resets = (device_s < prev - self.reset_back_s) | (device_s > prev + self.reset_jump_s)
         if self._epoch is None:
             resets[0] = False
