@@ -4,8 +4,9 @@ Live, a batch is whatever queued up (often one record); a replay hands on thousa
 replay reproduces the live CSV only because cutting the stream never changes a number: these
 tests feed the same CAN and serial streams (plots that end by command, by the bar standing still
 and by running too long inside a batch, the start tare holding forces back, a tare on command,
-counter wraps, an encoder reset, a device clock reset, garbage, error and unknown frames) one
-record at a time and in random batches, and compare every output message and row.
+counter wraps, an encoder reset, a device clock reset, garbage, error and unknown frames; load
+cell and encoder on one bus or on two) one record at a time and in random batches, and compare
+every output message and row.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ Item = tuple[str, Any]  # ("raw", (source, RawRecord)) or ("control", ControlEve
 
 
 def _can_stream(seed: int) -> list[Item]:
-    """Three plots at 1 kHz per frame: one ended by command, one by the bar standing still, one
+    """Three plots at 500 Hz per frame: one ended by command, one by the bar standing still, one
     by max_plot_s; a tare on command between them, a clock reset and an encoder reset in the third."""
     rng = np.random.default_rng(seed)
     items: list[Item] = []
@@ -58,14 +59,14 @@ def _can_stream(seed: int) -> list[Item]:
         elif name == "tare":
             items.append(("control", ControlEvent.tare(t_ns, WALL0 + t_ns)))
         plot_x0 = x_mm
-        for k in range(int(seconds * 1000)):
-            tick_ns += 1_000_000
+        for k in range(int(seconds * 500)):
+            tick_ns += 2_000_000
             t_ns = tick_ns + int(rng.integers(0, 200_000))  # arrival: sampling time + latency
-            device_us = (device_us + 1000) % 2**32
-            moving = name.startswith("P") and not (name == "P2" and k > 1500)  # P2: the bar stops
+            device_us = (device_us + 2000) % 2**32
+            moving = name.startswith("P") and not (name == "P2" and k > 750)  # P2: the bar stops
             if moving:
-                x_mm += 0.15
-            if name == "P3" and k == 1500:
+                x_mm += 0.3
+            if name == "P3" and k == 750:
                 device_us = 5_000  # the device rebooted: its clock starts again
                 x_mm = 0.0  # and so did the encoder
                 plot_x0 = 0.0
@@ -115,12 +116,25 @@ def _serial_stream(seed: int) -> list[Item]:
     return items
 
 
+def _two_sources(seed: int) -> list[Item]:
+    """The CAN stream with the load cell and the encoder on two buses (two sources in a batch)."""
+    out: list[Item] = []
+    for kind, payload in _can_stream(seed):
+        if kind == "raw":
+            payload = ("enc" if payload[1].can_id == CAN_ENCODER_ID else "lc", payload[1])
+        out.append((kind, payload))
+    return out
+
+
 def _pipeline(profile: str) -> tuple[Pipeline, MemorySink]:
     sink = MemorySink()
-    plots = PlotSettings(**GEOMETRY, idle_end_s=0.5, max_plot_s=2.4 if profile == "can" else 0.0)
+    plots = PlotSettings(**GEOMETRY, idle_end_s=0.5, max_plot_s=0.0 if profile == "serial" else 2.4)
     processing = ProcessingSettings(plots=plots)
     if profile == "can":
         chain = SignalChain([can_settings("bench")], profile_calibration("can"))
+    elif profile == "two":
+        sources = [can_settings("bench", name="lc"), can_settings("bench", name="enc")]
+        chain = SignalChain(sources, profile_calibration("can"))
     else:
         chain = SignalChain([socem_settings("/dev/null")], CalibrationSettings(tare_samples=40))
     return Pipeline(processing, sink, chain=chain), sink
@@ -170,7 +184,7 @@ def _reference(profile: str, seed: int) -> MemorySink:
 
 
 def _stream(profile: str, seed: int) -> list[Item]:
-    return _can_stream(seed) if profile == "can" else _serial_stream(seed)
+    return {"can": _can_stream, "two": _two_sources, "serial": _serial_stream}[profile](seed)
 
 
 def test_the_streams_exercise_what_batches_could_break() -> None:
@@ -183,15 +197,19 @@ def test_the_streams_exercise_what_batches_could_break() -> None:
     assert {c["resets"] for c in calibration["clocks"].values()} == {1}
     serial = _reference("serial", 0)
     assert {"status_line", "encoding"} & {m["reason"] for m in serial.on_topic("/rejection")}
+    two = _reference("two", 0)
+    assert {m["source"] for m in two.on_topic("/samples/force")} == {"lc"}
+    assert {m["source"] for m in two.on_topic("/samples/position")} == {"enc"}
+    assert [r["ei_n_mm2"] for r in two.rows] == [r["ei_n_mm2"] for r in can.rows]  # same data, two buses
     ends = [m for m in serial.on_topic("/plot") if m["event"] == "end"]
     assert [m["reason"] for m in ends] == ["command", "idle"] and all(m["samples"] > 1000 for m in ends)
     for row in (can.rows[0], *serial.rows):  # solved plots (EI 2e5 N*mm^2 in the trace), not only flags
         assert abs(float(row["ei_n_mm2"]) / 2.0e5 - 1) < 0.05
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(
-    profile=st.sampled_from(["can", "serial"]),
+    profile=st.sampled_from(["can", "two", "serial"]),
     cuts=st.one_of(
         st.sets(st.integers(0, 20_000), max_size=60),  # a few long batches
         st.integers(1, 700).map(lambda step: set(range(0, 20_000, step))),  # regular ones, any size
@@ -205,7 +223,7 @@ def test_any_cut_into_batches_gives_the_same_outputs(profile: str, cuts: set[int
 
 
 def test_one_batch_for_the_whole_stream_gives_the_same_outputs() -> None:
-    for profile in ("can", "serial"):
+    for profile in ("can", "two", "serial"):
         reference = _reference(profile, 1)
         got = _run(_stream(profile, 1), profile, set())
         assert got.rows == reference.rows

@@ -72,3 +72,29 @@ def test_damaged_copies_read_the_same(damage: str, tmp_path: Path) -> None:
         assert report.ok and chunks_read["walked"] == 1  # the chunk whose index lies
     else:
         assert report.damage
+
+
+def test_a_file_without_chunks_reads_the_same(tmp_path: Path) -> None:
+    """MCAP allows messages outside chunks; each raw one comes as a batch of one."""
+    from mcap.writer import Writer
+    from stemflex.daemon import mcap_topics as topics
+    from stemflex.daemon.control_events import ControlEvent
+    from stemflex.drivers.records import RawRecord, RecordKind
+
+    path = tmp_path / "flat.mcap"
+    records = [RawRecord(RecordKind.CAN_FRAME, 10 + i, 20 + i, bytes([i] * 8), 0x101, 8) for i in range(5)]
+    with open(path, "wb") as fh:
+        w = Writer(fh, use_chunking=False)
+        w.start()
+        raw = w.register_channel("/raw/can", topics.RAW_ENCODING, 0)
+        schema = w.register_schema("x", "jsonschema", b"{}")
+        control = w.register_channel("/control", "json", schema)
+        for i, r in enumerate(records):
+            w.add_message(raw, r.host_mono_ns, r.encode(), r.host_mono_ns)
+            if i == 2:
+                w.add_message(control, 13, ControlEvent.tare(13, 23).to_json().encode(), 13)
+        w.finish()
+    got, report = _flat(path)
+    want, want_report = _reference(path)
+    assert got == want and report == want_report
+    assert [item[2] for item in got if item[0] == "raw"] == records
