@@ -1,18 +1,18 @@
 """Exact mode: a shipped table of the reference model's dimensionless first-stem peaks, inverted in µs.
 
-Why: the reference (`hifi_row`) takes seconds per configuration; for a fixed geometry its peak force
-scales exactly with EI / l^2, so Fx_peak * l^2 / EI = fx_hat(h/l, s/l) (for a row of `stems` stems)
-tabulated once gives EI = Fx_peak * l^2 / fx_hat for any l and EI. Interpolation is monotone cubic
-(PCHIP) in (h/l, ln s/l) on ln fx_hat (scipy RegularGridInterpolator); a configuration outside the
-table (or with fewer stems than the chain the table saw at its first peak) is flagged
+Why: the reference (`hifi_row`) takes about a second per configuration; for a fixed geometry its peak
+force scales exactly with EI / l^2, so Fx_peak * l^2 / EI = fx_hat(h/l, s/l) (for a row of `stems`
+stems) tabulated once gives EI = Fx_peak * l^2 / fx_hat for any l and EI. Interpolation is monotone
+cubic (PCHIP) in (h/l, ln s/l) on ln fx_hat (scipy RegularGridInterpolator); a configuration outside
+the table (or with fewer stems than the chain the table saw at its first peak) is flagged
 `outside_hifi_table` and not solved, never extrapolated.
 
 The shipped table's nodes are the paper's validation grid (h/l 0.50..0.88, s 2..40 mm at l = 180 mm,
-8 stems). Regenerate it (100 reference runs, 15-35 min on 2 shared cores):
+8 stems) with a node between each pair: 19 x 19. Regenerate it (361 reference runs, about 3 min on
+2 cores):
     python -m stemflex.solver.exact_table --out solver/data/hifi_table.npz --workers 2
-or, from the grid `stemflex validate` ships, in a second:
-    python -m stemflex.solver.exact_table --out solver/data/hifi_table.npz --from-grid \
-        solver/data/validation_grid.npz
+or, from a saved reference grid (e.g. the one `stemflex validate --save-grid` writes), in a second:
+    python -m stemflex.solver.exact_table --out table.npz --from-grid grid.npz
 `--wide` uses a wider 10 x 10 grid (h/l 0.48..0.92, s/l 0.0095..0.24).
 """
 

@@ -93,19 +93,21 @@ def crossings(
     curve: str = DEFAULT_CURVE,
     segment: int | None = None,
     radius: float = 0.0,
+    nodes: tuple[Array, Array] | None = None,
 ) -> Crossings:
     """The crossings of heights y_level (m,) by stems theta (m, n) based at x_base (m,).
 
     Above the tip the last segment is extended; ``segment`` forces that straight segment for every row
     (the contact pinned at the tip: the slip state). radius > 0 (spline only): the crossings of the
     curve offset by `radius` toward -x, the path of the centre of a round bar of that radius touching
-    the stem, closed over the tip by a circular cap (see `_offset_crossings`).
+    the stem, closed over the tip by a circular cap (see `_offset_crossings`). nodes: the rows' node
+    coordinates (x, y), (m, n + 1) each, when the caller has them already.
     """
     theta = np.atleast_2d(np.asarray(theta, dtype=float))
     m, n = theta.shape
     ds = 1.0 / n
     y_lev = np.broadcast_to(np.asarray(y_level, dtype=float), (m,))
-    x, y = node_positions(theta, np.broadcast_to(np.asarray(x_base, dtype=float), (m,)))
+    x, y = node_positions(theta, x_base) if nodes is None else nodes
     rows = np.arange(m)
     if radius > 0.0:
         if curve != "spline" or segment is not None:

@@ -1,20 +1,23 @@
-"""Quasi-static row of t stems pushed by a rigid point bar: the high-fidelity reference of the PRBM.
+"""Quasi-static row of t stems pushed by a rigid bar: the high-fidelity reference of the PRBM.
 
 Why: the closed form (`prbm`) is an approximation; this model is geometrically exact up to the
-discretization (`hifi_beam`, second order in the segment length) and resolves the contacts exactly.
+discretization (`hifi_beam`, second order in the segment length) and resolves the contacts itself.
 
 Model (dimensionless: stem length 1, EI 1; `simulate_row` converts to mm and N):
-- stems i = 0..t-1 clamped upright at x = i*s; the bar is a point at (xb, h) moving along +x;
-- frictionless unilateral contacts: bar - front stem (horizontal gap X_front(h) - xb >= 0) and tip of
-  stem i - body of stem i+1 (gap X_{i+1}(y_tip,i) - x_tip,i >= 0). A horizontal gap has the surface
-  normal as gradient, so contact forces are normal to the touched stem and each multiplier is the
-  horizontal component of its contact force;
-- the front stem slips under the bar when its tip reaches the bar height (contact at the tip); it
-  then springs back upright behind the bar and the next stem becomes the front stem.
-Each load step solves the equilibrium K theta = sum mu grad g with the active gaps g = 0 by
-scipy.optimize.root (MINPACK hybrid Newton, exact Jacobian), warm-started from the previous step;
-an active-set loop adds closing contacts and drops contacts in tension. The slip state is solved
-directly (bar position as an unknown, tip pinned at the bar height), so each stem's peak is exact.
+- stems i = 0..t-1 clamped upright at x = i*s; the bar is a point at (xb, h) moving along +x, or a
+  round bar of radius R whose centre is there;
+- frictionless contacts. Bar - front stem: exact unilateral contact, a multiplier on the horizontal
+  gap between the bar and the stem's contact surface (or its offset by R); the gap's gradient is the
+  surface normal, so the force is normal to the stem and the multiplier is its horizontal component.
+  Stem - stem: every node of stem i against the contact surface of stem i + 1, a stiff smoothed
+  penalty (stems that lie along each other touch at many sliding nodes, where an active set cycles);
+- the front stem slips under the bar when its tip reaches the bar height (round bar: passes under
+  its circle), or earlier at a fold of the path; it then springs back upright behind the bar and the
+  next stem becomes the front stem.
+Each bar position solves the equilibrium by Newton's method (exact Jacobian, LU by scipy.linalg),
+warm-started from the previous position, step halving on failure. The slip state is solved directly
+(bar position as an unknown, tip pinned at the bar), and each stem's Fx peak is refined by a bounded
+Brent search, so the peaks do not depend on the step size.
 """
 
 from __future__ import annotations
@@ -40,6 +43,9 @@ Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 DEFAULT_SEGMENTS = 32
+# stem-stem penalty per node, EI/l^3; 10x stiffer raises the deepest, closest-spaced peaks by up to 0.7 %
+# (< 0.1 % for h/l >= 0.84) and costs 1.5x the time
+DEFAULT_PENALTY = 1e4
 MAX_BAR_RADIUS = 0.1  # of the stem length: the offset curve stays regular (R * curvature < 1)
 _GAP_TOL = 1e-10
 _MU_TOL = 1e-10
@@ -158,7 +164,7 @@ class RowModel:
         spacing: float,
         stems: int,
         segments: int = DEFAULT_SEGMENTS,
-        penalty: float = 1e4,
+        penalty: float = DEFAULT_PENALTY,
         curve: str = DEFAULT_CURVE,
         bar_radius: float = 0.0,
     ) -> None:
@@ -217,7 +223,7 @@ class RowModel:
         if not pb.size:
             return gaps, pb, k, None
         node = k + 1
-        cr = crossings(th[pb + 1], self.s * (front + pb + 1), y[pb, node], curve=self.curve)
+        cr = crossings(th[pb + 1], 0.0, y[pb, node], curve=self.curve, nodes=(x[pb + 1], y[pb + 1]))
         return gaps, pb, node, cr
 
     def shapes(self, theta: Array) -> Array:
@@ -354,12 +360,9 @@ class RowModel:
             mu[front:hi][band] = self._contact_law(gaps[band])[0]
         return mu
 
-    def equilibrium(
-        self, prev: _State, xb: float, pinned: bool = False, guess: Array | None = None
-    ) -> tuple[_State, float] | None:
+    def equilibrium(self, prev: _State, xb: float, pinned: bool = False) -> tuple[_State, float] | None:
         """The equilibrium at bar position xb (or, pinned, the slip state near it) from the warm start prev.
 
-        guess: predicted angles (t, n) and bar multiplier to start Newton from instead of prev's.
         Returns the new state and the bar position, or None when Newton does not converge.
         """
         st = prev.copy()
@@ -369,9 +372,6 @@ class RowModel:
         if not pinned and self.contact_x(front) - xb > 0 and not np.any(st.theta[front]):
             st.bar_active = False  # the bar has not reached the upright front stem yet
             return st, xb
-        if guess is not None:
-            st.theta = guess[:-1].reshape(self.t, self.n).copy()
-            st.mu_bar = float(guess[-1])
         last = min(self.t - 1, max(st.last, front) + 1)  # one upright stem ahead: contact onset inside Newton
         for _ in range(self.t + 1):
             ok, z = self._solve_block(st, last, xb, pinned)
@@ -512,6 +512,7 @@ def run_row(
     min_step: float = 1e-5,
     curve: str = DEFAULT_CURVE,
     bar_radius: float = 0.0,
+    penalty: float = DEFAULT_PENALTY,
 ) -> RowTrace:
     """Follow the bar from x = 0 until the last stem (or, first_only, the first stem) has slipped.
 
@@ -519,7 +520,7 @@ def run_row(
     peak is located to 1e-10 l in bar position (bounded Brent search around the largest sample), so
     the peaks do not depend on max_step.
     """
-    model = RowModel(height, spacing, stems, segments, curve=curve, bar_radius=bar_radius)
+    model = RowModel(height, spacing, stems, segments, penalty, curve=curve, bar_radius=bar_radius)
     tr = RowTrace(height=model.h, spacing=model.s, stems=model.t, segments=model.n)
     peak_fx = np.zeros(model.t)
     peak_f = np.zeros(model.t)
@@ -561,21 +562,8 @@ def run_row(
         if state.bar_active and state.front < model.t:
             phase.append((x, model.bar_force(state)[0], state))
 
-    def predict(trial: float) -> Array | None:
-        """Secant extrapolation of angles and bar force from the last two states of the same phase."""
-        if before is None or before[1].front != st.front or not before[1].bar_active:
-            return None
-        x0, s0 = before
-        if xb - x0 <= 0.0:
-            return None
-        f = (trial - xb) / (xb - x0)
-        z1 = np.append(st.theta.ravel(), st.mu_bar)
-        z0 = np.append(s0.theta.ravel(), s0.mu_bar)
-        return z1 + f * (z1 - z0)
-
     st = model.initial_state()
     xb = model.contact_x(0)  # 0 for a point bar; a round bar's centre starts R before the first stem
-    before: tuple[float, _State] | None = None  # the state before st on the path, for the predictor
     record(st, xb)
     step = max_step
     while st.front < model.t:
@@ -583,7 +571,6 @@ def run_row(
             xb = max(xb, model.contact_x(st.front))
             st.bar_active = True
             st.mu_bar = 0.0
-            before = None
             record(st, xb)
             continue
         trial = xb + step
@@ -599,7 +586,6 @@ def run_row(
                 if first_only:
                     break
                 st, xb = _after_release(model, model.release_front(slip_state), x_slip, max_step), x_slip
-                before = None
                 phase.clear()
                 record(st, xb)
                 step = max_step
@@ -620,12 +606,10 @@ def run_row(
             if first_only:
                 break
             st = _after_release(model, model.release_front(st), xb, max_step)
-            before = None
             phase.clear()
             record(st, xb)
             step = max_step
             continue
-        before = (xb, st)
         st, xb = res[0], trial
         record(st, xb)
         step = min(max_step, step * 2.0)
