@@ -1,9 +1,9 @@
 """Benchmark of the high-fidelity reference: the paper's 100-run grid, exact mode, mesh study, round bar.
 
-Prints figures, asserts nothing. Run: .venv/bin/python benchmarks/bench_hifi.py [--quick]
+Prints figures, asserts nothing. Run: .venv/bin/python benchmarks/bench_hifi.py [--quick] [--only PART]
 - grid: the 10 x 10 validation grid (8 stems, first-stem peak) on 2 processes, wall time and runs per
-  minute, beside the paper's "more than 1 h" for 100 Abaqus runs; baseline in the same run: a subset
-  of the runs on 1 process and on 2, so the ratio is the parallel speed-up.
+  minute, beside the paper's "more than 1 h" for 100 Abaqus runs; baseline in the same run: 25 of
+  the runs on 1 process and on 2, so the ratio is the parallel speed-up.
 - exact mode: 10^5 inversions through models.MODELS["hifi"] vs prbm.solve on the same rows, and the
   table's EI error against direct reference runs at 12 points off its nodes (target 1 %).
 - mesh: first-stem peaks at 16, 32, 64 segments on a few grid points, for the spline contact surface
@@ -41,7 +41,7 @@ def bench_grid(workers: int) -> None:
     print(f"grid: {runs} runs on {workers} processes: {wall:.1f} s, {runs / wall * 60:.0f} runs/min")
     print(f"      paper (Abaqus/Explicit): > {PAPER_FEA_S:.0f} s: at least {PAPER_FEA_S / wall:.0f}x faster")
     print(f"      failed {int(g.failed.sum())}, fold slips {int(g.folded.sum())}")
-    sub = hs[::3], ss[::4]
+    sub = hs[::2], ss[::2]
     t0 = time.perf_counter()
     validation.grid_peaks(*sub, validation.PAPER_STEMS, workers=1)
     one = time.perf_counter() - t0
@@ -103,13 +103,17 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="skip the 100-run grid and the mesh study")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--only", choices=("exact", "radius", "mesh", "grid"), help="run one part")
     args = parser.parse_args()
-    bench_exact()
-    bench_exact_off_nodes()
-    bench_radius()
-    if not args.quick:
-        bench_mesh()
-        bench_grid(args.workers)
+    parts = {
+        "exact": lambda: (bench_exact(), bench_exact_off_nodes()),
+        "radius": bench_radius,
+        "mesh": bench_mesh,
+        "grid": lambda: bench_grid(args.workers),
+    }
+    chosen = [args.only] if args.only else ["exact", "radius"] + ([] if args.quick else ["mesh", "grid"])
+    for name in chosen:
+        parts[name]()
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 Why: the reference (`hifi_row`) takes about a second per configuration; for a fixed geometry its peak
 force scales exactly with EI / l^2, so Fx_peak * l^2 / EI = fx_hat(h/l, s/l) (for a row of `stems`
 stems) tabulated once gives EI = Fx_peak * l^2 / fx_hat for any l and EI. Interpolation is monotone
-cubic (PCHIP) in (h/l, ln s/l) on ln fx_hat (scipy RegularGridInterpolator); a configuration outside
+cubic (PCHIP) in ln s/l, then in h/l, on ln fx_hat (the sequence scipy's RegularGridInterpolator
+uses, evaluated for all points at once, see `_pchip_2d`); a configuration outside
 the table (or with fewer stems than the chain the table saw at its first peak) is flagged
 `outside_hifi_table` and not solved, never extrapolated.
 
@@ -27,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import RegularGridInterpolator
+from scipy.interpolate import PchipInterpolator, RegularGridInterpolator
 from stemflex.solver.errors import ERROR_MODES, check_inputs, raise_first
 from stemflex.solver.flags import Flag
 from stemflex.solver.result import SolveResult
@@ -66,6 +67,25 @@ class ExactTable:
             RegularGridInterpolator(axes, np.log(self.f_peak_hat), method=self.method),
         )
 
+    def _log_peaks(self, h: Array, log_s: Array) -> tuple[Array, Array]:
+        """ln fx_hat and ln f_hat at points inside the table."""
+        if self.method != "pchip":
+            ifx, if_ = self._interp
+            pts = np.column_stack([h, log_s])
+            return ifx(pts), if_(pts)
+        rows_fx, rows_f = self._rows
+        hs = self.height_ratios
+        return _pchip_2d(hs, rows_fx, h, log_s), _pchip_2d(hs, rows_f, h, log_s)
+
+    @functools.cached_property
+    def _rows(self) -> tuple[PchipInterpolator, PchipInterpolator]:
+        """PCHIP along ln s/l of every table row, for ln fx_hat and ln f_hat."""
+        log_s = np.log(self.spacing_ratios)
+        return (
+            PchipInterpolator(log_s, np.log(self.fx_peak_hat), axis=1),
+            PchipInterpolator(log_s, np.log(self.f_peak_hat), axis=1),
+        )
+
     def inside(self, height_ratio: Array, spacing_ratio: Array) -> NDArray[np.bool_]:
         h, s = np.asarray(height_ratio, float), np.asarray(spacing_ratio, float)
         return (
@@ -84,10 +104,9 @@ class ExactTable:
         f = np.full(h.shape, np.nan)
         u = np.zeros(h.shape, dtype=np.int64)
         if ok.any():
-            pts = np.column_stack([h[ok], np.log(s[ok])])
-            ifx, if_ = self._interp
-            fx[ok] = np.exp(ifx(pts))
-            f[ok] = np.exp(if_(pts))
+            lfx, lf = self._log_peaks(h[ok], np.log(s[ok]))
+            fx[ok] = np.exp(lfx)
+            f[ok] = np.exp(lf)
             # the chain length of the nearest grid point, and the largest of the surrounding cell
             ih = np.clip(np.searchsorted(self.height_ratios, h[ok]), 1, self.height_ratios.size - 1)
             js = np.clip(np.searchsorted(self.spacing_ratios, s[ok]), 1, self.spacing_ratios.size - 1)
@@ -127,6 +146,23 @@ class ExactTable:
                 method=method,
                 curve=str(d["curve"]) if "curve" in d else "blend",
             )
+
+
+def _pchip_2d(xa: Array, rows: PchipInterpolator, a: Array, b: Array, chunk: int = 4096) -> Array:
+    """Tensor PCHIP on a grid at points (a, b): `rows` (PCHIP along b of every row at xa), then along
+    a through those values, point by point. Same result as RegularGridInterpolator(method="pchip"),
+    whose second pass is a Python loop over the points (0.4-0.6 ms each on a 19 x 19 table); here the
+    second pass is one PchipInterpolator over all points' columns, its local cubics read per point."""
+    out = np.empty(a.size)
+    for lo in range(0, a.size, chunk):
+        sl = slice(lo, lo + chunk)
+        cols = rows(b[sl])  # (len(xa), m)
+        c = PchipInterpolator(xa, cols, axis=0).c  # (4, len(xa) - 1, m)
+        i = np.clip(np.searchsorted(xa, a[sl]) - 1, 0, xa.size - 2)
+        t = a[sl] - xa[i]
+        k = np.arange(t.size)
+        out[sl] = ((c[0, i, k] * t + c[1, i, k]) * t + c[2, i, k]) * t + c[3, i, k]
+    return out
 
 
 @functools.cache
