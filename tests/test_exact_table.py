@@ -71,3 +71,19 @@ def test_solve_cli_with_model_hifi() -> None:
     row = out if isinstance(out, dict) else out[0]
     expected = solve("hifi", length_mm=180.0, height_mm=150.0, spacing_mm=20.0, beams=8, fx_peak_n=6.0)
     assert row["ei"] == pytest.approx(float(expected.ei_nmm2[0]), rel=1e-9)
+
+
+def test_vectorized_pchip_equals_scipy_regular_grid_pchip() -> None:
+    # the table's fast path must give RegularGridInterpolator(method="pchip")'s values (same sequence
+    # of 1-D PCHIPs), nodes included
+    table = exact_table.shipped_table()
+    rng = np.random.default_rng(3)
+    h = np.concatenate([rng.uniform(0.5, 0.88, 40), table.height_ratios[[0, 7, -1]]])
+    s = np.concatenate([rng.uniform(table.spacing_ratios[0], table.spacing_ratios[-1], 40),
+                        table.spacing_ratios[[0, 11, -1]]])  # fmt: skip
+    fast = table._log_peaks(h, np.log(s))
+    ifx, if_ = table._interp
+    pts = np.column_stack([h, np.log(s)])
+    np.testing.assert_allclose(fast[0], ifx(pts), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(fast[1], if_(pts), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(np.exp(fast[0][-3:]), table.fx_peak_hat[[0, 7, -1], [0, 11, -1]], rtol=1e-13)
