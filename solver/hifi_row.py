@@ -43,9 +43,9 @@ Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 DEFAULT_SEGMENTS = 32
-# stem-stem penalty per node, EI/l^3; 10x stiffer raises the deepest, closest-spaced peaks by up to 0.7 %
-# (< 0.1 % for h/l >= 0.84) and costs 1.5x the time
-DEFAULT_PENALTY = 1e4
+# stem-stem penalty per node, EI/l^3: 1e4 gave first peaks up to 0.86 % low (stems sinking into each
+# other along the chain); 1e6 raises them by a further 0.003-0.27 % at 1.5x this cost
+DEFAULT_PENALTY = 1e5
 MAX_BAR_RADIUS = 0.1  # of the stem length: the offset curve stays regular (R * curvature < 1)
 _GAP_TOL = 1e-10
 _MU_TOL = 1e-10
@@ -152,7 +152,7 @@ class RowModel:
     """Equilibria of one row geometry (dimensionless height, spacing, number of stems, segments).
 
     Stem-stem contact is node-to-body with a stiff penalty (kappa = `penalty`, in EI/l^3): the force of a
-    node is -kappa * gap where the gap is negative, so stems overlap by at most force / kappa (1e-6 l
+    node is -kappa * gap where the gap is negative, so stems overlap by at most force / kappa (1e-5 l
     per unit force at the default). A penalty, not an active set, because stems that lie along each other
     (close spacing, large deflection) touch at many nodes that slide across the other's segments, where
     an exact active set cycles. The bar contact is exact (a multiplier).
@@ -327,7 +327,7 @@ class RowModel:
         """Penalty force f(gap) = kappa (sqrt(gap^2 + eps^2) - gap) / 2 and df/dgap.
 
         Smooth (a plain kappa * max(-gap, 0) has a kink at contact onset that stalls Newton); the force
-        at zero gap is kappa * eps / 2 = 0.005 EI/l^2 and vanishes beyond the candidate band.
+        at zero gap is kappa * eps / 2 = 0.05 EI/l^2 (default kappa) and vanishes beyond the candidate band.
         """
         root_ = np.hypot(gap, self.eps)
         return 0.5 * self.kappa * (root_ - gap), 0.5 * self.kappa * (gap / root_ - 1.0)
