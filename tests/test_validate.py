@@ -58,3 +58,17 @@ def test_validate_cli_json_and_png(tmp_path: Path) -> None:
     assert models["hifi"]["max_abs_pct"] < 1.0
     # the closed form describes the slip state: fed that force it is far closer than fed the peak
     assert models["prbm/beam_i@slip"]["mean_abs_pct"] < models["prbm/beam_i"]["mean_abs_pct"]
+
+
+def test_shipped_grid_and_table_are_what_the_current_code_computes() -> None:
+    # the package data must not drift from the model: two cheap runs of the shipped grid, rerun
+    from stemflex.daemon.cli.validate import _load_grid
+    from stemflex.solver.exact_table import shipped_table
+
+    grid, _ = _load_grid(None)
+    table = shipped_table()
+    assert grid.curve == table.curve == "spline" and grid.segments == table.segments == 32
+    for i, j in ((9, 9), (7, 6)):
+        tr = run_row(grid.height_ratios[i], grid.spacing_ratios[j], grid.stems, first_only=True)
+        assert tr.peak_fx[0] == pytest.approx(grid.fx_peak_hat[i, j], rel=1e-9)
+        assert table.fx_peak_hat[2 * i, 2 * j] == pytest.approx(grid.fx_peak_hat[i, j], rel=1e-12)

@@ -71,6 +71,7 @@ def report(grid: Any) -> dict[str, Any]:
         "reference": {
             "stems": grid.stems,
             "segments": grid.segments,
+            "curve": grid.curve,
             "peak": "first stem's Fx peak; @slip: Fx when the first stem goes under the bar",
             "failed_runs": int(grid.failed.sum()),
             "fold_slips": int(grid.folded.sum()),
