@@ -86,3 +86,16 @@ def test_curve_csv_and_png(tmp_path: Path) -> None:
     ref = prbm.solve(180.0, 165.0, 24.9, beams=6, ei_nmm2=63_000.0)
     assert int(np.sum(np.abs(data[:, 1] / ref.fx_peak_n[0] - 1) < 1e-9)) == 4  # repr() keeps full precision
     assert (tmp_path / "fig.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_solve_table_with_the_hifi_model() -> None:
+    """The table of a model without per-stem states (exact mode): the row's EI, no stem lines."""
+    args = ["--length", "180", "--height", "150", "--spacing", "20", "--beams", "8", "--fx", "6"]
+    args += ["--model", "hifi"]
+    out = stemflex("solve", *args)
+    assert out.returncode == 0, out.stderr
+    from stemflex.solver.models import MODELS
+
+    ref = MODELS["hifi"](180.0, 150.0, 20.0, beams=8, fx_peak_n=6.0)
+    assert f"EI = {ref.ei_nmm2[0]:.6g} N*mm^2" in out.stdout and f"u = {ref.u[0]} stems" in out.stdout
+    assert "the hifi model gives the row's peak only" in out.stdout and "Theta(deg)" not in out.stdout

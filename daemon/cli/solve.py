@@ -109,9 +109,14 @@ def format_table(result: SolveResult, model: str) -> str:
         + (f"; m = {_count(r['m'], 'peak')} equal to F_peak" if r["m"] is not None else ""),
         f"F_peak = {_fmt(r['f_peak'])} N   Fx_peak = {_fmt(r['fx_peak'])} N   "
         f"EI = {_fmt(r['ei'], '.6g')} N*mm^2   K = {_fmt(r['k'], '.5g')} N*mm/rad",
-        "stem  Theta(deg)  theta_o(deg)       n   gamma   x(mm)   d(mm)  F_in(N)",
     ]
-    for i in range(r["u"]):
+    stems = min(r["u"] or 0, len(r["theta_deg"]))
+    if not any(v is not None for v in r["theta_deg"][:stems]):  # a model without per-stem states
+        lines.append(f"no per-stem angles and forces: the {model} model gives the row's peak only")
+        stems = 0
+    else:
+        lines.append("stem  Theta(deg)  theta_o(deg)       n   gamma   x(mm)   d(mm)  F_in(N)")
+    for i in range(stems):
         lines.append(
             f"{i + 1:4d}  {_fmt(r['theta_deg'][i], '10.3f')}  {_fmt(r['theta_o_deg'][i], '12.3f')}  "
             f"{_fmt(r['n'][i], '6.3f')}  {_fmt(r['gamma'][i], '6.4f')}  {_fmt(r['x_mm'][i], '6.2f')}  "
