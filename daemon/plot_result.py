@@ -222,9 +222,7 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
     # u from the geometry alone (the row taken long enough), then capped by t
     geometry_only = _solve(settings, plot, None, ei_nmm2=1.0)
     if geometry_only.error[0]:
-        result.flag(SOLVER_ERROR)
-        result.error = str(geometry_only.error[0])
-        return result
+        return _solver_failed(result, geometry_only)
     u_row = int(geometry_only.u[0])
     beams = g.beams if g.beams is not None else found
     if found < q.min_peaks or found < min(u_row, beams) or (g.beams is None and found < u_row):
@@ -259,13 +257,21 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
 
     solved = _solve(settings, plot, beams, fx_peak_n=mean)
     if solved.error[0]:
-        result.flag(SOLVER_ERROR)
-        result.error = str(solved.error[0])
-        return result
+        return _solver_failed(result, solved)
     result.f_peak_n = float(solved.f_peak_n[0])
     result.ei_n_mm2 = float(solved.ei_nmm2[0])
     for name in flag_names(int(solved.flags[0])):
         result.flag(name)
+    return result
+
+
+def _solver_failed(result: PlotResult, solved: Any) -> PlotResult:
+    """The model could not solve the plot: flagged, with the model's own flags saying why (e.g.
+    outside_hifi_table) and its error text."""
+    result.flag(SOLVER_ERROR)
+    for name in flag_names(int(solved.flags[0])):
+        result.flag(name)
+    result.error = str(solved.error[0])
     return result
 
 
