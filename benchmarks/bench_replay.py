@@ -9,6 +9,8 @@ are written to a BLF file with ``can.BLFWriter``. Then, in one run:
   one message at a time (``read_inputs``), no pipeline;
 - replay: decode + the live Pipeline + the plots.csv (``replay_recording`` + ``write_rows_csv``);
 - (each: the best of three interleaved runs)
+- a SOCEM serial session of the same length and plots at 2 kHz lines, replayed (text parsing; no
+  BLF counterpart);
 - writer: ``write_raw`` for both sources plus ``write_json`` for the decoded samples (what the live
   service writes at 2+2 kHz), as records/s and the CPU share that 2+2 kHz costs.
 
@@ -30,7 +32,13 @@ from pathlib import Path
 import can
 from stemflex.config.recording import RecordingSettings
 from stemflex.config.settings import Settings
-from stemflex.config.sources import CAN_ENCODER_ID, CAN_FORCE_ID, can_settings, profile_calibration
+from stemflex.config.sources import (
+    CAN_ENCODER_ID,
+    CAN_FORCE_ID,
+    can_settings,
+    profile_calibration,
+    socem_settings,
+)
 from stemflex.daemon import mcap_topics as topics
 from stemflex.daemon.control_events import ControlEvent
 from stemflex.daemon.mcap_batches import input_batches
@@ -110,6 +118,54 @@ def make_session(folder: Path, seconds: float, blf_too: bool = True) -> tuple[Pa
     if blf is not None:
         blf.stop()
     return writer.files[0], blf_path, frames
+
+
+def make_serial_session(folder: Path, seconds: float, rate_hz: int = 2000) -> tuple[Path, int]:
+    """A SOCEM session (``inches|force N|ms`` lines at ``rate_hz``, the same plots); returns (mcap, lines)."""
+    settings = Settings.model_validate(
+        {
+            "sources": [socem_settings("/dev/null").model_dump()],
+            "recording": RecordingSettings(rotate_bytes=2**40, rotate_s=1e9).model_dump(),
+        }
+    )
+    metadata = {
+        topics.METADATA_SETTINGS: {"json": settings.to_json()},
+        topics.METADATA_SOFTWARE: software_metadata(),
+    }
+    writer = LogWriter(settings.recording, folder, metadata, flusher=False)
+    plot_s = STEMS * SPACING_MM / SPEED_MM_S + 1.0
+    period_s = plot_s + 1.0
+    n = int(seconds * rate_hz)
+    plot_open, plot_index, plot_x0 = False, 0, 0.0
+    for i in range(n):
+        t_s = 1.0 + i / rate_hz
+        t_ns = round(t_s * 1e9)
+        in_period = (t_s - 1.0) % period_s
+        if in_period < plot_s and not plot_open:
+            plot_index += 1
+            event = ControlEvent.plot_start(f"S{plot_index}", t_ns, WALL0 + t_ns)
+            writer.write_json(topics.CONTROL, event.to_dict(), t_ns)
+            plot_open, plot_x0 = True, SPEED_MM_S * (t_s - 1.0)
+        elif in_period >= plot_s and plot_open:
+            writer.write_json(topics.CONTROL, ControlEvent.plot_end(t_ns, WALL0 + t_ns).to_dict(), t_ns)
+            plot_open = False
+        x_mm = SPEED_MM_S * (t_s - 1.0)
+        force = _force_n(x_mm - plot_x0) if plot_open else 0.0
+        line = f"{x_mm / 25.4:.2f}|{force:.3f}|{i * 1000 // rate_hz}".encode()
+        writer.write_raw("socem", RawRecord(RecordKind.SERIAL_LINE, t_ns, WALL0 + t_ns, line))
+    writer.close()
+    return writer.files[0], n
+
+
+def bench_serial(folder: Path, seconds: float) -> None:
+    """Replay of a SOCEM session: text lines, parsed in batches (no BLF counterpart: CAN only)."""
+    path, lines = make_serial_session(folder, seconds)
+    runs = [bench_replay(path, folder) for _ in range(3)]
+    records, plots, took = min(runs, key=lambda r: r[2])
+    assert records == lines
+    rate = records / took
+    print(f"SOCEM serial session, {seconds:g} s at 2 kHz ({lines} lines, {plots} plots): replay "
+          f"{rate:,.0f} records/s; one hour at 2 kHz ~{3600 * 2000 / rate:.1f} s (extrapolated)")
 
 
 def bench_hour(folder: Path) -> None:
@@ -218,6 +274,7 @@ def main() -> None:
             f"writer: {w_rate:12,.0f} raw records/s (+1 sample each); CPU at 2+2 kHz raw + samples: "
             f"{cpu_share * 100:.1f} % of one core"
         )
+        bench_serial(folder / "serial", args.seconds)
         if args.hour:
             bench_hour(folder / "hour")
 

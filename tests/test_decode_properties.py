@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import re
 
+import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from stemflex.config.sources import (
@@ -163,3 +164,48 @@ def test_regex_protocol_with_named_groups():
     assert dec.decode(_line(b"F=2 X=1.5")) == Reading(2 * 4.4482216152605, 15.0, None)
     assert dec.decode(_line(b"F=2 Y=1.5")).reason == "no_match"
     assert dec.decode(_line(b"F=two X=1.5")).reason == "number_format"
+
+
+number_text = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.floats(-1e7, 1e7).map(lambda v: f"{v:.3f}"),
+    st.integers(-(10**12), 10**12).map(str),
+    st.sampled_from(["1e999", "-1e-400", "-0", "+.5", "5.", "00012", "1_0", "0x10", "1 ", "١"]),
+)
+plain_or_not = st.one_of(
+    st.lists(number_text, min_size=3, max_size=3).map(lambda p: "|".join(p).encode()),
+    st.lists(number_text, min_size=1, max_size=5).map(lambda p: "|".join(p).encode()),
+    line_bytes,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(lines=st.lists(st.tuples(plain_or_not, flags), min_size=1, max_size=40))
+def test_line_batches_decode_as_each_line_alone(lines: list[tuple[bytes, RecordFlags]]):
+    """The numpy parse of plain-number lines gives the values (sign of zero included) and the
+    rejections of decode(), line for line, mixed with lines it leaves to decode()."""
+    from stemflex.drivers.record_batch import RecordBatch
+
+    dec = LineDecoder(SOCEM)
+    records = [RawRecord(RecordKind.SERIAL_LINE, i, i, data, flags=f) for i, (data, f) in enumerate(lines)]
+    got = dec.decode_batch(RecordBatch.from_records([("socem", r) for r in records]), np.arange(len(records)))
+    for k, record in enumerate(records):
+        want, have = dec.decode(record), got.item(k)
+        assert have == want
+        if isinstance(want, Reading):
+            assert [None if v is None else math.copysign(1.0, v) for v in have] == [
+                None if v is None else math.copysign(1.0, v) for v in want
+            ]
+
+
+def test_a_long_batch_with_one_bad_line_at_the_end_decodes_line_by_line():
+    """The whole-batch check of plain lines fails on the last line: every line still decodes as
+    alone (and the check takes linear time: no backtracking through the lines before)."""
+    from stemflex.drivers.record_batch import RecordBatch
+
+    dec = LineDecoder(SOCEM)
+    lines = [f"{k / 100:.2f}|{k % 7 * 1.25:.3f}|{k * 2}".encode() for k in range(3000)] + [b"12|34|5x"]
+    records = [RawRecord(RecordKind.SERIAL_LINE, i, i, line) for i, line in enumerate(lines)]
+    got = dec.decode_batch(RecordBatch.from_records([("socem", r) for r in records]), np.arange(len(records)))
+    assert [got.item(k) for k in range(len(records))] == [dec.decode(r) for r in records]
+    assert got.item(len(records) - 1) == Rejection("number_format", "5x")
