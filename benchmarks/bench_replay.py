@@ -169,7 +169,8 @@ def bench_serial(folder: Path, seconds: float) -> None:
 
 
 def bench_hour(folder: Path) -> None:
-    """A real one-hour 2+2 kHz recording (14.4 M frames) reprocessed end to end, and its peak memory."""
+    """Real one-hour recordings reprocessed end to end: CAN at 2+2 kHz (14.4 M frames, and the
+    process's peak memory), then SOCEM lines at 2 kHz (7.2 M lines)."""
     import resource
 
     t0 = time.perf_counter()
@@ -181,6 +182,15 @@ def bench_hour(folder: Path) -> None:
     print(f"one hour at 2+2 kHz, measured: {frames} frames, MCAP {path.stat().st_size / 1e6:.0f} MB "
           f"(made in {made:.0f} s): replayed in {took:.1f} s = {frames / took:,.0f} records/s, "
           f"{plots} plots; peak RSS of the benchmark process {rss_mib:.0f} MiB")
+    path.unlink()
+    t0 = time.perf_counter()
+    path, lines = make_serial_session(folder, 3600.0)
+    made = time.perf_counter() - t0
+    records, plots, took = bench_replay(path, folder)
+    assert records == lines
+    print(f"one hour of SOCEM lines at 2 kHz, measured: {lines} lines, MCAP "
+          f"{path.stat().st_size / 1e6:.0f} MB (made in {made:.0f} s): replayed in {took:.1f} s = "
+          f"{lines / took:,.0f} records/s, {plots} plots")
 
 
 def bench_blf(path: Path) -> tuple[int, float]:
