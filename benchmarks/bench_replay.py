@@ -28,6 +28,7 @@ import struct
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import can
 from stemflex.config.recording import RecordingSettings
@@ -63,45 +64,60 @@ def _force_n(x_mm: float) -> float:
     return 3.0 * min(phase / 0.8, (1.0 - phase) / 0.2)
 
 
-def make_session(folder: Path, seconds: float, blf_too: bool = True) -> tuple[Path, Path, int]:
-    """The MCAP recording and the BLF file of the same frames; returns (mcap, blf, frames)."""
-    source = can_settings("bench", name="can")
-    settings = Settings.model_validate(
-        {
-            "sources": [source.model_dump()],
-            "calibration": profile_calibration("can").model_dump(),
-            "recording": RecordingSettings(rotate_bytes=2**40, rotate_s=1e9).model_dump(),
-        }
-    )
+def _writer(folder: Path, source: Any, calibration: Any) -> LogWriter:
+    """A LogWriter recording one source with these settings, as the daemon records them."""
+    tree: dict[str, Any] = {
+        "sources": [source.model_dump()],
+        "recording": RecordingSettings(rotate_bytes=2**40, rotate_s=1e9).model_dump(),
+    }
+    if calibration is not None:
+        tree["calibration"] = calibration.model_dump()
+    settings = Settings.model_validate(tree)
     metadata = {
         topics.METADATA_SETTINGS: {"json": settings.to_json()},
         topics.METADATA_SOFTWARE: software_metadata(),
     }
-    writer = LogWriter(settings.recording, folder, metadata, flusher=False)
+    return LogWriter(settings.recording, folder, metadata, flusher=False)
+
+
+class _Plots:
+    """Plots of 8 stems with a 1 s pause between them; records their start and end events."""
+
+    def __init__(self, writer: LogWriter, prefix: str) -> None:
+        self.writer, self.prefix = writer, prefix
+        self.plot_s = STEMS * SPACING_MM / SPEED_MM_S + 1.0
+        self.period_s = self.plot_s + 1.0
+        self.count = 0
+        self.x0: float | None = None  # bar travel (mm) at the open plot's start
+
+    def at(self, t_s: float, t_ns: int) -> float | None:
+        """The open plot's start travel at time t_s (None between plots)."""
+        in_plot = (t_s - 1.0) % self.period_s < self.plot_s
+        if in_plot and self.x0 is None:
+            self.count += 1
+            event = ControlEvent.plot_start(f"{self.prefix}{self.count}", t_ns, WALL0 + t_ns)
+            self.writer.write_json(topics.CONTROL, event.to_dict(), t_ns)
+            self.x0 = SPEED_MM_S * (t_s - 1.0)
+        elif not in_plot and self.x0 is not None:
+            self.writer.write_json(topics.CONTROL, ControlEvent.plot_end(t_ns, WALL0 + t_ns).to_dict(), t_ns)
+            self.x0 = None
+        return self.x0
+
+
+def make_session(folder: Path, seconds: float, blf_too: bool = True) -> tuple[Path, Path, int]:
+    """The MCAP recording and the BLF file of the same frames; returns (mcap, blf, frames)."""
+    writer = _writer(folder, can_settings("bench", name="can"), profile_calibration("can"))
     blf_path = folder / "session.blf"
     blf = can.BLFWriter(str(blf_path)) if blf_too else None
-    plot_s = STEMS * SPACING_MM / SPEED_MM_S + 1.0
-    period_s = plot_s + 1.0
+    plots = _Plots(writer, "P")
     n = int(seconds * RATE_HZ)
     frames = 0
-    plot_open = False
-    plot_index = 0
     for i in range(n):
         t_s = 1.0 + i / RATE_HZ
         t_ns = round(t_s * 1e9)
-        in_period = (t_s - 1.0) % period_s
-        if in_period < plot_s and not plot_open:
-            plot_index += 1
-            event = ControlEvent.plot_start(f"P{plot_index}", t_ns, WALL0 + t_ns)
-            writer.write_json(topics.CONTROL, event.to_dict(), t_ns)
-            plot_open = True
-            plot_x0 = SPEED_MM_S * (t_s - 1.0)
-        elif in_period >= plot_s and plot_open:
-            event = ControlEvent.plot_end(t_ns, WALL0 + t_ns)
-            writer.write_json(topics.CONTROL, event.to_dict(), t_ns)
-            plot_open = False
+        plot_x0 = plots.at(t_s, t_ns)
         x_mm = SPEED_MM_S * (t_s - 1.0)
-        force_mn = round(_force_n(x_mm - plot_x0) * 1000) if plot_open else 0
+        force_mn = round(_force_n(x_mm - plot_x0) * 1000) if plot_x0 is not None else 0
         device_us = i * 1_000_000 // RATE_HZ
         counts = round(x_mm * 40.0) % 65536
         for can_id, data in (
@@ -122,35 +138,15 @@ def make_session(folder: Path, seconds: float, blf_too: bool = True) -> tuple[Pa
 
 def make_serial_session(folder: Path, seconds: float, rate_hz: int = 2000) -> tuple[Path, int]:
     """A SOCEM session (``inches|force N|ms`` lines at ``rate_hz``, the same plots); returns (mcap, lines)."""
-    settings = Settings.model_validate(
-        {
-            "sources": [socem_settings("/dev/null").model_dump()],
-            "recording": RecordingSettings(rotate_bytes=2**40, rotate_s=1e9).model_dump(),
-        }
-    )
-    metadata = {
-        topics.METADATA_SETTINGS: {"json": settings.to_json()},
-        topics.METADATA_SOFTWARE: software_metadata(),
-    }
-    writer = LogWriter(settings.recording, folder, metadata, flusher=False)
-    plot_s = STEMS * SPACING_MM / SPEED_MM_S + 1.0
-    period_s = plot_s + 1.0
+    writer = _writer(folder, socem_settings("/dev/null"), None)
+    plots = _Plots(writer, "S")
     n = int(seconds * rate_hz)
-    plot_open, plot_index, plot_x0 = False, 0, 0.0
     for i in range(n):
         t_s = 1.0 + i / rate_hz
         t_ns = round(t_s * 1e9)
-        in_period = (t_s - 1.0) % period_s
-        if in_period < plot_s and not plot_open:
-            plot_index += 1
-            event = ControlEvent.plot_start(f"S{plot_index}", t_ns, WALL0 + t_ns)
-            writer.write_json(topics.CONTROL, event.to_dict(), t_ns)
-            plot_open, plot_x0 = True, SPEED_MM_S * (t_s - 1.0)
-        elif in_period >= plot_s and plot_open:
-            writer.write_json(topics.CONTROL, ControlEvent.plot_end(t_ns, WALL0 + t_ns).to_dict(), t_ns)
-            plot_open = False
+        plot_x0 = plots.at(t_s, t_ns)
         x_mm = SPEED_MM_S * (t_s - 1.0)
-        force = _force_n(x_mm - plot_x0) if plot_open else 0.0
+        force = _force_n(x_mm - plot_x0) if plot_x0 is not None else 0.0
         line = f"{x_mm / 25.4:.2f}|{force:.3f}|{i * 1000 // rate_hz}".encode()
         writer.write_raw("socem", RawRecord(RecordKind.SERIAL_LINE, t_ns, WALL0 + t_ns, line))
     writer.close()
