@@ -8,6 +8,8 @@ Prints figures, asserts nothing. Run: .venv/bin/python benchmarks/bench_hifi.py 
   table's EI error against direct reference runs at 12 points off its nodes (target 1 %).
 - mesh: first-stem peaks at 16, 32, 64 segments on a few grid points, for the spline contact surface
   (the default) and the blended polyline of the first reference (< 0.2 % per doubling is the criterion).
+- mesh-count: the three validation runs that moved most at 32 -> 64 segments, at N and 2N for N = 32,
+  40, 48 (how the default count was chosen; about 30 min, the 80- and 96-segment runs take minutes each).
 - round bar: a lone stem's peak for bar radii R -> 0 (must approach the point bar linearly).
 """
 
@@ -91,6 +93,26 @@ def bench_mesh() -> None:
             )
 
 
+# (h/l, s/l) of the grid runs that moved 0.20-0.30 % from 32 to 64 segments (7 stems lying along each other)
+MESH_COUNT_CASES = (
+    (validation.PAPER_HEIGHT_RATIOS[0], validation.PAPER_SPACINGS_MM[3] / validation.PAPER_LENGTH_MM),
+    (validation.PAPER_HEIGHT_RATIOS[0], validation.PAPER_SPACINGS_MM[5] / validation.PAPER_LENGTH_MM),
+    (validation.PAPER_HEIGHT_RATIOS[2], validation.PAPER_SPACINGS_MM[6] / validation.PAPER_LENGTH_MM),
+)
+
+
+def bench_mesh_count(counts: tuple[int, ...] = (32, 40, 48)) -> None:
+    for h, s in MESH_COUNT_CASES:
+        for n in counts:
+            t0 = time.perf_counter()
+            p1, p2 = (run_row(h, s, 8, segments=k, first_only=True).peak_fx[0] for k in (n, 2 * n))
+            print(
+                f"mesh count: h/l={h:.3f} s={s * validation.PAPER_LENGTH_MM:.1f} mm: {n} -> {2 * n} segments "
+                f"{100 * (p2 / p1 - 1):+.3f} % ({time.perf_counter() - t0:.0f} s)",
+                flush=True,
+            )
+
+
 def bench_radius() -> None:
     base = run_row(0.7, 5.0, 1).peak_fx[0]
     for r in (1e-4, 1e-3, 1e-2, 5e-2):
@@ -103,12 +125,14 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="skip the 100-run grid and the mesh study")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--only", choices=("exact", "radius", "mesh", "grid"), help="run one part")
+    parts_help = "run one part (mesh-count runs only when asked for)"
+    parser.add_argument("--only", choices=("exact", "radius", "mesh", "mesh-count", "grid"), help=parts_help)
     args = parser.parse_args()
     parts = {
         "exact": lambda: (bench_exact(), bench_exact_off_nodes()),
         "radius": bench_radius,
         "mesh": bench_mesh,
+        "mesh-count": bench_mesh_count,
         "grid": lambda: bench_grid(args.workers),
     }
     chosen = [args.only] if args.only else ["exact", "radius"] + ([] if args.quick else ["mesh", "grid"])

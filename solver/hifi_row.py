@@ -42,7 +42,9 @@ from stemflex.solver.hifi_beam import (
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-DEFAULT_SEGMENTS = 32
+# segments per stem: the smallest count tried whose validation-grid peaks move < 0.2 % when it doubles
+# (32 -> 64: up to 0.30 % in 3 deep-bar runs, 40 -> 80: 0.23 %, 48 -> 96: <= 0.05 % on those runs)
+DEFAULT_SEGMENTS = 48
 # stem-stem penalty per node, EI/l^3: 1e4 gave first peaks up to 0.86 % low (stems sinking into each
 # other along the chain); 1e6 raises them by a further 0.003-0.27 % at 1.5x this cost
 DEFAULT_PENALTY = 1e5

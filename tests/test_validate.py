@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from stemflex.solver import prbm, validation
-from stemflex.solver.hifi_row import run_row
+from stemflex.solver.hifi_row import DEFAULT_SEGMENTS, run_row
 
 
 def _grid_from(fx_hat: np.ndarray, hs: np.ndarray, ss: np.ndarray) -> validation.GridPeaks:
@@ -67,7 +67,7 @@ def test_shipped_grid_and_table_are_what_the_current_code_computes() -> None:
 
     grid, _ = _load_grid(None)
     table = shipped_table()
-    assert grid.curve == table.curve == "spline" and grid.segments == table.segments == 32
+    assert grid.curve == table.curve == "spline" and grid.segments == table.segments == DEFAULT_SEGMENTS == 48
     for i, j in ((9, 9), (7, 6)):
         tr = run_row(grid.height_ratios[i], grid.spacing_ratios[j], grid.stems, first_only=True)
         assert tr.peak_fx[0] == pytest.approx(grid.fx_peak_hat[i, j], rel=1e-9)

@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="R",
         help="bar radius, mm (default 0: a point bar; at most l/10); x_mm is then the bar's centre",
     )
-    parser.add_argument("--segments", type=int, default=None, metavar="N", help="segments per stem (32)")
+    parser.add_argument("--segments", type=int, default=None, metavar="N", help="segments per stem (48)")
     parser.add_argument(
         "--step", type=float, default=None, metavar="DX", help="largest bar increment, mm (default l/200)"
     )
