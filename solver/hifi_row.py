@@ -14,7 +14,7 @@ Model (dimensionless: stem length 1, EI 1; `simulate_row` converts to mm and N):
 - the front stem slips under the bar when its tip reaches the bar height (round bar: passes under
   its circle), or earlier at a fold of the path; it then springs back upright behind the bar and the
   next stem becomes the front stem.
-Each bar position solves the equilibrium by Newton's method (exact Jacobian, LU by scipy.linalg),
+Each bar position solves the equilibrium by Newton's method (exact Jacobian, LU per stem block),
 warm-started from the previous position, step halving on failure. The slip state is solved directly
 (bar position as an unknown, tip pinned at the bar), and each stem's Fx peak is refined by a bounded
 Brent search, so the peaks do not depend on the step size.
@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import LinAlgError, lu_factor, lu_solve
+from scipy.linalg import LinAlgError
 from scipy.optimize import minimize_scalar
 from stemflex.solver.hifi_beam import (
     DEFAULT_CURVE,
@@ -38,6 +38,7 @@ from stemflex.solver.hifi_beam import (
     node_positions,
     tip_jacobian,
 )
+from stemflex.solver.hifi_linalg import solve_stem_blocks
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -61,8 +62,9 @@ def _newton(
     n_angles: int,
     max_iter: int = 25,
     max_angle_step: float = 0.05,
+    stems: int = 1,
 ) -> Array | None:
-    """Newton's method (LU solves by scipy.linalg); None when it does not converge.
+    """Newton's method (block-tridiagonal LU solves, ``hifi_linalg``); None when it does not converge.
 
     Steps are cut so no angle moves more than max_angle_step (rad) at once: a full step can push a
     node deep into the next stem, where the stiff penalty would throw the iteration off.
@@ -82,7 +84,7 @@ def _newton(
         if norm < tol:
             return z
         try:
-            dz = lu_solve(lu_factor(jac, check_finite=False), -r, check_finite=False)
+            dz = solve_stem_blocks(jac, -r, n_angles // stems, stems)  # block tridiagonal
         except (LinAlgError, ValueError):
             return None
         big = float(np.max(np.abs(dz[:n_angles]))) if n_angles else 0.0
@@ -347,7 +349,7 @@ class RowModel:
                 np.all(np.abs(z[: nb * self.n]) < np.pi / 2)
             )
 
-        z = _newton(self._residual, z0, args, tol, nb * self.n)
+        z = _newton(self._residual, z0, args, tol, nb * self.n, stems=nb)
         if z is not None and good(z, self._residual(z, *args)[0]):
             return True, z
         return False, z0
