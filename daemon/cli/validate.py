@@ -105,13 +105,14 @@ def report(grid: Any) -> dict[str, Any]:
     return out
 
 
-def _print_tables(rep: dict[str, Any], wall: float | None) -> None:
+def _print_tables(rep: dict[str, Any], wall: float | None, recomputed: bool) -> None:
     paper = rep["paper"]
     ref = rep["reference"]
+    when = "now" if recomputed else "when the shipped grid was made (benchmarks/bench_hifi.py times it)"
     print(
         f"reference: {ref['stems']} stems, {ref['segments']} segments each, first-stem Fx peak; "
         f"{ref['failed_runs']} failed runs, {ref['fold_slips']} fold slips"
-        + (f"; 100 runs in {wall:.0f} s" if wall else "")
+        + (f"; 100 runs in {wall:.0f} s {when}" if wall else "")
     )
     head = f"{'model':16s} {'mean|err|%':>10s} {'SD%':>7s} {'<50deg mean%':>13s} {'SD%':>7s} {'max%':>7s}"
     print(head + "  paper")
@@ -195,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
         json.dump(_clean(rep), sys.stdout, allow_nan=False)
         sys.stdout.write("\n")
     else:
-        _print_tables(rep, wall)
+        _print_tables(rep, wall, bool(args.recompute))
     return 0
 
 
