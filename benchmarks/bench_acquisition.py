@@ -24,10 +24,9 @@ import time
 from pathlib import Path
 
 from stemflex.config.sources import CalibrationSettings, can_settings, socem_settings
-from stemflex.daemon.service import BATCH_MAX, BATCH_WINDOW_S
 from stemflex.drivers.acquisition import Acquisition, Gap
 from stemflex.drivers.chain import SignalChain
-from stemflex.drivers.record_batch import RecordBatch
+from stemflex.drivers.record_batch import RecordRun
 
 
 def rss_mb() -> float:
@@ -72,18 +71,17 @@ def run(
     records = data_records = samples = 0
     rss: list[float] = []
 
-    run: list[tuple[str, object]] = []
-    run_since = 0.0
+    run = RecordRun()
 
     def decode() -> None:  # as the service does: the records of up to 20 ms in one batch
-        nonlocal samples, run
-        if chain is not None and run:
-            out = chain.feed_batch(RecordBatch.from_records(run))  # type: ignore[arg-type]
+        nonlocal samples
+        batch = run.take()
+        if chain is not None and batch is not None:
+            out = chain.feed_batch(batch)
             samples += len(out.forces) + len(out.positions)
-        run = []
 
     def take(timeout: float) -> bool:
-        nonlocal records, data_records, run_since
+        nonlocal records, data_records
         item = acq.get(timeout)
         if item is None:
             decode()
@@ -96,10 +94,9 @@ def run(
             data_records += rec.data.count(b"|") == 2 and not rec.flags
         else:
             data_records += 1
-        if not run:
-            run_since = time.monotonic()
-        run.append(item)
-        if time.monotonic() - run_since >= BATCH_WINDOW_S or len(run) >= BATCH_MAX:
+        now = time.monotonic()
+        run.add(item[0], rec, now)
+        if run.due(now):
             decode()
         return True
 

@@ -32,10 +32,9 @@ from stemflex.daemon.control_events import ControlEvent
 from stemflex.daemon.mcap_topics import JsonTopic
 from stemflex.daemon.pipeline import Pipeline
 from stemflex.daemon.plots_csv import PlotsCsv
-from stemflex.daemon.service import BATCH_WINDOW_S
 from stemflex.daemon.sink import LogSink
 from stemflex.drivers.chain import SignalChain
-from stemflex.drivers.record_batch import RecordBatch
+from stemflex.drivers.record_batch import BATCH_WINDOW_S, RecordBatch
 from stemflex.drivers.records import RawRecord, RecordKind
 from stemflex.solver.curve import force_curve
 

@@ -47,19 +47,25 @@ class _BatchReader:
         self.scan = scan
         self.chunks = chunks
         self.names: list[str] = []  # raw sources in order of appearance
-        self.codes: dict[int, int] = {}  # raw channel id -> index into names
-        self.topics: list[str] = []  # topic of each code
+        self.topics: list[str] = []  # topic of each source
+        # by channel id (MCAP ids are 16-bit): index into names (-1: not raw), an input at all
+        self.code_of = np.full(65536, -1, np.int64)
+        self.is_input = np.zeros(65536, bool)
 
     def converter(self, info: ChannelInfo) -> Converter | None:
-        """Raw channels: a marker that the chunk reader collects; others: the usual converter."""
+        """Raw channels: a marker that the chunk reader collects; others: the usual converter.
+        The scan asks once per channel, which is when the channel tables above are filled."""
         source = topics.source_of(info.topic)
         if source is None or info.message_encoding != topics.RAW_ENCODING:
-            return input_converter(info)
+            convert = input_converter(info)
+            self.is_input[info.id] = convert is not None
+            return convert
         if source not in self.names:
             self.names.append(source)
             self.topics.append(info.topic)
         code = self.names.index(source)
-        self.codes[info.id] = code
+        self.code_of[info.id] = code
+        self.is_input[info.id] = True
 
         def mark(buf: bytes, start: int, end: int, log_time: int, _publish: int) -> tuple[Any, ...]:
             return (_RAW, code, buf, start, end, log_time)
@@ -82,9 +88,7 @@ class _BatchReader:
             yield from self._walk(scan, records, wanted, selected)
             return
         offsets, head = heads
-        is_input = np.zeros(65536, bool)
-        is_input[[ch for ch, convert in selected.items() if convert is not None]] = True
-        keep = is_input[head["channel"]]
+        keep = self.is_input[head["channel"]]
         if not keep.any():
             return
         offsets, head = offsets[keep], head[keep]
@@ -94,10 +98,7 @@ class _BatchReader:
         low, high = int(log_times.min()), int(log_times.max())
         report.start_ns = low if report.start_ns is None else min(report.start_ns, low)
         report.end_ns = high if report.end_ns is None else max(report.end_ns, high)
-        code_of = np.full(65536, -1, np.int64)
-        for channel, code in self.codes.items():
-            code_of[channel] = code
-        codes = code_of[head["channel"]]
+        codes = self.code_of[head["channel"]]
         starts = offsets + _HEAD
         ends = offsets + 9 + head["length"].astype(np.int64)
         raw = codes >= 0

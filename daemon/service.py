@@ -39,17 +39,13 @@ from stemflex.daemon.plot_plan import PlotPlan
 from stemflex.daemon.plots_csv import PlotsCsv
 from stemflex.daemon.status import check_health, status_line
 from stemflex.drivers.acquisition import Gap
-from stemflex.drivers.record_batch import RecordBatch
+from stemflex.drivers.record_batch import RecordRun
 
 log = logging.getLogger(__name__)
 
 PLOTS_CSV_NAME = "plots.csv"
 COMMAND_WAIT_S = 5.0  # a control client waits this long for the loop to take its command
 LOOP_POLL_S = 0.02  # longest a command waits for the loop while no record arrives
-# records are logged as they are taken off the queue and processed in batches: at most this many,
-# at most this long after the first of them (numpy's cost per batch, not per record, at 2-4 kHz)
-BATCH_MAX = 1024
-BATCH_WINDOW_S = 0.02
 REPAIR_TIME_USEC = 120_000_000  # start time asked of systemd per MCAP file repaired at start
 
 
@@ -95,8 +91,7 @@ class Service:
         self._rates: dict[str, float] = {}
         self._gaps = 0
         self._last_record_mono = 0.0
-        self._run: list[tuple[str, Any]] = []  # logged records not processed yet
-        self._run_since = 0.0
+        self._run = RecordRun()  # logged records not processed yet
         self._last_tick_mono = 0.0
         self._last_watchdog_mono = 0.0
         self._last_loop_mono = time.monotonic()
@@ -229,16 +224,14 @@ class Service:
     def _loop(self) -> None:
         acquisition = self.acquisition
         commands = self._commands
+        run = self._run
         while not self._stop.is_set():
-            wait = LOOP_POLL_S
-            if self._run:
-                wait = max(0.0, min(wait, self._run_since + BATCH_WINDOW_S - time.monotonic()))
-            item = acquisition.get(wait)
+            item = acquisition.get(run.wait_s(time.monotonic(), LOOP_POLL_S))
             while item is not None:  # everything that has queued up, without waiting for more
                 self._take(item)
-                item = acquisition.get(0) if len(self._run) < BATCH_MAX else None
+                item = None if run.full() else acquisition.get(0)
             now = time.monotonic()
-            if self._run and (now - self._run_since >= BATCH_WINDOW_S or len(self._run) >= BATCH_MAX):
+            if run.due(now):
                 self._process()
             if not commands.empty():
                 self._process()  # the records that came before a command are processed before it
@@ -253,24 +246,22 @@ class Service:
         if type(item) is tuple:
             source_name, record = item
             self.writer.write_raw(source_name, record)
-            if not self._run:
-                self._run_since = time.monotonic()
-            self._run.append(item)
-            self._records[source_name] = self._records.get(source_name, 0) + 1
             self._last_record_mono = time.monotonic()
+            self._run.add(source_name, record, self._last_record_mono)
+            self._records[source_name] = self._records.get(source_name, 0) + 1
         else:
             self._process()
             self._on_gap(item)  # type: ignore[arg-type]
 
     def _process(self) -> None:
         """The pipeline processes the logged records of the run as one batch."""
-        run, self._run = self._run, []
-        if not run:
+        batch = self._run.take()
+        if batch is None:
             return
         try:
-            self.pipeline.on_raw_batch(RecordBatch.from_records(run))
+            self.pipeline.on_raw_batch(batch)
         except Exception:
-            self._pipeline_failed(run[0][0])
+            self._pipeline_failed(batch.names[0])
 
     def _pipeline_failed(self, what: str) -> None:
         """A pipeline bug on one input: counted and logged (the input is in the log), never fatal."""

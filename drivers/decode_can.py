@@ -12,18 +12,15 @@ from dataclasses import dataclass
 
 import numpy as np
 from stemflex.config.sources import CanSignalSettings, CanSourceSettings, FieldSettings
-from stemflex.drivers.reading import Reading, Readings, decode_each
+from stemflex.drivers.reading import SLOTS, Reading, Readings, decode_each
 from stemflex.drivers.record_batch import RecordBatch
 from stemflex.drivers.records import CanFlags, RawRecord, RecordKind, Rejection
-
-# where a role's value goes in a Reading (the roles of a decoded signal; "ignore" ones are left out)
-_SLOTS = {"force": 0, "position": 1, "device_time": 2}
 
 
 @dataclass(frozen=True, slots=True)
 class _Signal:
     role: str
-    slot: int  # _SLOTS[role]
+    slot: int  # SLOTS[role]
     start: int
     end: int
     fmt: struct.Struct | None  # floats and ints of 1, 2, 4 or 8 bytes; 3-byte ints use int.from_bytes
@@ -58,7 +55,7 @@ def _compile(sig: CanSignalSettings) -> _Signal:
         kind = "f" if sig.type == "float" else ("i" if sig.signed else "u")
         dtype = np.dtype(f"{order}{kind}{sig.length}")
     return _Signal(
-        sig.role, _SLOTS[sig.role], sig.start_byte, end, fmt, dtype, sig.byte_order, sig.signed, sig,
+        sig.role, SLOTS[sig.role], sig.start_byte, end, fmt, dtype, sig.byte_order, sig.signed, sig,
         sig.scale, sig.offset, sig.factor, low, high,
     )  # fmt: skip
 
@@ -157,11 +154,7 @@ class CanDecoder:
                 self._signals_batch(batch, rows[idx], idx, sigs, out)
         unknown = np.flatnonzero(~bad & ~known)
         if unknown.size and self._dbc is not None:
-            part = self._dbc.decode_batch(batch, rows[unknown])
-            out.values[unknown] = part.values
-            out.present[unknown] = part.present
-            for k, why in part.rejected.items():
-                out.rejected[int(unknown[k])] = why
+            out.put(unknown, self._dbc.decode_batch(batch, rows[unknown]))
         else:
             for k in unknown.tolist():
                 out.rejected[k] = Rejection("unknown_id", f"{int(can_id[k]):#x}")

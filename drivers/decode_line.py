@@ -7,7 +7,7 @@ import re
 
 import numpy as np
 from stemflex.config.sources import FieldSettings, SerialSourceSettings
-from stemflex.drivers.reading import Reading, Readings, decode_each
+from stemflex.drivers.reading import SLOTS, Reading, Readings, decode_each
 from stemflex.drivers.record_batch import RecordBatch
 from stemflex.drivers.records import RawRecord, RecordFlags, RecordKind, Rejection
 
@@ -18,7 +18,6 @@ _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _PLAIN_NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?")
 _NOT_FINITE = re.compile(r"[+-]?(?:nan|inf|ovf)", re.IGNORECASE)  # Arduino prints nan, inf, ovf
 _CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f]")
-_SLOTS = {"force": 0, "position": 1, "device_time": 2}  # a role's column in Readings.values
 # the flags as plain ints: a test on int(record.flags) costs no IntFlag object per record
 _LINE_OVERLONG = int(RecordFlags.LINE_OVERLONG)
 _LINE_PARTIAL = int(RecordFlags.LINE_PARTIAL)
@@ -134,19 +133,14 @@ class LineDecoder:
             plain, texts, other = list(range(rows.size)), [joined], []
         else:
             plain, texts, other = self._plain_lines(batch, rows)
-        out = decode_each(self.decode, batch, rows[other]) if other else Readings(rows.size)
-        if other:  # spread the one-by-one results over all rows
-            full = Readings(rows.size)
-            full.values[other], full.present[other] = out.values, out.present
-            full.rejected = {other[k]: why for k, why in out.rejected.items()}
-            out = full
+        out = Readings(rows.size)
+        if other:
+            out.put(other, decode_each(self.decode, batch, rows[other]))
         if not plain:
             return out
         numbers = np.fromstring(self._separator.join(texts), sep=self._separator)  # type: ignore[call-overload]
         if numbers.size != len(plain) * self._ncols:  # cannot happen for lines the pattern took
-            part = decode_each(self.decode, batch, rows[plain])
-            out.values[plain], out.present[plain] = part.values, part.present
-            out.rejected.update({plain[k]: why for k, why in part.rejected.items()})
+            out.put(plain, decode_each(self.decode, batch, rows[plain]))
             return out
         table = numbers.reshape(len(plain), self._ncols)
         idx = np.asarray(plain)
@@ -159,7 +153,7 @@ class LineDecoder:
             if f.max is not None:
                 bad |= value > f.max
             ok &= ~bad
-            slot = _SLOTS[role]
+            slot = SLOTS[role]
             out.values[idx, slot] = value
             out.present[idx, slot] = True
         failed = np.flatnonzero(~ok)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -22,6 +22,10 @@ class Reading(NamedTuple):
     force: float | None = None
     position: float | None = None
     device_time_s: float | None = None
+
+
+# a role's column in Readings.values (and its field's position in a Reading)
+SLOTS = {"force": 0, "position": 1, "device_time": 2}
 
 
 class Readings:
@@ -51,6 +55,12 @@ class Readings:
             if v is not None:
                 self.values[row, k] = v
                 self.present[row, k] = True
+
+    def put(self, rows: Sequence[int] | np.ndarray, part: Readings) -> None:
+        """The readings of some of the rows, ``part[k]`` being row ``rows[k]``."""
+        rows = np.asarray(rows, np.intp)
+        self.values[rows], self.present[rows] = part.values, part.present
+        self.rejected.update({int(rows[k]): why for k, why in part.rejected.items()})
 
     def item(self, row: int) -> Reading | Rejection:
         """Row ``row`` as one record's decoder result."""

@@ -129,3 +129,46 @@ class RecordBatch:
         row must have at least ``width`` bytes)."""
         raw = np.frombuffer(self.buffer, np.uint8)
         return raw[self.data_start[rows][:, None] + np.arange(width)]
+
+
+# records are processed in batches of at most this many, at most this long after the first of them
+# (numpy's cost is per batch, not per record: at 2-4 kHz a 20 ms batch holds 40-80 records)
+BATCH_MAX = 1024
+BATCH_WINDOW_S = 0.02
+
+
+class RecordRun:
+    """Raw records taken off an acquisition queue (and logged) that wait to be processed as one
+    batch: at most ``max_records`` of them, at most ``window_s`` after the first (host monotonic s)."""
+
+    def __init__(self, window_s: float = BATCH_WINDOW_S, max_records: int = BATCH_MAX) -> None:
+        self.window_s = window_s
+        self.max_records = max_records
+        self._items: list[tuple[str, RawRecord]] = []
+        self._since = 0.0
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def add(self, source_name: str, record: RawRecord, now_s: float) -> None:
+        if not self._items:
+            self._since = now_s
+        self._items.append((source_name, record))
+
+    def full(self) -> bool:
+        return len(self._items) >= self.max_records
+
+    def due(self, now_s: float) -> bool:
+        """Whether the run should be processed now (full, or its window has passed)."""
+        return bool(self._items) and (self.full() or now_s - self._since >= self.window_s)
+
+    def wait_s(self, now_s: float, longest_s: float) -> float:
+        """How long to wait for more records before the run is due (``longest_s`` when empty)."""
+        if not self._items:
+            return longest_s
+        return max(0.0, min(longest_s, self._since + self.window_s - now_s))
+
+    def take(self) -> RecordBatch | None:
+        """The waiting records as one batch (None when there are none); the run is empty after."""
+        items, self._items = self._items, []
+        return RecordBatch.from_records(items) if items else None

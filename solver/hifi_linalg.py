@@ -25,7 +25,7 @@ def solve_stem_blocks(jac: Array, rhs: Array, n: int, stems: int) -> Array:
     """
     nt = n * stems
     first = np.r_[0:n, nt : jac.shape[0]]  # stem 0 and the bar's unknowns
-    factors, couplings, partial = [], [], []
+    couplings, partial = [], []
     schur = jac[np.ix_(first, first)]
     carry = rhs[first]
     for b in range(stems):
@@ -33,7 +33,6 @@ def solve_stem_blocks(jac: Array, rhs: Array, n: int, stems: int) -> Array:
         if info != 0:
             raise ValueError("singular block")
         y, info = dgetrs(lu, piv, carry)
-        factors.append((lu, piv))
         partial.append(y)
         if b + 1 == stems:
             break

@@ -55,6 +55,7 @@ class _Recorder:
 
     def __init__(self, settings: Any, writer: Any) -> None:
         from stemflex.drivers.chain import SignalChain
+        from stemflex.drivers.record_batch import RecordRun
 
         self.writer = writer
         self.chain = SignalChain(settings.sources, settings.calibration)
@@ -64,8 +65,7 @@ class _Recorder:
         self.gaps = 0
         self.last_force: float | None = None
         self.last_position: float | None = None
-        self.run: list[Any] = []  # logged records not decoded yet
-        self.run_since = 0.0
+        self.run = RecordRun()  # logged records not decoded yet
 
     def handle(self, item: Any) -> None:
         """One acquisition item: a raw record is logged at once and waits in the run to decode."""
@@ -87,20 +87,16 @@ class _Recorder:
         name, record = item
         self.writer.write_raw(name, record)
         self.records += 1
-        if not self.run:
-            self.run_since = time.monotonic()
-        self.run.append(item)
+        self.run.add(name, record, time.monotonic())
 
     def process(self) -> None:
         """Decode the logged records of the run as one batch; log their samples and rejections."""
         from stemflex.daemon import output_topics as out
-        from stemflex.daemon.sink import sample_messages
-        from stemflex.drivers.record_batch import RecordBatch
+        from stemflex.daemon.sink import LogSink, emit_samples
 
-        run, self.run = self.run, []
-        if not run:
+        batch = self.run.take()
+        if batch is None:
             return
-        batch = RecordBatch.from_records(run)
         result = self.chain.feed_batch(batch)
         mono = batch.host_mono_ns
         for i, why in result.rejections:
@@ -113,8 +109,7 @@ class _Recorder:
             ("position", out.SAMPLES_POSITION, "position_mm", result.positions),
             ("force", out.SAMPLES_FORCE, "force_n", result.forces),
         ):
-            for message, log_t in sample_messages(key, batch.names, cols, mono, 0, len(cols)):
-                self.writer.write_json(topic, message, log_t)
+            emit_samples(LogSink(self.writer, None), topic, key, batch.names, cols, mono, 0, len(cols))
             self.samples[kind] += len(cols)
         if len(result.forces):
             self.last_force = float(result.forces.value[-1])
@@ -185,12 +180,12 @@ def run(args: argparse.Namespace) -> int:
     last_show, last_records = t0, 0
     try:
         while not stop["now"] and time.monotonic() < end:
-            item = acq.get(0.02)
+            item = acq.get(recorder.run.wait_s(time.monotonic(), 0.1))
             while item is not None:  # what has queued up; decoded in batches of up to 20 ms
                 recorder.handle(item)
-                item = acq.get(0) if len(recorder.run) < 1024 else None
+                item = None if recorder.run.full() else acq.get(0)
             now = time.monotonic()
-            if recorder.run and (now - recorder.run_since >= 0.02 or len(recorder.run) >= 1024):
+            if recorder.run.due(now):
                 recorder.process()
             if live and now - last_show >= 0.5:
                 rate = (recorder.records - last_records) / (now - last_show)
