@@ -28,11 +28,11 @@ from typing import Any
 import numpy as np
 from stemflex.config.processing import ProcessingSettings
 from stemflex.config.sources import CalibrationSettings, socem_settings
-from stemflex.daemon.control_events import ControlEvent
-from stemflex.daemon.mcap_topics import JsonTopic
-from stemflex.daemon.pipeline import Pipeline
-from stemflex.daemon.plots_csv import PlotsCsv
-from stemflex.daemon.sink import LogSink
+from stemflex.daemon.log.topics import JsonTopic
+from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.daemon.pipeline.core import Pipeline
+from stemflex.daemon.pipeline.sink import LogSink
+from stemflex.daemon.results.plots_csv import PlotsCsv
 from stemflex.drivers.chain import SignalChain
 from stemflex.drivers.record_batch import BATCH_WINDOW_S, RecordBatch
 from stemflex.drivers.records import RawRecord, RecordKind

@@ -40,13 +40,13 @@ from stemflex.config.sources import (
     profile_calibration,
     socem_settings,
 )
-from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.control_events import ControlEvent
-from stemflex.daemon.mcap_batches import input_batches
-from stemflex.daemon.mcap_reader import McapScan, read_inputs
-from stemflex.daemon.mcap_writer import LogWriter, software_metadata
-from stemflex.daemon.output_topics import SAMPLES_FORCE, SAMPLES_POSITION
-from stemflex.daemon.replay import replay_recording, write_rows_csv
+from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.batches import input_batches
+from stemflex.daemon.log.reader import McapScan, read_inputs
+from stemflex.daemon.log.writer import LogWriter, software_metadata
+from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.daemon.pipeline.output_topics import SAMPLES_FORCE, SAMPLES_POSITION
+from stemflex.daemon.replay.reprocess import replay_recording, write_rows_csv
 from stemflex.drivers.records import RawRecord, RecordKind
 
 RATE_HZ = 2000  # per signal
@@ -208,7 +208,7 @@ def bench_batches(path: Path) -> tuple[int, float]:
 
 
 def bench_replay(path: Path, folder: Path) -> tuple[int, int, float]:
-    import stemflex.daemon.pipeline  # noqa: F401  (scipy and the solver load once, not per record)
+    import stemflex.daemon.pipeline.core  # noqa: F401  (scipy and the solver load once, not per record)
 
     t0 = time.perf_counter()
     result = replay_recording([path])

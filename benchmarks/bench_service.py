@@ -26,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from daemon_harness import Daemon
-from stemflex.daemon.control_socket import request
+from stemflex.daemon.service.control_socket import request
 from stemflex.drivers.emulators.player import PlayerConfig
 from stemflex.drivers.emulators.socem import SocemEmulator
 from stemflex.drivers.emulators.trace import PlotRun, Trace

@@ -20,6 +20,7 @@ from pydantic import Field, ValidationError, field_validator
 from pydantic.fields import FieldInfo
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 from stemflex.config.base import StrictModel
+from stemflex.config.paths import default_socket_path
 from stemflex.config.processing import (
     PeakSettings,
     PlotSettings,
@@ -29,7 +30,6 @@ from stemflex.config.processing import (
 )
 from stemflex.config.recording import RecordingSettings
 from stemflex.config.sources import CalibrationSettings, SourceSettings, profile_settings
-from stemflex.daemon.control_socket import default_socket_path
 
 DEFAULT_CONFIG_PATH = Path("/etc/stemflex/stemflex.toml")
 DEFAULT_DATA_DIR = Path("/var/lib/stemflex")

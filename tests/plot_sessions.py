@@ -13,9 +13,9 @@ from typing import Any
 import numpy as np
 from stemflex.config.processing import ProcessingSettings
 from stemflex.config.sources import CalibrationSettings, socem_settings
-from stemflex.daemon.control_events import ControlEvent
-from stemflex.daemon.pipeline import Pipeline
-from stemflex.daemon.sink import MemorySink
+from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.daemon.pipeline.core import Pipeline
+from stemflex.daemon.pipeline.sink import MemorySink
 from stemflex.drivers.chain import SignalChain
 from stemflex.drivers.records import RawRecord, RecordKind
 from stemflex.solver.curve import ForceCurve

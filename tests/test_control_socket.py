@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from stemflex.daemon.control_socket import ControlError, ControlServer, request
+from stemflex.daemon.service.control_socket import ControlError, ControlServer, request
 
 
 def _handler(req: dict[str, Any]) -> dict[str, Any]:

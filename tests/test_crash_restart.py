@@ -8,9 +8,9 @@ from collections import Counter
 from pathlib import Path
 
 from daemon_harness import Daemon
-from stemflex.daemon.mcap_reader import McapScan
-from stemflex.daemon.mcap_recover import is_complete
-from stemflex.daemon.plots_csv import read_rows
+from stemflex.daemon.log.reader import McapScan
+from stemflex.daemon.log.recovery import is_complete
+from stemflex.daemon.results.plots_csv import read_rows
 from stemflex.drivers.emulators.player import PlayerConfig
 from stemflex.drivers.emulators.socem import SocemEmulator
 from stemflex.drivers.emulators.trace import PlotRun, Trace

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from daemon_harness import CLI, Daemon
-from stemflex.daemon.mcap_reader import read_metadata
-from stemflex.daemon.plots_csv import read_rows
+from stemflex.daemon.log.reader import read_metadata
+from stemflex.daemon.results.plots_csv import read_rows
 from stemflex.drivers.emulators.player import PlayerConfig
 from stemflex.drivers.emulators.trace import PlotRun, Trace
 from stemflex.solver import prbm

@@ -8,8 +8,8 @@ import matplotlib.image as mpimg
 import numpy as np
 from matplotlib.colors import to_rgb
 from stemflex.daemon.cli import main as cli_main
-from stemflex.daemon.figure import plot_figure
-from stemflex.daemon.plots_csv import read_rows
+from stemflex.daemon.results.plot_figure import plot_figure
+from stemflex.daemon.results.plots_csv import read_rows
 from test_replay_support import record_session
 
 

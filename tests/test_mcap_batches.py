@@ -7,10 +7,10 @@ from typing import Any
 
 import pytest
 from mcap.reader import make_reader
-from stemflex.daemon.mcap_batches import input_batches
-from stemflex.daemon.mcap_reader import McapScan, decode_inputs
+from stemflex.daemon.log.batches import input_batches
+from stemflex.daemon.log.reader import McapScan, decode_inputs
 
-DATA = Path(__file__).parent / "replay_data"
+DATA = Path(__file__).resolve().parent.parent / "replay_data"
 SESSIONS = sorted(DATA.glob("*.mcap"))
 
 
@@ -77,8 +77,8 @@ def test_damaged_copies_read_the_same(damage: str, tmp_path: Path) -> None:
 def test_a_file_without_chunks_reads_the_same(tmp_path: Path) -> None:
     """MCAP allows messages outside chunks; each raw one comes as a batch of one."""
     from mcap.writer import Writer
-    from stemflex.daemon import mcap_topics as topics
-    from stemflex.daemon.control_events import ControlEvent
+    from stemflex.daemon.log import topics as topics
+    from stemflex.daemon.pipeline.control_events import ControlEvent
     from stemflex.drivers.records import RawRecord, RecordKind
 
     path = tmp_path / "flat.mcap"

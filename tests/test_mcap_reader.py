@@ -6,10 +6,10 @@ from pathlib import Path
 
 from mcap.writer import Writer
 from stemflex.config.recording import RecordingSettings
-from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.control_events import ControlEvent
-from stemflex.daemon.mcap_reader import McapScan, decode_inputs, read_inputs
-from stemflex.daemon.mcap_writer import LogWriter
+from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.reader import McapScan, decode_inputs, read_inputs
+from stemflex.daemon.log.writer import LogWriter
+from stemflex.daemon.pipeline.control_events import ControlEvent
 from stemflex.drivers.records import CanFlags, RawRecord, RecordKind
 
 RECORDS = [

@@ -10,11 +10,11 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 from stemflex.config.recording import RecordingSettings
-from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.mcap_reader import McapScan, read_inputs, read_metadata
-from stemflex.daemon.mcap_recover import is_complete
-from stemflex.daemon.mcap_topics import JsonTopic
-from stemflex.daemon.mcap_writer import LogWriter
+from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.reader import McapScan, read_inputs, read_metadata
+from stemflex.daemon.log.recovery import is_complete
+from stemflex.daemon.log.topics import JsonTopic
+from stemflex.daemon.log.writer import LogWriter
 from stemflex.drivers.records import RawRecord
 from test_mcap_support import can_record, now_record, serial_record, small_tmpfs
 

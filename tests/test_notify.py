@@ -7,7 +7,7 @@ import socket
 from pathlib import Path
 
 import pytest
-from stemflex.daemon.notify import Notifier, watchdog_interval_s
+from stemflex.daemon.service.notify import Notifier, watchdog_interval_s
 
 
 @pytest.fixture

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from stemflex.config.processing import PeakSettings
-from stemflex.daemon.peaks import estimate_noise, find_stem_peaks
+from stemflex.daemon.pipeline.peaks import estimate_noise, find_stem_peaks
 
 S = 25.0  # stem spacing, mm
 A = 2.0  # peak force, N

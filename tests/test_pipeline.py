@@ -14,11 +14,11 @@ from plot_sessions import Session
 from stemflex.config.processing import PeakSettings, PlotSettings, ProcessingSettings
 from stemflex.config.settings import Settings
 from stemflex.config.sources import CalibrationSettings, can_settings, socem_settings
-from stemflex.daemon.control_events import ControlEvent
-from stemflex.daemon.pipeline import Pipeline
-from stemflex.daemon.plot_plan import PlotPlan
-from stemflex.daemon.plots_csv import COLUMNS, PlotsCsv, iso_utc, read_rows
-from stemflex.daemon.sink import LogSink, MemorySink
+from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.daemon.pipeline.core import Pipeline
+from stemflex.daemon.pipeline.sink import LogSink, MemorySink
+from stemflex.daemon.results.plots_csv import COLUMNS, PlotsCsv, iso_utc, read_rows
+from stemflex.daemon.service.plot_plan import PlotPlan
 from stemflex.drivers.chain import SignalChain
 from stemflex.drivers.records import RawRecord, RecordKind
 from stemflex.solver.curve import ForceCurve, force_curve

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from stemflex.daemon.plot_plan import PlanError, PlotPlan
+from stemflex.daemon.service.plot_plan import PlanError, PlotPlan
 
 PLAN = """\ufeffplot_id,trial,rep,entry,length,height,spacing,beams
 W-101,YT24,1,Kharkof,800,650,30,7

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 from stemflex.config.processing import ProcessingSettings
-from stemflex.daemon.plot_result import compute_plot_result, csv_row
-from stemflex.daemon.plot_tracker import FinishedPlot, PlotGeometry
-from stemflex.daemon.plots_csv import COLUMNS
+from stemflex.daemon.pipeline.plot_result import compute_plot_result, csv_row
+from stemflex.daemon.pipeline.tracker import FinishedPlot, PlotGeometry
+from stemflex.daemon.results.plots_csv import COLUMNS
 from stemflex.solver.curve import force_curve
 
 WALL = 1_780_000_000_000_000_000

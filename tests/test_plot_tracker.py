@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from stemflex.config.processing import PlotSettings
-from stemflex.daemon.plot_tracker import OpenPlot, PlotGeometry
+from stemflex.daemon.pipeline.tracker import OpenPlot, PlotGeometry
 
 SETTINGS = PlotSettings(idle_end_s=2.0, idle_travel_mm=1.0, min_travel_mm=10.0)
 

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from stemflex.daemon.plots_csv import COLUMNS, PlotsCsv, format_float, iso_utc, read_rows
+from stemflex.daemon.results.plots_csv import COLUMNS, PlotsCsv, format_float, iso_utc, read_rows
 
 
 def row(plot_id: str, start: str = "2026-06-01T09:00:00.000Z", **extra: str) -> dict[str, str]:
@@ -74,7 +74,7 @@ def test_another_file_is_refused(tmp_path: Path) -> None:
 WRITER = textwrap.dedent(
     """
     import sys
-    from stemflex.daemon.plots_csv import COLUMNS, PlotsCsv
+    from stemflex.daemon.results.plots_csv import COLUMNS, PlotsCsv
     plots = PlotsCsv(sys.argv[1])
     big = "x" * 100_000  # long rows: a kill is likely to land inside a write
     i = 0

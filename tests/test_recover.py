@@ -14,9 +14,9 @@ from pathlib import Path
 from mcap.reader import make_reader
 from stemflex.config.recording import RecordingSettings
 from stemflex.daemon.cli import main as cli_main
-from stemflex.daemon.mcap_reader import McapScan, read_metadata
-from stemflex.daemon.mcap_recover import is_complete, recover, repair_in_place, unfinished_files
-from stemflex.daemon.mcap_writer import LogWriter
+from stemflex.daemon.log.reader import McapScan, read_metadata
+from stemflex.daemon.log.recovery import is_complete, recover, repair_in_place, unfinished_files
+from stemflex.daemon.log.writer import LogWriter
 from stemflex.drivers.records import RawRecord
 from test_mcap_support import can_record
 
@@ -27,7 +27,7 @@ WRITER_SCRIPT = textwrap.dedent(
     import sys, time
     from pathlib import Path
     from stemflex.config.recording import RecordingSettings
-    from stemflex.daemon.mcap_writer import LogWriter
+    from stemflex.daemon.log.writer import LogWriter
     from stemflex.drivers.records import RawRecord, RecordKind
     w = LogWriter(RecordingSettings(flush_interval_s=0.2, chunk_bytes=8192), Path(sys.argv[1]),
                   {"settings": {"json": "{}"}})

@@ -11,8 +11,8 @@ import pytest
 from mcap.reader import make_reader
 from stemflex.config.recording import RecordingSettings
 from stemflex.daemon.cli import main as cli_main
-from stemflex.daemon.plots_csv import read_rows
-from stemflex.daemon.replay import (
+from stemflex.daemon.replay.realtime_source import ReplayClock, ReplaySource, replay_sources
+from stemflex.daemon.replay.reprocess import (
     ReplaySettingsError,
     SettingsChange,
     group_recordings,
@@ -20,7 +20,7 @@ from stemflex.daemon.replay import (
     replay_recording,
     replay_settings,
 )
-from stemflex.daemon.replay_source import ReplayClock, ReplaySource, replay_sources
+from stemflex.daemon.results.plots_csv import read_rows
 from stemflex.solver import models
 from test_replay_support import WALL0, Session, record_session
 
@@ -204,7 +204,7 @@ def test_a_log_from_an_older_version_with_a_retired_setting_still_replays(caplog
 
 
 def test_reprocessed_log_holds_the_new_outputs_and_replays_to_them(session: Session, tmp_path: Path) -> None:
-    from stemflex.daemon.export import stored_rows
+    from stemflex.daemon.results.stored import stored_rows
 
     change = SettingsChange(overrides=("A1:length_mm=190",))
     result = replay_recording(session.files, change, mcap_dir=tmp_path / "new")

@@ -1,6 +1,6 @@
 """The bundled sessions (recorded by the real daemon against the emulators) replay to their live CSVs.
 
-If the pipeline's results change on purpose, re-record them: tests/replay_data/make_sessions.py.
+If the pipeline's results change on purpose, re-record them: replay_data/make_sessions.py.
 """
 
 from __future__ import annotations
@@ -10,13 +10,13 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 from stemflex.daemon.cli import main as cli_main
-from stemflex.daemon.export import stored_plots, stored_rows
-from stemflex.daemon.mcap_reader import read_settings_json
-from stemflex.daemon.plots_csv import read_rows
-from stemflex.daemon.replay import SettingsChange, replay_recording
+from stemflex.daemon.log.reader import read_settings_json
+from stemflex.daemon.replay.reprocess import SettingsChange, replay_recording
+from stemflex.daemon.results.plots_csv import read_rows
+from stemflex.daemon.results.stored import stored_plots, stored_rows
 from stemflex.solver import models
 
-DATA = Path(__file__).parent / "replay_data"
+DATA = Path(__file__).resolve().parent.parent / "replay_data"
 SESSIONS = ["socem_session", "can_session", "faults_session"]
 
 

@@ -2,7 +2,7 @@
 
 ``record_session`` runs the live order of the service (each input written to the MCAP log, then
 fed to a Pipeline whose outputs go to the same log and whose rows go to plots.csv), on socem lines
-made from triangular stem peaks. The real daemon's sessions are in tests/replay_data/.
+made from triangular stem peaks. The real daemon's sessions are in replay_data/.
 """
 
 from __future__ import annotations
@@ -12,12 +12,12 @@ from pathlib import Path
 
 from stemflex.config.recording import RecordingSettings
 from stemflex.config.settings import Settings
-from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.control_events import ControlEvent
-from stemflex.daemon.mcap_writer import LogWriter, software_metadata
-from stemflex.daemon.pipeline import Pipeline
-from stemflex.daemon.plots_csv import PlotsCsv
-from stemflex.daemon.sink import LogSink
+from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.writer import LogWriter, software_metadata
+from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.daemon.pipeline.core import Pipeline
+from stemflex.daemon.pipeline.sink import LogSink
+from stemflex.daemon.results.plots_csv import PlotsCsv
 from stemflex.drivers.emulators.trace import Trace
 from stemflex.drivers.records import RawRecord, RecordKind
 

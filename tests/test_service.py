@@ -14,10 +14,10 @@ from daemon_harness import NotifyListener
 from stemflex.config.recording import RecordingSettings
 from stemflex.config.settings import ServiceSettings, Settings, load_settings
 from stemflex.config.sources import socem_settings
-from stemflex.daemon.control_socket import ControlError, request
-from stemflex.daemon.notify import Notifier
-from stemflex.daemon.plots_csv import read_rows
-from stemflex.daemon.service import Service
+from stemflex.daemon.results.plots_csv import read_rows
+from stemflex.daemon.service.control_socket import ControlError, request
+from stemflex.daemon.service.loop import Service
+from stemflex.daemon.service.notify import Notifier
 from stemflex.drivers.emulators.player import PlayerConfig
 from stemflex.drivers.emulators.socem import SocemEmulator
 from stemflex.drivers.emulators.trace import PlotRun, Trace

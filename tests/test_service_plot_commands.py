@@ -6,11 +6,11 @@ from pathlib import Path
 
 import pytest
 from stemflex.config.settings import load_settings
-from stemflex.daemon.control_events import ControlEvent
-from stemflex.daemon.pipeline import Pipeline
-from stemflex.daemon.plot_commands import PlotCommands
-from stemflex.daemon.plot_plan import PlotPlan
-from stemflex.daemon.sink import MemorySink
+from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.daemon.pipeline.core import Pipeline
+from stemflex.daemon.pipeline.sink import MemorySink
+from stemflex.daemon.service.plot_commands import PlotCommands
+from stemflex.daemon.service.plot_plan import PlotPlan
 
 PLAN = "plot_id,length,beams,rep\nA1,190,7,1\nA2,,,1\nA3,200,8,2\n"
 

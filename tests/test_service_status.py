@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from stemflex.daemon.status import check_health, status_line
+from stemflex.daemon.service.health import check_health, status_line
 
 BASE = {
     "last_record_mono": 100.0,

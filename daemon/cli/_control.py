@@ -11,7 +11,7 @@ from stemflex.daemon.cli import CommandError
 
 def default_socket() -> str:
     """--socket's default: $STEMFLEX_CONTROL__SOCKET_PATH, else where the daemon puts it by default."""
-    from stemflex.daemon.control_socket import default_socket_path
+    from stemflex.config.paths import default_socket_path
 
     return os.environ.get("STEMFLEX_CONTROL__SOCKET_PATH") or str(default_socket_path())
 
@@ -27,7 +27,7 @@ def add_socket_argument(parser: argparse.ArgumentParser) -> None:
 
 def ask(args: argparse.Namespace, cmd: str, **fields: Any) -> dict[str, Any]:
     """Send one command to the daemon; a CommandError with the daemon's own words if it refuses."""
-    from stemflex.daemon.control_socket import ControlError, request
+    from stemflex.daemon.service.control_socket import ControlError, request
 
     try:
         return request(args.socket or default_socket(), cmd, **fields)

@@ -69,7 +69,7 @@ class _Recorder:
 
     def handle(self, item: Any) -> None:
         """One acquisition item: a raw record is logged at once and waits in the run to decode."""
-        from stemflex.daemon import mcap_topics as topics
+        from stemflex.daemon.log import topics as topics
         from stemflex.drivers.acquisition import Gap
 
         if isinstance(item, Gap):
@@ -91,8 +91,8 @@ class _Recorder:
 
     def process(self) -> None:
         """Decode the logged records of the run as one batch; log their samples and rejections."""
-        from stemflex.daemon import output_topics as out
-        from stemflex.daemon.sink import LogSink, emit_samples
+        from stemflex.daemon.pipeline import output_topics as out
+        from stemflex.daemon.pipeline.sink import LogSink, emit_samples
 
         batch = self.run.take()
         if batch is None:
@@ -119,8 +119,8 @@ class _Recorder:
     def calibration(self, now_ns: int) -> None:
         import json
 
-        from stemflex.daemon import mcap_topics as topics
-        from stemflex.daemon import output_topics as out
+        from stemflex.daemon.log import topics as topics
+        from stemflex.daemon.pipeline import output_topics as out
 
         cal = self.chain.calibration()
         self.writer.write_json(out.CALIBRATION, {"cause": "start", "calibration": cal}, now_ns)
@@ -147,8 +147,8 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"{output.parent} is not a folder")
 
     from stemflex.config.recording import RecordingSettings
-    from stemflex.daemon import mcap_topics as topics
-    from stemflex.daemon.mcap_writer import LogWriter, software_metadata
+    from stemflex.daemon.log import topics as topics
+    from stemflex.daemon.log.writer import LogWriter, software_metadata
     from stemflex.drivers.acquisition import Acquisition
 
     recording = RecordingSettings(

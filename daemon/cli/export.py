@@ -19,8 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from stemflex.daemon.export import plot_samples, stored_plots, stored_rows, write_samples_csv
-    from stemflex.daemon.mcap_reader import ReadReport
+    from stemflex.daemon.log.reader import ReadReport
+    from stemflex.daemon.results.stored import plot_samples, stored_plots, stored_rows, write_samples_csv
 
     if args.plots is None and args.samples is None:
         raise CommandError("say what to export: --plots CSV and/or --samples CSV")
@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     reports: list[ReadReport] = []
     if args.plots is not None:
         rows = stored_rows(args.files, reports)
-        from stemflex.daemon.replay import write_rows_csv
+        from stemflex.daemon.replay.reprocess import write_rows_csv
 
         if str(args.plots) == "-":
             from stemflex.daemon.cli.replay import _write_stdout_csv

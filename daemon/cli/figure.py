@@ -23,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
         if not f.is_file():
             raise CommandError(f"no such file: {f}")
     try:
-        from stemflex.daemon.figure import plot_figure
+        from stemflex.daemon.results.plot_figure import plot_figure
     except ImportError as exc:
         raise CommandError(f"figures need matplotlib (pip install 'stemflex[plot]'): {exc}") from None
     try:

@@ -10,9 +10,9 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from stemflex.daemon import mcap_topics as topics
 from stemflex.daemon.cli import CommandError
-from stemflex.daemon.mcap_reader import McapScan
+from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.reader import McapScan
 
 HELP = "summarize an MCAP log: topics, samples, rejections, gaps, time span, damage"
 

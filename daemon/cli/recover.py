@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from stemflex.daemon.cli import CommandError
-from stemflex.daemon.mcap_recover import FileInUse, is_complete, recover, repair_in_place
+from stemflex.daemon.log.recovery import FileInUse, is_complete, recover, repair_in_place
 
 HELP = "repair an MCAP log whose writer died or whose chunks are damaged"
 

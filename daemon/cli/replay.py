@@ -13,7 +13,7 @@ from typing import IO, TYPE_CHECKING
 from stemflex.daemon.cli import CommandError
 
 if TYPE_CHECKING:
-    from stemflex.daemon.replay import SettingsChange
+    from stemflex.daemon.replay.reprocess import SettingsChange
 
 HELP = "reprocess MCAP logs through the same pipeline as live (recorded settings, or changed ones)"
 
@@ -83,7 +83,7 @@ class ProgressBar:
 
 
 def _write_stdout_csv(rows: list[dict[str, str]]) -> None:
-    from stemflex.daemon.plots_csv import COLUMNS
+    from stemflex.daemon.results.plots_csv import COLUMNS
 
     columns = list(COLUMNS)
     for row in rows:
@@ -152,7 +152,7 @@ def _print_summary(summary: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from stemflex.daemon.replay import (
+    from stemflex.daemon.replay.reprocess import (
         ReplaySettingsError,
         SettingsChange,
         group_recordings,
@@ -208,14 +208,14 @@ def run(args: argparse.Namespace) -> int:
 
 def _realtime(args: argparse.Namespace, change: SettingsChange) -> int:
     """Run the live service with the recorded sources played back at their recorded pace."""
-    from stemflex.daemon.replay import ReplaySettingsError, replay_settings
-    from stemflex.daemon.replay_source import replay_sources
+    from stemflex.daemon.replay.realtime_source import replay_sources
+    from stemflex.daemon.replay.reprocess import ReplaySettingsError, replay_settings
 
     if len(args.files) != 1:
         raise CommandError("--realtime plays one file")
     if args.rate <= 0:
         raise CommandError("--rate must be positive")
-    from stemflex.daemon.mcap_reader import read_settings_json
+    from stemflex.daemon.log.reader import read_settings_json
 
     path = args.files[0]
     sets = list(change.sets)
@@ -227,8 +227,8 @@ def _realtime(args: argparse.Namespace, change: SettingsChange) -> int:
         settings = replay_settings(read_settings_json(path), type(change)(change.config, tuple(sets)))
     except ReplaySettingsError as exc:
         raise CommandError(str(exc)) from None
-    from stemflex.daemon.replay_source import ControlPlayer
-    from stemflex.daemon.service import Service
+    from stemflex.daemon.replay.realtime_source import ControlPlayer
+    from stemflex.daemon.service.loop import Service
 
     holder: dict[str, Service] = {}
     ended: set[str] = set()

@@ -7,7 +7,7 @@ import logging
 from pathlib import Path
 
 from stemflex.daemon.cli import CommandError
-from stemflex.daemon.plot_plan import PlanError, PlotPlan
+from stemflex.daemon.service.plot_plan import PlanError, PlotPlan
 
 HELP = "run the acquisition daemon: devices -> MCAP log -> plots -> plots.csv, control socket, sd_notify"
 
@@ -43,8 +43,8 @@ def run(args: argparse.Namespace) -> int:
     plan = _load_plan(args.plan) if args.plan else None
     if logging.getLogger().getEffectiveLevel() > logging.INFO:
         logging.getLogger("stemflex").setLevel(logging.INFO)  # a daemon's journal wants its INFO lines
-    from stemflex.daemon.control_socket import ControlError
-    from stemflex.daemon.service import Service
+    from stemflex.daemon.service.control_socket import ControlError
+    from stemflex.daemon.service.loop import Service
 
     try:
         return Service(settings, plan=plan, config_file=used).run()

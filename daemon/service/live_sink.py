@@ -5,8 +5,8 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-from stemflex.daemon.mcap_topics import JsonTopic
-from stemflex.daemon.plots_csv import PlotsCsv
+from stemflex.daemon.log.topics import JsonTopic
+from stemflex.daemon.results.plots_csv import PlotsCsv
 
 log = logging.getLogger(__name__)
 

@@ -9,7 +9,7 @@ MCAP log the daemon wrote and the plots.csv it wrote live, side by side:
   with too few stems.
 
 Traces are the model's own force curves (known EI) with seeded noise. Run from the repository:
-``.venv/bin/python tests/replay_data/make_sessions.py`` (about a minute); it overwrites the files.
+``.venv/bin/python replay_data/make_sessions.py`` (about a minute); it overwrites the files.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))  # tests/: the daemon harness
+sys.path.insert(0, str(HERE.parent / "tests"))  # the daemon harness
 
 from daemon_harness import Daemon  # noqa: E402
 from stemflex.drivers.emulators.player import PlayerConfig  # noqa: E402

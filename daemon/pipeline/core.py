@@ -16,11 +16,11 @@ from typing import Any, Protocol
 
 import numpy as np
 from stemflex.config.processing import ProcessingSettings
-from stemflex.daemon import output_topics as topics
-from stemflex.daemon.control_events import ControlEvent
-from stemflex.daemon.plot_result import PlotResult, compute_plot_result, csv_row
-from stemflex.daemon.plot_tracker import OpenPlot, PlotGeometry
-from stemflex.daemon.sink import PipelineSink, emit_samples
+from stemflex.daemon.pipeline import output_topics as topics
+from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.daemon.pipeline.plot_result import PlotResult, compute_plot_result, csv_row
+from stemflex.daemon.pipeline.sink import PipelineSink, emit_samples
+from stemflex.daemon.pipeline.tracker import OpenPlot, PlotGeometry
 from stemflex.drivers.chain import ChainOutput, SampleColumns
 from stemflex.drivers.record_batch import RecordBatch
 from stemflex.drivers.records import RawRecord, Rejection, Signal

@@ -15,8 +15,8 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
-from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.mcap_reader import ChannelInfo, Converter, Input, McapScan, input_converter
+from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.reader import ChannelInfo, Converter, Input, McapScan, input_converter
 from stemflex.drivers.record_batch import RecordBatch
 
 # an MCAP message record's header: opcode, record length, channel, sequence, log and publish time

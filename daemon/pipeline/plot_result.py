@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 from stemflex.config.processing import ProcessingSettings
-from stemflex.daemon.peaks import StemPeaks, find_stem_peaks
-from stemflex.daemon.plot_tracker import FinishedPlot
-from stemflex.daemon.plots_csv import DECIMALS, format_float, format_int, iso_utc
+from stemflex.daemon.pipeline.peaks import StemPeaks, find_stem_peaks
+from stemflex.daemon.pipeline.tracker import FinishedPlot
+from stemflex.daemon.results.plots_csv import DECIMALS, format_float, format_int, iso_utc
 from stemflex.solver import models
 from stemflex.solver.flags import flag_names
 

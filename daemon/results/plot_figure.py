@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stemflex.daemon.export import StoredPlot, plot_samples, stored_plots
+from stemflex.daemon.results.stored import StoredPlot, plot_samples, stored_plots
 
 
 @dataclass
@@ -30,7 +30,7 @@ class FigureInfo:
 
 
 def _settings_of(paths: Sequence[Path]) -> dict[str, Any]:
-    from stemflex.daemon.mcap_reader import read_settings_json
+    from stemflex.daemon.log.reader import read_settings_json
 
     return read_settings_json(paths[0]) or {}
 

@@ -26,8 +26,8 @@ from typing import Any
 
 from mcap.data_stream import ReadDataStream
 from mcap.records import Channel, Metadata, Schema
-from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.control_events import ControlEvent, ControlEventError
+from stemflex.daemon.log import topics as topics
+from stemflex.daemon.pipeline.control_events import ControlEvent, ControlEventError
 from stemflex.drivers.records import CanFlags, RawRecord, RecordKind
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -158,7 +158,7 @@ class McapScan:
         self.metadata: dict[str, dict[str, str]] = {}
         self._schemas: dict[int, Schema] = {}
         self.position = 0  # byte offset the pass has reached (for progress bars)
-        # reads a chunk's records instead of _chunk_messages (see stemflex.daemon.mcap_batches):
+        # reads a chunk's records instead of _chunk_messages (see stemflex.daemon.log.batches):
         # (scan, records, wanted, selected, the chunk's message indexes) -> items
         self.chunk_reader: ChunkReader | None = None
 

@@ -29,15 +29,15 @@ from pathlib import Path
 from typing import Any
 
 from stemflex.config.settings import Settings
-from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.control_events import ControlEvent, ControlEventError
-from stemflex.daemon.control_socket import ControlServer
-from stemflex.daemon.live_sink import LiveSink
-from stemflex.daemon.notify import Notifier, watchdog_interval_s
-from stemflex.daemon.plot_commands import PlotCommands
-from stemflex.daemon.plot_plan import PlotPlan
-from stemflex.daemon.plots_csv import PlotsCsv
-from stemflex.daemon.status import check_health, status_line
+from stemflex.daemon.log import topics as topics
+from stemflex.daemon.pipeline.control_events import ControlEvent, ControlEventError
+from stemflex.daemon.results.plots_csv import PlotsCsv
+from stemflex.daemon.service.control_socket import ControlServer
+from stemflex.daemon.service.health import check_health, status_line
+from stemflex.daemon.service.live_sink import LiveSink
+from stemflex.daemon.service.notify import Notifier, watchdog_interval_s
+from stemflex.daemon.service.plot_commands import PlotCommands
+from stemflex.daemon.service.plot_plan import PlotPlan
 from stemflex.drivers.acquisition import Gap
 from stemflex.drivers.record_batch import RecordRun
 
@@ -148,7 +148,7 @@ class Service:
         plots = PlotsCsv(s.data_dir / PLOTS_CSV_NAME, extra_columns=self._plan_columns())
         if self.plan is not None:
             self._skip_done_plan_rows(plots)
-        from stemflex.daemon.mcap_writer import LogWriter, software_metadata
+        from stemflex.daemon.log.writer import LogWriter, software_metadata
 
         metadata = {
             topics.METADATA_SETTINGS: {"json": s.to_json()},
@@ -158,7 +158,7 @@ class Service:
         self._log_handler = self.writer.log_handler(logging.INFO)
         logging.getLogger("stemflex").addHandler(self._log_handler)
         self.sink = LiveSink(self.writer, plots)
-        from stemflex.daemon.pipeline import Pipeline
+        from stemflex.daemon.pipeline.core import Pipeline
 
         self.pipeline = Pipeline(s, self.sink)
         from stemflex.drivers.acquisition import Acquisition
@@ -190,7 +190,7 @@ class Service:
             log.warning("not open after %.1f s (ready anyway, reopening): %s", wait_s, ", ".join(missing))
 
     def _recover_unfinished(self) -> None:
-        from stemflex.daemon.mcap_recover import repair_in_place, unfinished_files
+        from stemflex.daemon.log.recovery import repair_in_place, unfinished_files
 
         for path in unfinished_files(self.settings.data_dir):
             # a big file takes a while on a small computer: ask systemd for more start time

@@ -12,8 +12,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from stemflex.daemon.control_events import OVERRIDE_KEYS, ControlEvent
-from stemflex.daemon.plot_plan import PlotPlan
+from stemflex.daemon.pipeline.control_events import OVERRIDE_KEYS, ControlEvent
+from stemflex.daemon.service.plot_plan import PlotPlan
 
 
 class PlotCommands:

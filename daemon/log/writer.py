@@ -26,8 +26,8 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 from stemflex.config.recording import RecordingSettings
-from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.mcap_topics import JsonTopic
+from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.topics import JsonTopic
 from stemflex.drivers.records import RawRecord
 
 log = logging.getLogger(__name__)

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
-from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.mcap_reader import MAGIC, ChannelInfo, Damage, McapScan
+from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.reader import MAGIC, ChannelInfo, Damage, McapScan
 
 log = logging.getLogger(__name__)
 

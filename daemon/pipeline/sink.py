@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-from stemflex.daemon.mcap_topics import JsonTopic
+from stemflex.daemon.log.topics import JsonTopic
 from stemflex.drivers.chain import SampleColumns
 
 

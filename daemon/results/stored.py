@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.mcap_reader import McapScan, ReadReport
+from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.reader import McapScan, ReadReport
 
 PLOT, PEAKS, RESULT = "/plot", "/peaks", "/result"
 FORCE, POSITION = "/samples/force", "/samples/position"
@@ -50,7 +50,7 @@ def stored_plots(paths: Iterable[Path], reports: list[ReadReport] | None = None)
     plots: list[StoredPlot] = []
     extra_of_next: list[dict[str, str]] = []
     current: StoredPlot | None = None
-    from stemflex.daemon.replay import recorded_name
+    from stemflex.daemon.replay.reprocess import recorded_name
 
     for path in paths:
         scan = McapScan(path)
@@ -80,7 +80,7 @@ def stored_plots(paths: Iterable[Path], reports: list[ReadReport] | None = None)
 
 def stored_rows(paths: Iterable[Path], reports: list[ReadReport] | None = None) -> list[dict[str, str]]:
     """The plots.csv rows of the finished plots, from the stored results (nothing recomputed)."""
-    from stemflex.daemon.plots_csv import DECIMALS, format_float, format_int, iso_utc
+    from stemflex.daemon.results.plots_csv import DECIMALS, format_float, format_int, iso_utc
 
     rows = []
     for p in stored_plots(paths, reports):

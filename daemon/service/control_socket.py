@@ -23,7 +23,7 @@ import socket
 import socketserver
 import stat
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -34,17 +34,6 @@ IDLE_TIMEOUT_S = 60.0
 COMMANDS = ("status", "plot_start", "plot_end", "plot_next", "tare")
 
 Handler = Callable[[dict[str, Any]], dict[str, Any]]
-
-
-DEFAULT_RUNTIME_DIR = Path("/run/stemflex")
-SOCKET_NAME = "control.sock"
-
-
-def default_socket_path(environ: Mapping[str, str] | None = None) -> Path:
-    """``$RUNTIME_DIRECTORY/control.sock`` under systemd (its first entry), else under /run/stemflex."""
-    env = os.environ if environ is None else environ
-    runtime = env.get("RUNTIME_DIRECTORY", "").split(":")[0]
-    return (Path(runtime) if runtime else DEFAULT_RUNTIME_DIR) / SOCKET_NAME
 
 
 class ControlError(Exception):

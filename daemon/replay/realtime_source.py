@@ -19,9 +19,9 @@ from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
 
-from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.control_events import ControlEvent, ControlEventError
-from stemflex.daemon.mcap_reader import McapScan
+from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.reader import McapScan
+from stemflex.daemon.pipeline.control_events import ControlEvent, ControlEventError
 from stemflex.drivers.records import RawRecord
 from stemflex.drivers.source import Source, SourceLost
 
@@ -230,7 +230,7 @@ class ControlPlayer(threading.Thread):
         self._stop.set()
 
     def run(self) -> None:
-        from stemflex.daemon.control_socket import ControlError, request
+        from stemflex.daemon.service.control_socket import ControlError, request
 
         events: list[ControlEvent] = []
         for msg in McapScan(self.path).messages([topics.CONTROL.name]):

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from stemflex.daemon.mcap_topics import JsonTopic, object_schema
+from stemflex.daemon.log.topics import JsonTopic, object_schema
 
 _NUM = {"type": "number"}
 _NUM_OR_NULL = {"type": ["number", "null"]}

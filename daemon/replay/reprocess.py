@@ -23,10 +23,10 @@ from typing import Any
 from pydantic import ValidationError
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource
 from stemflex.config.settings import Settings, read_toml
-from stemflex.daemon import mcap_topics as topics
-from stemflex.daemon.mcap_batches import input_batches
-from stemflex.daemon.mcap_reader import McapScan, ReadReport, read_metadata
-from stemflex.daemon.sink import sample_messages
+from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.batches import input_batches
+from stemflex.daemon.log.reader import McapScan, ReadReport, read_metadata
+from stemflex.daemon.pipeline.sink import sample_messages
 from stemflex.drivers.chain import SampleColumns
 from stemflex.drivers.record_batch import RecordBatch
 
@@ -127,7 +127,7 @@ class SettingsChange:
 
 def parse_overrides(items: Iterable[str]) -> list[tuple[str | None, str, float | int]]:
     """``A12:length_mm=190`` -> ("A12", "length_mm", 190.0); no ``PLOT_ID:`` means every plot."""
-    from stemflex.daemon.control_events import OVERRIDE_KEYS
+    from stemflex.daemon.pipeline.control_events import OVERRIDE_KEYS
 
     out: list[tuple[str | None, str, float | int]] = []
     for item in items:
@@ -291,7 +291,7 @@ class ReplayResult:
 def _new_log(out_dir: Path, settings: Settings, files: Sequence[Path], change: SettingsChange) -> Any:
     """A LogWriter for the reprocessed recording: its inputs as recorded and the new outputs."""
     from stemflex.config.recording import RecordingSettings
-    from stemflex.daemon.mcap_writer import LogWriter, software_metadata
+    from stemflex.daemon.log.writer import LogWriter, software_metadata
 
     recording = RecordingSettings(
         file_prefix=f"replay-{Path(files[0]).stem}", rotate_bytes=2**50, rotate_s=1e12, min_free_bytes=0
@@ -317,8 +317,8 @@ def replay_recording(
 ) -> ReplayResult:
     """Feed the recorded inputs of ``files`` (one recording, in order) through a new Pipeline;
     with ``mcap_dir``, also write a new log there (the inputs and the reprocessed outputs)."""
-    from stemflex.daemon.mcap_reader import read_settings_json
-    from stemflex.daemon.pipeline import Pipeline
+    from stemflex.daemon.log.reader import read_settings_json
+    from stemflex.daemon.pipeline.core import Pipeline
 
     started = time.perf_counter()
     result = ReplayResult([Path(f) for f in files])
@@ -463,7 +463,7 @@ def replay_many(
 
 def write_rows_csv(rows: Sequence[dict[str, str]], path: Path) -> None:
     """A new plots.csv with ``rows`` (same format as the live one), written atomically."""
-    from stemflex.daemon.plots_csv import PlotsCsv
+    from stemflex.daemon.results.plots_csv import PlotsCsv
 
     tmp = path.with_name(path.name + ".replay-tmp")
     tmp.unlink(missing_ok=True)
@@ -477,6 +477,6 @@ def write_rows_csv(rows: Sequence[dict[str, str]], path: Path) -> None:
 
 
 def _standard_columns() -> tuple[str, ...]:
-    from stemflex.daemon.plots_csv import COLUMNS
+    from stemflex.daemon.results.plots_csv import COLUMNS
 
     return COLUMNS
