@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from stemflex.solver.bounds import SOLVER_BOUNDS
 
 FloatArray = NDArray[np.float64]
 
@@ -100,6 +101,10 @@ def check_inputs(
     def positive(name: str, a: FloatArray) -> tuple[NDArray[np.bool_], Callable[[int], str]]:
         return bad(a), lambda i: f"{name} must be a positive finite number ({name}={_g(a[i])})"
 
+    def bounded(name: str, a: FloatArray) -> tuple[NDArray[np.bool_], Callable[[int], str]]:
+        bound = SOLVER_BOUNDS[name]
+        return bound.outside(a), lambda i: bound.message(a[i])
+
     with np.errstate(invalid="ignore"):
         t_unknown = np.isnan(t_raw) | (t_raw == 0)
         t_bad = ~t_unknown & ~((t_raw >= 1) & (t_raw == np.floor(t_raw)) & np.isfinite(t_raw))
@@ -116,6 +121,15 @@ def check_inputs(
                     ),
                 ),
                 positive(load_name, load),
+                bounded("length_mm", length),
+                bounded("height_mm", height),
+                bounded("spacing_mm", spacing),
+                bounded("height_factor", factor),
+                (
+                    ~t_unknown & SOLVER_BOUNDS["beams"].outside(t_raw),
+                    lambda i: SOLVER_BOUNDS["beams"].message(t_raw[i]),
+                ),
+                bounded(load_name, load),
                 (
                     ~(height * factor < length),
                     lambda i: (
@@ -126,7 +140,8 @@ def check_inputs(
                 ),
             ]
         )
-    beams_int = np.where(t_unknown, 0, np.nan_to_num(t_raw)).astype(np.int64)
+    t_ok = ~t_unknown & ~SOLVER_BOUNDS["beams"].outside(t_raw)  # cast only counts an int64 holds
+    beams_int = np.where(t_ok, t_raw, 0.0).astype(np.int64)
     if messages:
         beams_int[list(messages)] = 0
     return CheckedInputs(length, height, spacing, beams_int, factor, load_name, load, messages)

@@ -27,6 +27,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from stemflex.solver import fits
+from stemflex.solver.bounds import MAX_STEMS
 from stemflex.solver.errors import ERROR_MODES, CheckedInputs, check_inputs, raise_first
 from stemflex.solver.flags import Flag
 from stemflex.solver.result import SolveResult
@@ -36,7 +37,6 @@ FloatArray = NDArray[np.float64]
 FORCE_DIRECTIONS: tuple[str, ...] = ("beam_i", "beam_next", "mean")
 GAMMA_TOL = 1e-12  # iteration stops when n changes by less than GAMMA_TOL * (1 + |n|); gamma = gamma(n)
 MAX_ITER = 200
-MAX_STEMS = 5000  # a chain longer than this is reported as an error (spacing far too small)
 DEFLECTION_LIMIT_RAD = math.radians(50.0)
 HEIGHT_RATIO_LIMIT = 0.9
 PAPER_HEIGHT_FACTOR = 1.0085  # Sec. 4.2 correction of h

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -90,8 +91,11 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(str(exc)) from None
     row = result.row(0)
     row["model"] = args.model
+    values = (result.f_peak_n[0], result.fx_peak_n[0], result.ei_nmm2[0], result.k_nmm[0])
+    if any(math.isinf(v) for v in values):
+        raise CommandError("the result overflows (an infinite force or EI): inputs outside the model's range")
     if args.json:
-        print(json.dumps(row))
+        print(json.dumps(row, allow_nan=False))
     else:
         print(format_table(result, args.model))
     return 0
