@@ -3,28 +3,21 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
-from typing import TextIO
 
-import numpy as np
 from stemflex.daemon.cli import CommandError
 from stemflex.solver import models
-from stemflex.solver.flags import flags_text
 from stemflex.solver.prbm import FORCE_DIRECTIONS
 from stemflex.solver.result import SolveResult
 
 HELP = "solve the PRBM row model: EI from a peak force (--force/--fx) or the peak force from --ei"
 
-# CSV column / option name -> solve() keyword
+# option name -> solve() keyword
 LOAD_COLUMNS = {"ei": "ei_nmm2", "force": "f_peak_n", "fx": "fx_peak_n"}
 GEOMETRY_COLUMNS = ("length", "height", "spacing")
-RESULT_COLUMNS = ("u", "m", "f_peak", "fx_peak", "ei", "k", "theta_deg", "flags", "error")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -138,122 +131,13 @@ def _fmt(value: float | None, spec: str = ".4g") -> str:
     return "nan" if value is None else format(value, spec)
 
 
-@contextmanager
-def _open_output(path: Path | None) -> Iterator[TextIO]:
-    if path is None or str(path) == "-":
-        yield sys.stdout
-        return
-    try:
-        with path.open("w", newline="", encoding="utf-8") as fh:
-            yield fh
-    except OSError as exc:
-        raise CommandError(f"cannot write {path}: {exc.strerror}") from None
-
-
-def _parse_column(rows: list[dict[str, str]], name: str, errors: list[str], *, blank: float) -> np.ndarray:
-    """Floats of column `name`; a non-number gives NaN and that row's error text (first error kept)."""
-    out = np.full(len(rows), np.nan)
-    for i, row in enumerate(rows):
-        text = (row.get(name) or "").strip()
-        if not text:
-            out[i] = blank
-            continue
-        try:
-            out[i] = float(text)
-        except ValueError:
-            if not errors[i]:
-                errors[i] = f"{name}: not a number: {text!r}"
-    return out
-
-
-def _result_columns(
-    result: SolveResult, bad_parse: np.ndarray, parse_errors: list[str]
-) -> dict[str, list[str]]:
-    """CSV text of every result column, built from the arrays (not row by row through `row()`)."""
-    n = len(result)
-    failed = ~result.ok | bad_parse
-    columns: dict[str, list[str]] = {}
-    for name, values in (
-        ("f_peak", result.f_peak_n),
-        ("fx_peak", result.fx_peak_n),
-        ("ei", result.ei_nmm2),
-        ("k", result.k_nmm),
-    ):
-        columns[name] = [
-            "" if bad or v != v else f"{v:.12g}" for v, bad in zip(values.tolist(), failed, strict=True)
-        ]
-    columns["u"] = ["" if bad else str(v) for v, bad in zip(result.u.tolist(), failed, strict=True)]
-    columns["m"] = ["" if bad or v < 0 else str(v) for v, bad in zip(result.m.tolist(), failed, strict=True)]
-    degrees = np.degrees(result.theta_rad).tolist()
-    columns["theta_deg"] = [
-        "" if failed[i] else ";".join(f"{v:.6g}" for v in degrees[i][: result.u[i]]) for i in range(n)
-    ]
-    texts: dict[int, str] = {}
-    columns["flags"] = [
-        "" if failed[i] else texts.setdefault(f, flags_text(f)) for i, f in enumerate(result.flags.tolist())
-    ]
-    columns["error"] = [parse_errors[i] if bad_parse[i] else str(result.error[i]) for i in range(n)]
-    return columns
-
-
 def _run_batch(args: argparse.Namespace) -> int:
-    try:
-        with args.batch.open(newline="", encoding="utf-8-sig") as fh:
-            reader = csv.DictReader(fh)
-            header = [h.strip() for h in (reader.fieldnames or [])]
-            reader.fieldnames = header
-            rows = list(reader)
-    except OSError as exc:
-        raise CommandError(f"cannot read {args.batch}: {exc.strerror}") from None
-    except csv.Error as exc:
-        raise CommandError(f"{args.batch}: not a readable CSV file: {exc}") from None
-    missing = [c for c in GEOMETRY_COLUMNS if c not in header]
-    loads = [c for c in LOAD_COLUMNS if c in header]
-    if missing:
-        raise CommandError(
-            f"{args.batch}: missing column(s) {', '.join(missing)} (header: {','.join(header)})"
-        )
-    if len(loads) != 1:
-        raise CommandError(
-            f"{args.batch}: needs exactly one of the columns ei, force, fx "
-            f"(found: {', '.join(loads) or 'none'})"
-        )
-    load = loads[0]
-    errors = [""] * len(rows)
-    cols = {name: _parse_column(rows, name, errors, blank=np.nan) for name in (*GEOMETRY_COLUMNS, load)}
-    beams = _parse_column(rows, "beams", errors, blank=0.0) if "beams" in header else np.zeros(len(rows))
-    factor = (
-        _parse_column(rows, "height_factor", errors, blank=args.height_factor)
-        if "height_factor" in header
-        else np.full(len(rows), args.height_factor)
-    )
-    bad_parse = np.array([bool(e) for e in errors], dtype=bool)
-    if rows:
-        try:
-            result = models.solve(
-                args.model,
-                length_mm=cols["length"],
-                height_mm=cols["height"],
-                spacing_mm=cols["spacing"],
-                beams=beams,
-                force_direction=args.force_direction,
-                height_factor=factor,
-                errors="mark",
-                **{LOAD_COLUMNS[load]: cols[load]},
-            )
-        except ValueError as exc:
-            raise CommandError(str(exc)) from None
-    extra = [c for c in RESULT_COLUMNS if c not in header]
-    columns = _result_columns(result, bad_parse, errors) if rows else {}
-    failed = sum(bool(e) for e in columns.get("error", []))
-    with _open_output(args.output) as out:
-        writer = csv.writer(out, lineterminator="\n")
-        writer.writerow([*header, *extra])
-        for i, src in enumerate(rows):
-            writer.writerow([src.get(c, "") for c in header] + [columns[c][i] for c in extra])
+    from stemflex.daemon.cli.solve_batch import run_batch
+
+    def solve(**kwargs: object) -> SolveResult:
+        return models.solve(args.model, force_direction=args.force_direction, **kwargs)
+
+    rows, failed = run_batch(args.batch, args.output, solve, height_factor=args.height_factor)
     if failed:
-        print(
-            f"stemflex solve: {failed} of {len(rows)} row(s) not solved (see the error column)",
-            file=sys.stderr,
-        )
+        print(f"stemflex solve: {failed} of {rows} row(s) not solved (see the error column)", file=sys.stderr)
     return 0

@@ -1,0 +1,90 @@
+"""`stemflex solve --batch` on a large CSV, as a whole process, against a plain per-row loop of the model.
+
+The batch: N rows (default 200,000) of length, height, spacing, beams, fx (a plot id column carried
+through), written to a temporary CSV; `stemflex solve --batch IN.csv -o OUT.csv` runs as a subprocess,
+start-up, reading, solving and writing included. The baseline, in the same run: `prbm.solve` called
+once per row in this process (no file I/O at all, so the comparison favours the baseline), on the
+first `loop_rows` rows (default 5,000) and expressed in rows/s. Prints both rates and their ratio, and
+checks that the batch's EI column equals the loop's on those rows (12 significant digits, as written).
+Absolute rates depend on how busy the machine is; the ratio is the figure to compare.
+Usage: python benchmarks/bench_solve_batch.py [N] [loop_rows]
+"""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from stemflex.solver import prbm
+
+
+def stemflex_cmd() -> list[str]:
+    exe = shutil.which("stemflex", path=str(Path(sys.executable).parent))
+    return [exe] if exe else [sys.executable, "-m", "stemflex.daemon.cli"]
+
+
+def make_rows(n: int) -> dict[str, np.ndarray]:
+    """Field-like configurations: l 120-250 mm, h/l 0.5-0.88, s 10-40 mm, 4-12 stems, Fx 0.5-8 N."""
+    rng = np.random.default_rng(13)
+    length = rng.uniform(120.0, 250.0, n).round(1)
+    return {
+        "length": length,
+        "height": (length * rng.uniform(0.5, 0.88, n)).round(1),
+        "spacing": rng.uniform(10.0, 40.0, n).round(1),
+        "beams": rng.integers(4, 13, n),
+        "fx": rng.uniform(0.5, 8.0, n).round(4),
+    }
+
+
+def write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
+    n = len(cols["length"])
+    with path.open("w") as fh:
+        fh.write("plot," + ",".join(cols) + "\n")
+        for i in range(n):
+            fh.write(f"P{i}," + ",".join(str(cols[c][i]) for c in cols) + "\n")
+
+
+def main() -> None:
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 200_000
+    loop_rows = int(sys.argv[2]) if len(sys.argv) > 2 else 5_000
+    cols = make_rows(n)
+    with tempfile.TemporaryDirectory() as tmp:
+        src, dst = Path(tmp) / "in.csv", Path(tmp) / "out.csv"
+        write_csv(src, cols)
+        t0 = time.perf_counter()
+        subprocess.run([*stemflex_cmd(), "solve", "--batch", str(src), "-o", str(dst)], check=True)
+        batch_s = time.perf_counter() - t0
+        with dst.open() as fh:
+            out_ei = [row["ei"] for _, row in zip(range(loop_rows), csv.DictReader(fh), strict=False)]
+
+    t0 = time.perf_counter()
+    loop_ei = []
+    for i in range(loop_rows):
+        r = prbm.solve(
+            float(cols["length"][i]),
+            float(cols["height"][i]),
+            float(cols["spacing"][i]),
+            beams=int(cols["beams"][i]),
+            fx_peak_n=float(cols["fx"][i]),
+            errors="mark",
+        )
+        loop_ei.append(f"{r.ei_nmm2[0]:.12g}" if r.ok[0] else "")
+    loop_s = time.perf_counter() - t0
+    mismatches = sum(a != b for a, b in zip(out_ei, loop_ei, strict=True))
+
+    batch_rate, loop_rate = n / batch_s, loop_rows / loop_s
+    print(f"{n} rows; machine load disturbs absolute rates, compare the ratio")
+    print(f"stemflex solve --batch (whole process):  {batch_s:7.2f} s  {batch_rate:10,.0f} rows/s")
+    print(f"prbm.solve per row, {loop_rows} rows:       {loop_s:7.2f} s  {loop_rate:10,.0f} rows/s")
+    print(f"ratio batch / loop: x{batch_rate / loop_rate:.1f}   (target: >= 5; >= 300,000 rows/s)")
+    print(f"EI of the first {loop_rows} rows: {mismatches} differ between batch and loop")
+
+
+if __name__ == "__main__":
+    main()

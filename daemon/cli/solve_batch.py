@@ -1,0 +1,273 @@
+"""`stemflex solve --batch`: a CSV of configurations in, the same rows with the solver's results out.
+
+Why its own module: at 10^5..10^6 rows the csv module and per-value formatting cost ten times the
+solver. Here a file is split with str.split (the csv module is used only when it holds quotes), the
+number columns are parsed by numpy in one cast, every input row is copied to the output as it was
+read, and the result columns are formatted one column (or one stem count) at a time with a single
+%-format of all its values. A row that cannot be solved keeps its place and gets the `error` column:
+a cell that is not a number, a row whose field count differs from the header's, bytes that are not
+UTF-8, inputs outside the solver's bounds (`stemflex.solver.bounds`). Units: mm, N, N*mm^2.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import re
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from stemflex.daemon.cli import CommandError
+from stemflex.solver.flags import flags_text
+from stemflex.solver.result import SolveResult
+
+# CSV column -> solve() keyword
+LOAD_COLUMNS = {"ei": "ei_nmm2", "force": "f_peak_n", "fx": "fx_peak_n"}
+GEOMETRY_COLUMNS = ("length", "height", "spacing")
+RESULT_COLUMNS = ("u", "m", "f_peak", "fx_peak", "ei", "k", "theta_deg", "flags", "error")
+
+_UNDECODABLE = re.compile("[\udc80-\udcff]")  # bytes that were not UTF-8 (decoded with surrogateescape)
+
+
+@dataclass
+class Table:
+    """A read batch: the header, each row's fields (as many as the header), each row's first error.
+
+    `lines` holds each row's text as read when it can be written back unchanged (no quotes in the
+    file, field count right), else None for that row (or for all: `lines is None`)."""
+
+    header: list[str]
+    fields: list[list[str]]
+    lines: list[str | None] | None
+    errors: list[str]
+
+    def column(self, name: str) -> list[str]:
+        j = self.header.index(name)
+        return [f[j] for f in self.fields]
+
+
+def _decode(data: bytes) -> tuple[str, bool]:
+    """The text and whether some bytes were not UTF-8 (kept as surrogates, written back unchanged)."""
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    try:
+        return data.decode("utf-8"), False
+    except UnicodeDecodeError:
+        return data.decode("utf-8", "surrogateescape"), True
+
+
+def _bad_bytes(text: str) -> str:
+    m = _UNDECODABLE.search(text)
+    assert m is not None
+    return f"not UTF-8 text: byte 0x{ord(m.group()) - 0xDC00:02x} at character {m.start() + 1}"
+
+
+def read_table(path: Path) -> Table:
+    try:
+        data = path.read_bytes()
+    except IsADirectoryError:
+        raise CommandError(f"cannot read {path}: is a directory") from None
+    except OSError as exc:
+        raise CommandError(f"cannot read {path}: {exc.strerror}") from None
+    text, undecodable = _decode(data)
+    lines: list[str | None] | None
+    if '"' in text:
+        try:
+            records = [r for r in csv.reader(io.StringIO(text, newline="")) if r]
+        except csv.Error as exc:
+            raise CommandError(f"{path}: not a readable CSV file: {exc}") from None
+        lines = None
+    else:
+        raw = [line[:-1] if line.endswith("\r") else line for line in text.split("\n")]
+        raw = [line for line in raw if line]
+        records = [line.split(",") for line in raw]
+        lines = list(raw[1:])
+    if not records:
+        return Table([], [], [], [])
+    header = [h.strip() for h in records[0]]
+    if undecodable and _UNDECODABLE.search(",".join(header)):
+        raise CommandError(f"{path}: header (line 1) is {_bad_bytes(','.join(header))}")
+    seen: set[str] = set()
+    for name in header:
+        if name in seen:
+            raise CommandError(f"{path}: column {name!r} appears twice in the header")
+        seen.add(name)
+    rows = records[1:]
+    errors = [""] * len(rows)
+    width = len(header)
+    for i, row in enumerate(rows):
+        if len(row) != width:
+            errors[i] = f"{len(row)} field(s), the header has {width}"
+            rows[i] = (row + [""] * width)[:width]
+            if lines is not None:
+                lines[i] = None
+    if undecodable:
+        for i, row in enumerate(rows):
+            joined = ",".join(row)
+            if _UNDECODABLE.search(joined) and not errors[i]:
+                errors[i] = _bad_bytes(joined)
+    return Table(header, rows, lines, errors)
+
+
+def parse_numbers(texts: list[str], name: str, errors: list[str], *, blank: float) -> NDArray[np.float64]:
+    """Floats of one column (Python's float(): spaces around a number are allowed); blank cells give
+    `blank`, a non-number NaN and its row's error (the row's first error is kept)."""
+    n = len(texts)
+    if "" not in texts:
+        try:
+            return np.fromiter(map(float, texts), dtype=float, count=n)
+        except ValueError:
+            pass  # some cell is not a number: cell by cell below
+    out = np.full(n, np.nan)
+    for i, raw in enumerate(texts):
+        text = raw.strip()
+        if not text:
+            out[i] = blank
+            continue
+        try:
+            out[i] = float(text)
+        except ValueError:
+            if not errors[i]:
+                errors[i] = f"{name}: not a number: {text!r}"
+    return out
+
+
+def _format_all(spec: str, values: list[float] | list[int]) -> list[str]:
+    """`spec % v` for every value, with one %-format of a joined spec (the per-call cost paid once)."""
+    if not values:
+        return []
+    return ((spec + "\n") * len(values) % tuple(values)).split("\n")[:-1]
+
+
+def _blank(texts: list[str], rows: NDArray[np.bool_]) -> list[str]:
+    for i in np.nonzero(rows)[0].tolist():
+        texts[i] = ""
+    return texts
+
+
+def _theta_column(result: SolveResult, failed: NDArray[np.bool_]) -> list[str]:
+    """Each row's stem angles in degrees (stems in contact), ';'-joined; one stem count at a time."""
+    n = len(result)
+    out = [""] * n
+    degrees = np.degrees(result.theta_rad)
+    u = np.where(failed, 0, result.u)
+    for k in np.unique(u).tolist():
+        if k <= 0:
+            continue
+        rows = np.nonzero(u == k)[0]
+        texts = _format_rows(";".join(["%.6g"] * k), degrees[rows, :k].tolist())
+        for i, text in zip(rows.tolist(), texts, strict=True):
+            out[i] = text
+    return out
+
+
+def _format_rows(spec: str, rows: list[list[float]]) -> list[str]:
+    """`spec % tuple(row)` for every row (spec holding one % field per value of a row)."""
+    if not rows:
+        return []
+    flat = [v for r in rows for v in r]
+    return ((spec + "\n") * len(rows) % tuple(flat)).split("\n")[:-1]
+
+
+def result_columns(result: SolveResult, errors: list[str]) -> dict[str, list[str]]:
+    """CSV text of every result column, built from the arrays; rows with an input error stay blank."""
+    bad_input = np.array([bool(e) for e in errors], dtype=bool)
+    failed = ~result.ok | bad_input
+    columns: dict[str, list[str]] = {}
+    for name, values in (
+        ("f_peak", result.f_peak_n),
+        ("fx_peak", result.fx_peak_n),
+        ("ei", result.ei_nmm2),
+        ("k", result.k_nmm),
+    ):
+        columns[name] = _blank(_format_all("%.12g", values.tolist()), failed | ~np.isfinite(values))
+    columns["u"] = _blank(_format_all("%d", result.u.tolist()), failed)
+    columns["m"] = _blank(_format_all("%d", result.m.tolist()), failed | (result.m < 0))
+    columns["theta_deg"] = _theta_column(result, failed)
+    texts: dict[int, str] = {}
+    columns["flags"] = _blank(
+        [texts[f] if f in texts else texts.setdefault(f, flags_text(f)) for f in result.flags.tolist()],
+        failed,
+    )
+    solver_errors = result.error.tolist()
+    columns["error"] = [e or s for e, s in zip(errors, solver_errors, strict=True)]
+    return columns
+
+
+def write_table(table: Table, extra: list[str], columns: dict[str, list[str]], output: Path | None) -> None:
+    """The input rows as read (or re-quoted) followed by the `extra` result columns."""
+    added = [columns[c] for c in extra]
+    buf = io.StringIO(newline="")
+    if table.lines is not None and not any(ch in ",\n\r\"" for ch in "".join(table.header)):
+        buf.write(",".join([*table.header, *extra]) + "\n")
+        lines = table.lines
+        for i in [i for i, line in enumerate(lines) if line is None]:  # rows re-padded to the header
+            sub = io.StringIO(newline="")
+            csv.writer(sub, lineterminator="").writerow(table.fields[i])
+            lines[i] = sub.getvalue()
+        out_lines = [",".join(parts) for parts in zip(lines, *added, strict=True)]
+        if out_lines:
+            buf.write("\n".join(out_lines) + "\n")
+    else:
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow([*table.header, *extra])
+        for i, row in enumerate(table.fields):
+            writer.writerow([*row, *(col[i] for col in added)])
+    data = buf.getvalue().encode("utf-8", "surrogateescape")
+    if output is None or str(output) == "-":
+        sys.stdout.flush()
+        sys.stdout.buffer.write(data)
+        sys.stdout.buffer.flush()
+        return
+    try:
+        output.write_bytes(data)
+    except OSError as exc:
+        raise CommandError(f"cannot write {output}: {exc.strerror}") from None
+
+
+def run_batch(
+    path: Path, output: Path | None, solve: Callable[..., SolveResult], *, height_factor: float
+) -> tuple[int, int]:
+    """Solve every row of `path` into `output`; returns (rows, rows not solved)."""
+    table = read_table(path)
+    header = table.header
+    missing = [c for c in GEOMETRY_COLUMNS if c not in header]
+    loads = [c for c in LOAD_COLUMNS if c in header]
+    if missing:
+        raise CommandError(f"{path}: missing column(s) {', '.join(missing)} (header: {','.join(header)})")
+    if len(loads) != 1:
+        raise CommandError(
+            f"{path}: needs exactly one of the columns ei, force, fx (found: {', '.join(loads) or 'none'})"
+        )
+    load = loads[0]
+    n = len(table.fields)
+    errors = table.errors
+    cols = {c: parse_numbers(table.column(c), c, errors, blank=np.nan) for c in (*GEOMETRY_COLUMNS, load)}
+    beams = parse_numbers(table.column("beams"), "beams", errors, blank=0.0) if "beams" in header else 0.0
+    factor = (
+        parse_numbers(table.column("height_factor"), "height_factor", errors, blank=height_factor)
+        if "height_factor" in header
+        else height_factor
+    )
+    extra = [c for c in RESULT_COLUMNS if c not in header]
+    columns: dict[str, list[str]] = {c: [] for c in RESULT_COLUMNS}
+    if n:
+        try:
+            result = solve(
+                length_mm=cols["length"],
+                height_mm=cols["height"],
+                spacing_mm=cols["spacing"],
+                beams=np.broadcast_to(beams, n),
+                height_factor=np.broadcast_to(factor, n),
+                errors="mark",
+                **{LOAD_COLUMNS[load]: cols[load]},
+            )
+        except ValueError as exc:
+            raise CommandError(str(exc)) from None
+        columns = result_columns(result, errors)
+    write_table(table, extra, columns, output)
+    return n, sum(bool(e) for e in columns["error"])
