@@ -4,7 +4,8 @@ The batch: N rows (default 200,000) of length, height, spacing, beams, fx (a plo
 through), written to a temporary CSV; `stemflex solve --batch IN.csv -o OUT.csv` runs as a subprocess,
 start-up, reading, solving and writing included. The baseline, in the same run: `prbm.solve` called
 once per row in this process (no file I/O at all, so the comparison favours the baseline), on the
-first `loop_rows` rows (default 5,000) and expressed in rows/s. Prints both rates and their ratio, and
+first `loop_rows` rows (default 5,000), in rows/s. Prints both rates, their ratio, and for scale the
+vectorized solver alone on the same rows (in process) and one single-row `stemflex solve` (start-up);
 checks that the batch's EI column equals the loop's on those rows (12 significant digits, as written).
 Absolute rates depend on how busy the machine is; the ratio is the figure to compare.
 Usage: python benchmarks/bench_solve_batch.py [N] [loop_rows]
@@ -78,10 +79,20 @@ def main() -> None:
     loop_s = time.perf_counter() - t0
     mismatches = sum(a != b for a, b in zip(out_ei, loop_ei, strict=True))
 
+    t0 = time.perf_counter()
+    prbm.solve(cols["length"], cols["height"], cols["spacing"], beams=cols["beams"], fx_peak_n=cols["fx"])
+    solver_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    subprocess.run([*stemflex_cmd(), "solve", "--length", "180", "--height", "165", "--spacing", "24.9",
+                    "--fx", "4"], check=True, capture_output=True)  # fmt: skip
+    start_s = time.perf_counter() - t0
+
     batch_rate, loop_rate = n / batch_s, loop_rows / loop_s
     print(f"{n} rows; machine load disturbs absolute rates, compare the ratio")
     print(f"stemflex solve --batch (whole process):  {batch_s:7.2f} s  {batch_rate:10,.0f} rows/s")
     print(f"prbm.solve per row, {loop_rows} rows:       {loop_s:7.2f} s  {loop_rate:10,.0f} rows/s")
+    print(f"prbm.solve on all rows at once, in process: {solver_s:5.2f} s  {n / solver_s:10,.0f} rows/s")
+    print(f"stemflex solve, one row (start-up):  {start_s:7.2f} s")
     print(f"ratio batch / loop: x{batch_rate / loop_rate:.1f}   (target: >= 5; >= 300,000 rows/s)")
     print(f"EI of the first {loop_rows} rows: {mismatches} differ between batch and loop")
 

@@ -183,19 +183,23 @@ def _describe(
 ) -> list[str]:
     problems = []
     for err in exc.errors():
-        dotted = _dotted(err["loc"])
         origin = _origin(err["loc"], data, file, overrides)
-        if err["type"] == "extra_forbidden":
-            problems.append(f"{origin}: unknown key '{dotted}'")
-        else:
-            problems.append(f"{origin}: {dotted}: {err['msg']}")
+        problems.append(f"{origin}: {error_text(err)}")
     return problems
+
+
+def error_text(err: Any) -> str:
+    """One pydantic error as a user reads it: ``unknown key 'x.y'`` or ``sources[0].baud: <msg>``."""
+    dotted = error_key(err["loc"])
+    if err["type"] == "extra_forbidden":
+        return f"unknown key '{dotted}'"
+    return f"{dotted}: {err['msg']}"
 
 
 _UNION_TAGS = frozenset({"serial", "can"})  # the kinds of SourceSettings, which pydantic puts in a location
 
 
-def _dotted(loc: tuple[int | str, ...]) -> str:
+def error_key(loc: tuple[int | str, ...]) -> str:
     """``sources[0].baud`` for pydantic's ``('sources', 0, 'serial', 'baud')``."""
     out = ""
     previous: int | str | None = None
@@ -214,39 +218,41 @@ def _origin(
     loc: tuple[int | str, ...], data: dict[str, Any], file: Path | None, overrides: dict[str, Any]
 ) -> str:
     """Where the offending value came from: command line, an environment variable, or the file."""
-    if _lookup(overrides, loc):
+    if locate(overrides, loc) is not None:
         return "command line"
     env_name = ENV_PREFIX + "__".join(str(p) for p in loc if not isinstance(p, int)).upper()
     for name in os.environ:
         upper = name.upper()
         if upper.startswith(ENV_PREFIX) and (env_name.startswith(upper) or upper.startswith(env_name)):
             top = upper[len(ENV_PREFIX) :].split("__")[0].lower()
-            if loc and str(loc[0]) == top and not _lookup(data, loc):
+            if loc and str(loc[0]) == top and locate(data, loc) is None:
                 return f"environment variable {name}"
     if file is not None:
         return str(file)
     return "defaults"
 
 
-def _lookup(tree: Any, loc: tuple[int | str, ...]) -> bool:
-    """True when ``loc`` (pydantic's error location) names a value present in ``tree``.
+def locate(tree: Any, loc: tuple[int | str, ...]) -> tuple[Any, int | str] | None:
+    """The container in ``tree`` and the key in it of the value that ``loc`` (pydantic's error
+    location) names; None when ``tree`` does not hold that value.
 
-    pydantic puts the tag of a discriminated union (the source kind) after a list index into the
-    location; the file does not have that level, so it is skipped there.
+    The one walk of error locations: pydantic puts the tag of a discriminated union (the source kind)
+    after a list index into the location; a settings tree does not have that level, so it is skipped.
     """
     node = tree
+    found: tuple[Any, int | str] | None = None
     previous: int | str | None = None
     for part in loc:
         if isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node):
-            node = node[part]
+            found, node = (node, part), node[part]
         elif isinstance(node, dict) and str(part) in node:
-            node = node[str(part)]
+            found, node = (node, str(part)), node[str(part)]
         elif isinstance(previous, int) and part in _UNION_TAGS:
             pass
         else:
-            return False
+            return None
         previous = part
-    return bool(loc)
+    return found
 
 
 def cli_overrides(

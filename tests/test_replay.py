@@ -74,7 +74,7 @@ def test_changed_length_reprocesses_as_the_solver_says(session: Session) -> None
 def test_settings_changes_are_validated() -> None:
     recorded = json.loads(replay_settings(None).to_json())
     assert replay_settings(recorded, SettingsChange(sets=("solver.model=hifi",))).solver.model == "hifi"
-    with pytest.raises(ReplaySettingsError, match=r"plots\.lenth_mm: unknown key"):
+    with pytest.raises(ReplaySettingsError, match=r"unknown key 'plots\.lenth_mm'"):
         replay_settings(recorded, SettingsChange(sets=("plots.lenth_mm=190",)))
     with pytest.raises(ReplaySettingsError, match=r"expected section\.key=value"):
         replay_settings(recorded, SettingsChange(sets=("plots.length_mm",)))

@@ -22,7 +22,7 @@ from typing import Any
 
 from pydantic import ValidationError
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource
-from stemflex.config.settings import Settings, read_toml
+from stemflex.config.settings import Settings, error_key, error_text, locate, read_toml
 from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.batches import input_batches
 from stemflex.daemon.log.reader import McapScan, ReadReport, read_metadata
@@ -174,11 +174,7 @@ def replay_settings(recorded: dict[str, Any] | None, change: SettingsChange = Se
     try:
         return RecordedSettings(**tree)
     except ValidationError as exc:
-        problems = []
-        for err in exc.errors():
-            key = ".".join(str(p) for p in err["loc"])
-            what = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
-            problems.append(f"{key}: {what}")
+        problems = [error_text(err) for err in exc.errors()]
         raise ReplaySettingsError("settings for the replay: " + "; ".join(problems)) from None
 
 
@@ -192,16 +188,11 @@ def drop_unknown_recorded_keys(tree: dict[str, Any]) -> list[str]:
         unknown = [err["loc"] for err in exc.errors() if err["type"] == "extra_forbidden"]
     dropped = []
     for loc in unknown:
-        node: Any = tree
-        for part in loc[:-1]:
-            if isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node):
-                node = node[part]
-            elif isinstance(node, dict) and str(part) in node:
-                node = node[str(part)]
-            # else: a discriminated union's tag in the location, not a key of the tree
-        if isinstance(node, dict) and str(loc[-1]) in node:
-            del node[str(loc[-1])]
-            dropped.append(".".join(str(p) for p in loc))
+        found = locate(tree, loc)
+        if found is not None:
+            container, key = found
+            del container[key]
+            dropped.append(error_key(loc))
     return dropped
 
 
