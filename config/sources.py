@@ -217,7 +217,7 @@ SOCEM_STATUS = r"^[^|]*[A-Za-z][^|]*$"  # a line with letters and no separator: 
 
 
 def socem_settings(port: str, name: str = "socem") -> SerialSourceSettings:
-    """The SOCEM Arduino (facts.md §3): ``<distance in>|<force N>|<elapsed ms>`` at 115200 8N1, CR LF."""
+    """The SOCEM Arduino (docs/facts.md §3): ``<distance in>|<force N>|<elapsed ms>`` at 115200 8N1, CR LF."""
     return SerialSourceSettings(
         name=name,
         port=port,

@@ -1,4 +1,4 @@
-"""Exact elastica of a single end-loaded cantilever (elliptic integrals), the reference of facts.md §2.
+"""Exact elastica of a single end-loaded cantilever (elliptic integrals), the reference of docs/facts.md §2.
 
 Why: the discretized row model (`hifi_row`) is checked against this closed form before it is trusted.
 

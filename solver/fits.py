@@ -1,4 +1,4 @@
-"""Howell's PRBM fits for an end-loaded cantilever as functions of the load ratio n (facts.md §1).
+"""Howell's PRBM fits for an end-loaded cantilever as functions of the load ratio n (docs/facts.md §1).
 
 n = vertical / horizontal force component, positive = compressive; with the force perpendicular to the
 beam end, n = tan(theta_o). Each fit is a piecewise polynomial; outside its tabulated range the nearest
@@ -69,7 +69,7 @@ def gamma(n: ArrayLike) -> NDArray[np.float64]:
 
 
 def k_theta(n: ArrayLike) -> NDArray[np.float64]:
-    """Stiffness coefficient K_Theta(n) (paper Eq. A9, the three pieces of facts.md §1)."""
+    """Stiffness coefficient K_Theta(n) (paper Eq. A9, the three pieces of docs/facts.md §1)."""
     return _piecewise(n, _K_HIGH, ((-1.0, _K_MID), (-2.5, _K_LOW)))
 
 

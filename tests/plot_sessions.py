@@ -1,5 +1,5 @@
 """Sessions of plots as the pipeline receives them: raw records encoded exactly as the SOCEM device
-prints its lines (facts.md §3: ``<distance in>|<force N>|<elapsed ms>``, inches with 2 decimals,
+prints its lines (docs/facts.md §3: ``<distance in>|<force N>|<elapsed ms>``, inches with 2 decimals,
 newtons with 3), control events and gaps, in log-time order. Traces come from the solver's
 ``force_curve`` (the model with a known EI) plus seeded Gaussian noise and a load-cell offset.
 """

@@ -1,4 +1,4 @@
-"""The exact elastica (facts.md §2) and the discrete stem of the reference model against it."""
+"""The exact elastica (docs/facts.md §2) and the discrete stem of the reference model against it."""
 
 import numpy as np
 import pytest

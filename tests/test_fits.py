@@ -1,4 +1,4 @@
-"""The PRBM coefficient fits against the published values of facts.md §1 (Howell's tables)."""
+"""The PRBM coefficient fits against the published values of docs/facts.md §1 (Howell's tables)."""
 
 import numpy as np
 import pytest
@@ -20,7 +20,7 @@ def test_classic_n0_values() -> None:
 
 
 def test_gamma_pieces_and_the_published_discontinuity_at_n_0_5() -> None:
-    # facts.md: 0.84300 (n = 0.5 from the middle piece) vs 0.83837 (just above, upper piece)
+    # docs/facts.md §1: 0.84300 (n = 0.5 from the middle piece) vs 0.83837 (just above, upper piece)
     assert float(fits.gamma(0.5)) == pytest.approx(0.852144 - 0.0182867 * 0.5, abs=1e-12)
     assert float(fits.gamma(0.5)) == pytest.approx(0.84300, abs=1e-5)
     assert float(fits.gamma(0.5 + 1e-12)) == pytest.approx(0.83837, abs=1e-5)

@@ -1,6 +1,6 @@
 """A single stem (no interaction) computed by hand from the Appendix equations, against the solver.
 
-The hand computation uses the math module and the fit polynomials as printed in facts.md §1, and the
+The hand computation uses the math module and the fit polynomials as printed in docs/facts.md §1, and the
 transverse-force form of the moment balance (Eqs. A10-A12: T = F_t gamma l = K Theta, with F_t the
 component of the bar force perpendicular to the PRBM link), not the solver's moment-arm form.
 """

@@ -1,4 +1,4 @@
-"""The SOCEM Arduino (facts.md §3) on a pty: ``<in>|<N>|<ms>`` lines at 115200 8N1, CR LF.
+"""The SOCEM Arduino (docs/facts.md §3) on a pty: ``<in>|<N>|<ms>`` lines at 115200 8N1, CR LF.
 
 Commands honoured: ``s`` start (answers ``Started!``, elapsed clock to 0), ``x`` stop (answers
 ``Stopped!``, encoder count to 0), ``t`` tare (load-cell zero to the current force), ``<n>c`` new
