@@ -6,10 +6,10 @@ import csv
 from pathlib import Path
 
 import pytest
+from replay_support import SAMPLE_NS, Session, record_session
 from stemflex.daemon.cli import main as cli_main
 from stemflex.daemon.results.plots_csv import read_rows
 from stemflex.daemon.results.stored import plot_samples, stored_rows
-from test_replay_support import SAMPLE_NS, Session, record_session
 
 PLOTS = [("P1", 6, 3.0), ("P2", 7, 2.0)]
 

@@ -7,10 +7,10 @@ from pathlib import Path
 import matplotlib.image as mpimg
 import numpy as np
 from matplotlib.colors import to_rgb
+from replay_support import record_session
 from stemflex.daemon.cli import main as cli_main
 from stemflex.daemon.results.plot_figure import plot_figure
 from stemflex.daemon.results.plots_csv import read_rows
-from test_replay_support import record_session
 
 
 def test_figure_draws_peaks_and_model_curve(tmp_path: Path, capsys) -> None:

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from mcap.reader import make_reader
+from mcap_support import can_record, now_record, serial_record, small_tmpfs
 from stemflex.config.recording import RecordingSettings
 from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.reader import McapScan, read_inputs, read_metadata
@@ -16,7 +17,6 @@ from stemflex.daemon.log.recovery import is_complete
 from stemflex.daemon.log.topics import JsonTopic
 from stemflex.daemon.log.writer import LogWriter
 from stemflex.drivers.records import RawRecord
-from test_mcap_support import can_record, now_record, serial_record, small_tmpfs
 
 SAMPLE = JsonTopic("/samples/force", "stemflex.ForceSample", {"type": "object"})
 META = {"settings": {"json": '{"plots":{"length_mm":180}}'}, "software": {"version": "test"}}

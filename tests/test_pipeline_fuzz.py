@@ -39,14 +39,14 @@ def test_arbitrary_inputs_never_raise_and_each_plot_gives_one_row(steps: list[tu
     sink = MemorySink()
     chain = SignalChain([socem_settings("/dev/null")], CalibrationSettings(tare_samples=3))
     pipeline = Pipeline(ProcessingSettings(), sink, chain=chain)
-    mono, started = 10**9, 0
+    mono, started = 10**9, []
     for step in steps:
         mono += dt_ns
         wall = mono + 1_700_000_000_000_000_000
         if step[0] == "raw":
             pipeline.on_raw("socem", RawRecord(RecordKind.SERIAL_LINE, mono, wall, step[1]))
         elif step[0] == "start":
-            started += 1
+            started.append((step[1], step[2]))
             pipeline.on_control(ControlEvent.plot_start(step[1], mono, wall, step[2]))
         elif step[0] == "end":
             pipeline.on_control(ControlEvent.plot_end(mono, wall, step[1]))
@@ -56,7 +56,12 @@ def test_arbitrary_inputs_never_raise_and_each_plot_gives_one_row(steps: list[tu
             gap = {"source": "socem", "start_mono_ns": mono - dt_ns, "end_mono_ns": mono, "reason": "lost"}
             pipeline.on_gap(gap)
     pipeline.finish(mono + 1)
-    assert len(sink.rows) == started
+    assert [row["plot_id"] for row in sink.rows] == [plot_id for plot_id, _ in started]  # in start order
     assert pipeline.status()["state"] == "idle"
-    for row in sink.rows:
-        assert row["flags"] is not None and row["plot_id"] in {"A", "B", "C"}
+    for row, (_, overrides) in zip(sink.rows, started, strict=True):
+        if row["ei_n_mm2"]:  # a solved plot: a positive, finite EI
+            assert 0 < float(row["ei_n_mm2"]) < float("inf")
+        else:  # an unsolved one says why
+            assert row["flags"] != ""
+        if overrides.get("height_mm") == 400.0:  # taller than the stems: never solved
+            assert row["ei_n_mm2"] == "" and float(row["height_mm"]) == 400.0

@@ -12,13 +12,13 @@ import time
 from pathlib import Path
 
 from mcap.reader import make_reader
+from mcap_support import can_record
 from stemflex.config.recording import RecordingSettings
 from stemflex.daemon.cli import main as cli_main
 from stemflex.daemon.log.reader import McapScan, read_metadata
 from stemflex.daemon.log.recovery import is_complete, recover, repair_in_place, unfinished_files
 from stemflex.daemon.log.writer import LogWriter
 from stemflex.drivers.records import RawRecord
-from test_mcap_support import can_record
 
 META = {"settings": {"json": "{}"}}
 

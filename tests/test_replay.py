@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from replay_support import WALL0, Session, record_session
 from stemflex.config.recording import RecordingSettings
 from stemflex.daemon.cli import main as cli_main
 from stemflex.daemon.replay.realtime_source import ReplayClock, ReplaySource, replay_sources
@@ -22,7 +23,6 @@ from stemflex.daemon.replay.reprocess import (
 )
 from stemflex.daemon.results.plots_csv import read_rows
 from stemflex.solver import models
-from test_replay_support import WALL0, Session, record_session
 
 PLOTS = [("A1", 6, 3.0), ("A2", 7, 2.0), ("A3", 2, 3.0), ("A4", 8, 2.5)]
 
