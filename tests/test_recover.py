@@ -8,7 +8,7 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
+import threading
 from pathlib import Path
 
 from mcap.reader import make_reader
@@ -32,11 +32,16 @@ WRITER_SCRIPT = textwrap.dedent(
     w = LogWriter(RecordingSettings(flush_interval_s=0.2, chunk_bytes=8192), Path(sys.argv[1]),
                   {"settings": {"json": "{}"}})
     print(w.current_path, flush=True)
-    i = 0
+    i, last = 0, w.last_flush_mono
     while True:
+        now = w.last_flush_mono  # the flusher sets it under the writer's lock, before it writes the chunk
         w.write_raw("can0", RawRecord(RecordKind.CAN_FRAME, time.monotonic_ns(), time.time_ns(),
                                       i.to_bytes(8, "little"), 0x100, 8))
-        i += 1
+        if now != last and i >= 2:
+            # that flush took the lock after the check before record i - 1, so it holds records
+            # 0..i-2, and it was written to the file before write_raw(i) got the lock
+            print(i - 2, flush=True)
+        i, last = i + 1, now
         time.sleep(0.0002)
     """
 )
@@ -54,32 +59,35 @@ def _log(tmp_path: Path, n: int = 20_000, chunk_bytes: int = 16 * 1024) -> Path:
 
 
 def test_a_writer_killed_with_sigkill_is_repaired_up_to_its_last_flush(tmp_path: Path) -> None:
+    """What a periodic flush put on disk survives SIGKILL; how recent that is (the flush latency
+    under load) is a figure of benchmarks/bench_flush_latency.py, not of this test."""
     proc = subprocess.Popen(
         [sys.executable, "-c", WRITER_SCRIPT, str(tmp_path)], stdout=subprocess.PIPE, text=True
     )
+    watchdog = threading.Timer(120.0, proc.kill)  # a writer that never flushes: EOF below, the test fails
+    watchdog.start()
     try:
         path = Path(proc.stdout.readline().strip())  # type: ignore[union-attr]
-        time.sleep(1.2)
-        killed_at = time.monotonic_ns()
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=10)
+        flushed = [int(proc.stdout.readline()) for _ in range(3)]  # type: ignore[union-attr]
+        os.kill(proc.pid, signal.SIGKILL)  # right after the third flush the writer reported
+        proc.wait(timeout=60)
     finally:
+        watchdog.cancel()
         if proc.poll() is None:
             proc.kill()
+    assert flushed == sorted(flushed) and flushed[0] >= 0
     assert not is_complete(path) and unfinished_files(tmp_path) == [path]
     report = repair_in_place(path)
     assert is_complete(path) and unfinished_files(tmp_path) == []
     assert report.kept_damaged is None  # only the tail was torn: nothing worth keeping
     got = _indices(path)
     assert got == list(range(len(got)))  # consecutive from the first: no hole
+    assert len(got) > flushed[-1]  # every record of the last reported flush is in the file
     with open(path, "rb") as fh:
         summary = make_reader(fh).get_summary()
     assert summary.statistics.message_count == len(got) == report.messages
     assert read_metadata(path)["settings"] == META["settings"]
-    # everything older than the flush interval (0.2 s) at the kill was on disk
-    last_t = max(m.log_time_ns for m in McapScan(path).messages())
-    assert last_t >= killed_at - 0.2e9
-    assert report.end_ns == last_t
+    assert report.end_ns == max(m.log_time_ns for m in McapScan(path).messages())
 
 
 def test_truncated_file_reads_up_to_the_cut(tmp_path: Path) -> None:
