@@ -100,28 +100,45 @@ def test_truncated_and_corrupted_copies(tmp_path: Path) -> None:
         assert len(result.rows) == len(live)  # every plot still gives its row
 
 
+def _realtime_replay(tmp_path: Path, rate: float) -> list[dict[str, str]]:
+    """Run `replay --realtime` as a subprocess, with bounds generous enough for a busy machine; no
+    control event may have been refused or sent ahead of a lagging source."""
+    import subprocess
+    import sys
+
+    data_dir = tmp_path / "data"
+    cmd = [sys.executable, "-m", "stemflex.daemon.cli", "replay", "--realtime", "--rate", str(rate)]
+    cmd += [str(DATA / "socem_session.mcap"), "--data-dir", str(data_dir)]
+    cmd += ["--socket", str(tmp_path / "c.sock")]
+    # The service's time limits are in host seconds: at 30x the recording's own dropouts (gaps over
+    # quality.dropout_s = 0.25 s) and idle ends (plots.idle_end_s = 3 s) last 8 ms and 0.1 s, too short
+    # to be seen; what such a limit catches in a replay is the replaying process stalled on a busy
+    # machine. So they are lifted here (the recorded plots end by command and have no dropout).
+    cmd += ["--set", "quality.dropout_s=60", "--set", "plots.idle_end_s=0"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    stderr = proc.stderr
+    assert proc.returncode == 0, stderr
+    assert "not accepted" not in stderr and "lagging source" not in stderr, stderr
+    return read_rows(data_dir / "plots.csv")
+
+
+def _same_plots(again: list[dict[str, str]]) -> None:
+    live = read_rows(DATA / "socem_session.csv")
+    keys = [k for k in live[0] if k not in ("start_time", "end_time", "mcap_file")]
+    assert {"trial", "rep", "entry"} <= set(keys)  # the plan's columns
+    assert [{k: r[k] for k in keys} for r in again] == [{k: r[k] for k in keys} for r in live]
+    assert [r["mcap_file"] for r in again] != [r["mcap_file"] for r in live]  # a new log was written
+
+
 def test_realtime_replay_into_the_live_service_gives_the_same_results(tmp_path: Path) -> None:
     """`replay --realtime`: the service runs with the recorded source played at 30x and the recorded
     plot commands sent to its control socket; the plots come out as they did live, with the plan's
     columns. (A command takes milliseconds through the socket, a second of recorded time at 30x:
     the source holds back every record recorded after a command until the command has arrived,
     and a command waits for the records recorded before it.)"""
-    import subprocess
-    import sys
-
-    data_dir = tmp_path / "data"
-    cmd = [sys.executable, "-m", "stemflex.daemon.cli", "replay", "--realtime", "--rate", "30"]
-    cmd += [str(DATA / "socem_session.mcap"), "--data-dir", str(data_dir)]
-    cmd += ["--socket", str(tmp_path / "c.sock")]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0, proc.stderr
-    live = read_rows(DATA / "socem_session.csv")
-    again = read_rows(data_dir / "plots.csv")
-    keys = [k for k in live[0] if k not in ("start_time", "end_time", "mcap_file")]
-    assert {"trial", "rep", "entry"} <= set(keys)  # the plan's columns
-    assert [{k: r[k] for k in keys} for r in again] == [{k: r[k] for k in keys} for r in live]
-    assert [r["mcap_file"] for r in again] != [r["mcap_file"] for r in live]  # a new log was written
-    [new_log] = data_dir.glob("*.mcap")
+    again = _realtime_replay(tmp_path, 30.0)
+    _same_plots(again)
+    [new_log] = (tmp_path / "data").glob("*.mcap")
     assert replay_recording([new_log]).rows == again  # and it replays exactly in turn
 
 

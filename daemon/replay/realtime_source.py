@@ -28,7 +28,9 @@ from stemflex.drivers.source import Source, SourceLost
 log = logging.getLogger(__name__)
 
 
-SOURCE_WAIT_S = 5.0  # longest a recorded control event waits for a source that lags behind
+# Longest a recorded control event waits for a source that lags behind, and for the service's answer;
+# generous: on a busy machine either can take seconds, and a command sent early changes the plots.
+SOURCE_WAIT_S = 60.0
 
 
 class ReplayClock:
@@ -259,7 +261,7 @@ class ControlPlayer(threading.Thread):
                     fields = {"plot_id": event.plot_id, "overrides": dict(event.overrides)}
                     fields["extra"] = dict(event.extra)  # the plan's columns, carried as recorded
                 try:
-                    request(self.socket_path, event.kind, **fields)
+                    request(self.socket_path, event.kind, timeout_s=SOURCE_WAIT_S, **fields)
                     self.sent += 1
                 except (ControlError, OSError) as exc:
                     self.errors.append(f"{event.kind}: {exc}")

@@ -234,7 +234,15 @@ class Service:
             if run.due(now):
                 self._process()
             if not commands.empty():
-                self._process()  # the records that came before a command are processed before it
+                # a command is stamped when it runs: every record queued before it (stamped earlier,
+                # left in the queue when the run filled up on a busy machine) is processed first
+                item = acquisition.get(0)
+                while item is not None:
+                    self._take(item)
+                    if run.full():
+                        self._process()
+                    item = acquisition.get(0)
+                self._process()
                 self._run_commands()
             self._last_loop_mono = now
             if now - self._last_tick_mono >= self._tick_interval_s():
