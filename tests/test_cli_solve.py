@@ -99,3 +99,58 @@ def test_solve_table_with_the_hifi_model() -> None:
     ref = MODELS["hifi"](180.0, 150.0, 20.0, beams=8, fx_peak_n=6.0)
     assert f"EI = {ref.ei_nmm2[0]:.6g} N*mm^2" in out.stdout and f"u = {ref.u[0]} stems" in out.stdout
     assert "the hifi model gives the row's peak only" in out.stdout and "Theta(deg)" not in out.stdout
+
+
+def test_solve_refuses_out_of_range_inputs_naming_the_field_and_the_bound() -> None:
+    out = stemflex("solve", *FIG9, "--ei", "1e308", "--json")
+    assert out.returncode == 2 and out.stdout == "" and "Infinity" not in out.stderr
+    assert out.stderr.strip() == (
+        "stemflex solve: error: ei_nmm2=1e+308 is out of bounds: 0 < ei_nmm2 <= 1e+13 N*mm^2"
+    )
+    out = stemflex("solve", "--length", "180", "--height", "165", "--spacing", "24.9", "--beams", "5001",
+                   "--fx", "4")  # fmt: skip
+    assert out.returncode == 2
+    assert "beams=5001 is out of bounds: a whole number 1 <= beams <= 5000" in out.stderr
+
+
+def test_solve_batch_hostile_rows_get_the_error_column(tmp_path: Path) -> None:
+    """Bad bytes, ragged rows and huge counts are that row's error; the rows around them are solved
+    (their EI equals the solver's on the same inputs); bytes are written back as they were read."""
+    src = tmp_path / "in.csv"
+    src.write_bytes(
+        b"plot,length,height,spacing,beams,fx\n"
+        b"A1,180,165,24.9,6,3.998630770211779\n"
+        b"A\xff2,180,165,24.9,6,4\n"
+        b"A3,180,165,24.9,6,4,extra\n"
+        b"A4,180,165\n"
+        b"A5,180,165,24.9,99999999999999999999,4\n"
+        b"A6,180,150,19.1,,1.5\n"
+    )
+    dst = tmp_path / "out.csv"
+    out = stemflex("solve", "--batch", str(src), "-o", str(dst))
+    assert out.returncode == 0, out.stderr
+    assert "4 of 6 row(s) not solved" in out.stderr
+    text = dst.read_bytes()
+    assert b"A\xff2,180,165,24.9,6,4," in text  # carried through byte for byte
+    rows = list(csv.DictReader(text.decode("utf-8", "surrogateescape").splitlines()))
+    assert [r["error"] for r in rows] == [
+        "",
+        "not UTF-8 text: byte 0xff at character 2",
+        "7 field(s), the header has 6",
+        "3 field(s), the header has 6",
+        "beams=1e+20 is out of bounds: a whole number 1 <= beams <= 5000 stems",
+        "",
+    ]
+    assert all(r["ei"] == "" for r in rows[1:5])
+    assert float(rows[0]["ei"]) == pytest.approx(63_000.0, rel=1e-10)
+    ref = prbm.solve(180.0, 150.0, 19.1, fx_peak_n=1.5)
+    assert float(rows[5]["ei"]) == pytest.approx(ref.ei_nmm2[0], rel=1e-11)
+
+
+def test_solve_batch_refuses_a_duplicated_header_column_and_a_directory(tmp_path: Path) -> None:
+    src = tmp_path / "dup.csv"
+    src.write_text("length,height,spacing,fx,height\n180,165,24.9,4,150\n")
+    out = stemflex("solve", "--batch", str(src))
+    assert out.returncode == 2 and "column 'height' appears twice in the header" in out.stderr
+    out = stemflex("solve", "--batch", str(tmp_path))
+    assert out.returncode == 2 and "is a directory" in out.stderr and "Traceback" not in out.stderr

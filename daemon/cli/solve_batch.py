@@ -198,9 +198,15 @@ def result_columns(result: SolveResult, errors: list[str]) -> dict[str, list[str
     return columns
 
 
+def _quoted(texts: list[str]) -> list[str]:
+    """CSV quoting of the cells that need it (an error message holds commas); numbers never do."""
+    special = re.compile('[,"\r\n]')
+    return [f'"{t.replace(chr(34), chr(34) * 2)}"' if t and special.search(t) else t for t in texts]
+
+
 def write_table(table: Table, extra: list[str], columns: dict[str, list[str]], output: Path | None) -> None:
     """The input rows as read (or re-quoted) followed by the `extra` result columns."""
-    added = [columns[c] for c in extra]
+    added = [_quoted(columns[c]) if c in ("error", "flags") else columns[c] for c in extra]
     buf = io.StringIO(newline="")
     if table.lines is not None and not any(ch in ",\n\r\"" for ch in "".join(table.header)):
         buf.write(",".join([*table.header, *extra]) + "\n")
