@@ -206,9 +206,10 @@ def _quoted(texts: list[str]) -> list[str]:
 
 def write_table(table: Table, extra: list[str], columns: dict[str, list[str]], output: Path | None) -> None:
     """The input rows as read (or re-quoted) followed by the `extra` result columns."""
-    added = [_quoted(columns[c]) if c in ("error", "flags") else columns[c] for c in extra]
+    added = [columns[c] for c in extra]
     buf = io.StringIO(newline="")
     if table.lines is not None and not any(ch in ",\n\r\"" for ch in "".join(table.header)):
+        added = [_quoted(columns[c]) if c in ("error", "flags") else columns[c] for c in extra]
         buf.write(",".join([*table.header, *extra]) + "\n")
         lines = table.lines
         for i in [i for i, line in enumerate(lines) if line is None]:  # rows re-padded to the header
