@@ -14,6 +14,7 @@ Usage: python benchmarks/bench_solve_batch.py [N] [loop_rows]
 from __future__ import annotations
 
 import csv
+import resource
 import shutil
 import subprocess
 import sys
@@ -28,6 +29,11 @@ from stemflex.solver import prbm
 def stemflex_cmd() -> list[str]:
     exe = shutil.which("stemflex", path=str(Path(sys.executable).parent))
     return [exe] if exe else [sys.executable, "-m", "stemflex.daemon.cli"]
+
+
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def make_rows(n: int) -> dict[str, np.ndarray]:
@@ -58,13 +64,13 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         src, dst = Path(tmp) / "in.csv", Path(tmp) / "out.csv"
         write_csv(src, cols)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _children_cpu_s()
         subprocess.run([*stemflex_cmd(), "solve", "--batch", str(src), "-o", str(dst)], check=True)
-        batch_s = time.perf_counter() - t0
+        batch_s, batch_cpu = time.perf_counter() - t0, _children_cpu_s() - c0
         with dst.open() as fh:
             out_ei = [row["ei"] for _, row in zip(range(loop_rows), csv.DictReader(fh), strict=False)]
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     loop_ei = []
     for i in range(loop_rows):
         r = prbm.solve(
@@ -76,7 +82,7 @@ def main() -> None:
             errors="mark",
         )
         loop_ei.append(f"{r.ei_nmm2[0]:.12g}" if r.ok[0] else "")
-    loop_s = time.perf_counter() - t0
+    loop_s, loop_cpu = time.perf_counter() - t0, time.process_time() - c0
     mismatches = sum(a != b for a, b in zip(out_ei, loop_ei, strict=True))
 
     t0 = time.perf_counter()
@@ -94,6 +100,10 @@ def main() -> None:
     print(f"prbm.solve on all rows at once, in process: {solver_s:5.2f} s  {n / solver_s:10,.0f} rows/s")
     print(f"stemflex solve, one row (start-up):  {start_s:7.2f} s")
     print(f"ratio batch / loop: x{batch_rate / loop_rate:.1f}   (target: >= 5; >= 300,000 rows/s)")
+    print(
+        f"CPU time (steadier under load): batch {batch_cpu:.2f} s = {n / batch_cpu:,.0f} rows/s, "
+        f"loop {loop_rows / loop_cpu:,.0f} rows/s, ratio x{(n / batch_cpu) / (loop_rows / loop_cpu):.1f}"
+    )
     print(f"EI of the first {loop_rows} rows: {mismatches} differ between batch and loop")
 
 
