@@ -28,11 +28,12 @@ from typing import Any
 import numpy as np
 from stemflex.config.processing import ProcessingSettings
 from stemflex.config.sources import CalibrationSettings, socem_settings
+from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.log.topics import JsonTopic
-from stemflex.daemon.pipeline.control_events import ControlEvent
 from stemflex.daemon.pipeline.core import Pipeline
+from stemflex.daemon.pipeline.plot_row import PlotRow
 from stemflex.daemon.pipeline.sink import LogSink
-from stemflex.daemon.results.plots_csv import PlotsCsv
+from stemflex.daemon.results.plots_csv import PlotsCsv, csv_row
 from stemflex.drivers.chain import SignalChain
 from stemflex.drivers.record_batch import BATCH_WINDOW_S, RecordBatch
 from stemflex.drivers.records import RawRecord, RecordKind
@@ -54,8 +55,12 @@ class CountingSink(LogSink):
     def emit(self, topic: JsonTopic, message: dict[str, Any], log_time_ns: int) -> None:
         self.messages += 1
 
-    def plot_finished(self, row: dict[str, str]) -> None:
-        self.last_row = row
+    def emit_samples(self, topic: JsonTopic, key: str, names: Any, cols: Any, log_time_ns: Any,
+                     first: int, end: int) -> None:  # fmt: skip
+        self.messages += end - first  # what one emit per sample counted before
+
+    def plot_finished(self, row: PlotRow) -> None:
+        self.last_row = csv_row(row)
         super().plot_finished(row)
 
 

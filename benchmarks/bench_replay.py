@@ -42,9 +42,9 @@ from stemflex.config.sources import (
 )
 from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.batches import input_batches
+from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.log.reader import McapScan, read_inputs
 from stemflex.daemon.log.writer import LogWriter, software_metadata
-from stemflex.daemon.pipeline.control_events import ControlEvent
 from stemflex.daemon.pipeline.output_topics import SAMPLES_FORCE, SAMPLES_POSITION
 from stemflex.daemon.replay.reprocess import replay_recording, write_rows_csv
 from stemflex.drivers.records import RawRecord, RecordKind

@@ -27,9 +27,12 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, slots=True)
 class Gap:
-    """A stretch of host monotonic time (ns) in which a source's data is missing, and why."""
+    """A stretch of host monotonic time (ns) in which a source's data is missing, and why.
 
-    source_name: str
+    The one gap type: the daemon logs it as the ``/gap`` message (its fields, in this order) and
+    replays it from there."""
+
+    source: str  # the source's name
     start_mono_ns: int
     end_mono_ns: int
     reason: str  # "source_lost" or "overflow"
@@ -40,7 +43,8 @@ class Gap:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> Gap:
-        return cls(str(d["source_name"]), int(d["start_mono_ns"]), int(d["end_mono_ns"]), str(d["reason"]),
+        """A gap from its JSON form; ValueError/KeyError/TypeError if a field is missing or wrong."""
+        return cls(str(d["source"]), int(d["start_mono_ns"]), int(d["end_mono_ns"]), str(d["reason"]),
                    str(d.get("detail", "")))
 
 

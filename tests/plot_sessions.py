@@ -13,9 +13,10 @@ from typing import Any
 import numpy as np
 from stemflex.config.processing import ProcessingSettings
 from stemflex.config.sources import CalibrationSettings, socem_settings
-from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.pipeline.core import Pipeline
-from stemflex.daemon.pipeline.sink import MemorySink
+from stemflex.daemon.results.memory_sink import MemorySink
+from stemflex.drivers.acquisition import Gap
 from stemflex.drivers.chain import SignalChain
 from stemflex.drivers.records import RawRecord, RecordKind
 from stemflex.solver.curve import ForceCurve
@@ -127,7 +128,7 @@ class Session:
                 self.items.append(("raw", self._record(mono, line)))
             if gap:
                 g0 = self._mono(t[half - 1])
-                gap_item = {"source": "socem", "start_mono_ns": g0, "end_mono_ns": g0 + 1, "reason": "lost"}
+                gap_item = Gap("socem", g0, g0 + 1, "lost")
                 self.items.append(("gap", gap_item))
             self._records(t[half:], x[half:], fx[half:], None if keep is None else keep[half:])
         else:

@@ -13,8 +13,8 @@ from pathlib import Path
 from stemflex.config.recording import RecordingSettings
 from stemflex.config.settings import Settings
 from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.log.writer import LogWriter, software_metadata
-from stemflex.daemon.pipeline.control_events import ControlEvent
 from stemflex.daemon.pipeline.core import Pipeline
 from stemflex.daemon.pipeline.sink import LogSink
 from stemflex.daemon.results.plots_csv import PlotsCsv

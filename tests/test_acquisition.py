@@ -51,7 +51,7 @@ def test_unplug_replug_gap_while_the_other_source_keeps_running(tmp_path):
         emu.stop()
     items += _pump(acq, 0.05)
     gaps = [g for g in items if isinstance(g, Gap)]
-    assert len(gaps) == 1 and gaps[0].source_name == "socem" and gaps[0].reason == "source_lost"
+    assert len(gaps) == 1 and gaps[0].source == "socem" and gaps[0].reason == "source_lost"
     gap = gaps[0]
     socem_t = [r.host_mono_ns for it in items if not isinstance(it, Gap) for n, r in [it] if n == "socem"]
     before = [t for t in socem_t if t <= gap.start_mono_ns]

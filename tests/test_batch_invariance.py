@@ -26,9 +26,9 @@ from stemflex.config.sources import (
     profile_calibration,
     socem_settings,
 )
-from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.pipeline.core import Pipeline
-from stemflex.daemon.pipeline.sink import MemorySink
+from stemflex.daemon.results.memory_sink import MemorySink
 from stemflex.drivers.chain import SignalChain
 from stemflex.drivers.emulators.trace import Trace
 from stemflex.drivers.record_batch import RecordBatch

@@ -78,7 +78,7 @@ def test_a_file_without_chunks_reads_the_same(tmp_path: Path) -> None:
     """MCAP allows messages outside chunks; each raw one comes as a batch of one."""
     from mcap.writer import Writer
     from stemflex.daemon.log import topics as topics
-    from stemflex.daemon.pipeline.control_events import ControlEvent
+    from stemflex.daemon.log.control_events import ControlEvent
     from stemflex.drivers.records import RawRecord, RecordKind
 
     path = tmp_path / "flat.mcap"

@@ -7,9 +7,10 @@ from pathlib import Path
 from mcap.writer import Writer
 from stemflex.config.recording import RecordingSettings
 from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.log.reader import McapScan, decode_inputs, read_inputs
 from stemflex.daemon.log.writer import LogWriter
-from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.drivers.acquisition import Gap
 from stemflex.drivers.records import CanFlags, RawRecord, RecordKind
 
 RECORDS = [
@@ -33,7 +34,7 @@ def test_fast_raw_decode_equals_the_record_codec(tmp_path: Path) -> None:
     assert raws == [RawRecord.decode(r.encode()) for r in RECORDS] == RECORDS
     assert [type(r.flags) for r in raws] == [CanFlags] * len(RECORDS)
     assert got[-2][0] == "control" and got[-2][3] == ControlEvent.tare(15, 25)
-    assert got[-1][:3] == ("gap", 16, "src") and got[-1][3]["reason"] == "lost"
+    assert got[-1] == ("gap", 16, "src", Gap("src", 1, 2, "lost"))
 
 
 def test_undecodable_inputs_are_counted_by_topic_and_skipped(tmp_path: Path) -> None:

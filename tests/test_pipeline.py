@@ -14,9 +14,10 @@ from plot_sessions import Session
 from stemflex.config.processing import PeakSettings, PlotSettings, ProcessingSettings
 from stemflex.config.settings import Settings
 from stemflex.config.sources import CalibrationSettings, can_settings, socem_settings
-from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.pipeline.core import Pipeline
-from stemflex.daemon.pipeline.sink import LogSink, MemorySink
+from stemflex.daemon.pipeline.sink import LogSink
+from stemflex.daemon.results.memory_sink import MemorySink
 from stemflex.daemon.results.plots_csv import COLUMNS, PlotsCsv, iso_utc, read_rows
 from stemflex.daemon.service.plot_plan import PlotPlan
 from stemflex.drivers.chain import SignalChain

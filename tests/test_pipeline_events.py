@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from stemflex.daemon.pipeline.control_events import ControlEvent, ControlEventError
+from stemflex.daemon.log.control_events import ControlEvent, ControlEventError
 
 
 def test_json_round_trip_of_each_kind() -> None:

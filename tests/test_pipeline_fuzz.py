@@ -7,9 +7,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from stemflex.config.processing import ProcessingSettings
 from stemflex.config.sources import CalibrationSettings, socem_settings
-from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.pipeline.core import Pipeline
-from stemflex.daemon.pipeline.sink import MemorySink
+from stemflex.daemon.results.memory_sink import MemorySink
+from stemflex.drivers.acquisition import Gap
 from stemflex.drivers.chain import SignalChain
 from stemflex.drivers.records import RawRecord, RecordKind
 
@@ -53,7 +54,7 @@ def test_arbitrary_inputs_never_raise_and_each_plot_gives_one_row(steps: list[tu
         elif step[0] == "tare":
             pipeline.on_control(ControlEvent.tare(mono, wall))
         else:
-            gap = {"source": "socem", "start_mono_ns": mono - dt_ns, "end_mono_ns": mono, "reason": "lost"}
+            gap = Gap("socem", mono - dt_ns, mono, "lost")
             pipeline.on_gap(gap)
     pipeline.finish(mono + 1)
     assert [row["plot_id"] for row in sink.rows] == [plot_id for plot_id, _ in started]  # in start order

@@ -4,12 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 from stemflex.config.processing import ProcessingSettings
-from stemflex.daemon.pipeline.plot_result import compute_plot_result, csv_row
+from stemflex.daemon.pipeline.plot_result import PlotResult, compute_plot_result
 from stemflex.daemon.pipeline.tracker import FinishedPlot, PlotGeometry
+from stemflex.daemon.results import plots_csv
 from stemflex.daemon.results.plots_csv import COLUMNS
 from stemflex.solver.curve import force_curve
 
 WALL = 1_780_000_000_000_000_000
+
+
+def csv_row(result: PlotResult) -> dict[str, str]:
+    return plots_csv.csv_row(result.row(""))
 
 
 def finished(x: np.ndarray | None, fx: np.ndarray, extra: dict[str, str] | None = None) -> FinishedPlot:

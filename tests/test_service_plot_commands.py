@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 from stemflex.config.settings import load_settings
-from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.pipeline.core import Pipeline
-from stemflex.daemon.pipeline.sink import MemorySink
+from stemflex.daemon.results.memory_sink import MemorySink
 from stemflex.daemon.service.plot_commands import PlotCommands
 from stemflex.daemon.service.plot_plan import PlotPlan
 

@@ -75,14 +75,7 @@ class _Recorder:
         if isinstance(item, Gap):
             self.process()
             self.gaps += 1
-            msg = {
-                "source": item.source_name,
-                "start_mono_ns": item.start_mono_ns,
-                "end_mono_ns": item.end_mono_ns,
-                "reason": item.reason,
-                "detail": item.detail,
-            }
-            self.writer.write_json(topics.GAP, msg, item.end_mono_ns)
+            self.writer.write_json(topics.GAP, item.to_json(), item.end_mono_ns)
             return
         name, record = item
         self.writer.write_raw(name, record)
@@ -92,7 +85,7 @@ class _Recorder:
     def process(self) -> None:
         """Decode the logged records of the run as one batch; log their samples and rejections."""
         from stemflex.daemon.pipeline import output_topics as out
-        from stemflex.daemon.pipeline.sink import LogSink, emit_samples
+        from stemflex.daemon.pipeline.sink import LogSink
 
         batch = self.run.take()
         if batch is None:
@@ -103,13 +96,14 @@ class _Recorder:
             now = int(mono[i])
             self.rejected[why.reason] += 1
             source = batch.source_name(i)
-            message = {"source": source, "reason": why.reason, "detail": why.detail, "t_mono_ns": now}
-            self.writer.write_json(out.REJECTION, message, now)
+            message = out.RejectedRecord(source=source, reason=why.reason, detail=why.detail, t_mono_ns=now)
+            self.writer.write_json(out.REJECTION, message.to_json(), now)
+        sink = LogSink(self.writer, None)
         for kind, topic, key, cols in (
             ("position", out.SAMPLES_POSITION, "position_mm", result.positions),
             ("force", out.SAMPLES_FORCE, "force_n", result.forces),
         ):
-            emit_samples(LogSink(self.writer, None), topic, key, batch.names, cols, mono, 0, len(cols))
+            sink.emit_samples(topic, key, batch.names, cols, mono, 0, len(cols))
             self.samples[kind] += len(cols)
         if len(result.forces):
             self.last_force = float(result.forces.value[-1])
@@ -123,7 +117,8 @@ class _Recorder:
         from stemflex.daemon.pipeline import output_topics as out
 
         cal = self.chain.calibration()
-        self.writer.write_json(out.CALIBRATION, {"cause": "start", "calibration": cal}, now_ns)
+        message = out.CalibrationMessage(cause="start", calibration=cal)
+        self.writer.write_json(out.CALIBRATION, message.to_json(), now_ns)
         self.writer.set_metadata(topics.METADATA_CALIBRATION, {"json": json.dumps(cal)})
 
     def readout(self, elapsed_s: float, rate: float) -> str:

@@ -35,9 +35,9 @@ def run(args: argparse.Namespace) -> int:
         from stemflex.daemon.replay.reprocess import write_rows_csv
 
         if str(args.plots) == "-":
-            from stemflex.daemon.cli.replay import _write_stdout_csv
+            from stemflex.daemon.results.plots_csv import write_rows
 
-            _write_stdout_csv(rows)
+            write_rows(rows, sys.stdout)
         else:
             write_rows_csv(rows, args.plots)
         print(f"{len(rows)} plots exported", file=sys.stderr)

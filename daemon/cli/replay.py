@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import time
@@ -80,18 +79,6 @@ class ProgressBar:
             self._draw(time.perf_counter())
             self.stream.write("\n")
             self.stream.flush()
-
-
-def _write_stdout_csv(rows: list[dict[str, str]]) -> None:
-    from stemflex.daemon.results.plots_csv import COLUMNS
-
-    columns = list(COLUMNS)
-    for row in rows:
-        columns += [k for k in row if k not in columns]
-    writer = csv.writer(sys.stdout, lineterminator="\n")
-    writer.writerow(columns)
-    for row in rows:
-        writer.writerow([row.get(c, "") for c in columns])
 
 
 def _summary(results: list, seconds: float) -> dict:
@@ -193,7 +180,9 @@ def run(args: argparse.Namespace) -> int:
         write_rows_csv(rows, args.output)
     else:
         try:
-            _write_stdout_csv(rows)
+            from stemflex.daemon.results.plots_csv import write_rows
+
+            write_rows(rows, sys.stdout)
             sys.stdout.flush()
         except BrokenPipeError:  # piped into `head`: the reader left
             import os

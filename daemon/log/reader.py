@@ -27,7 +27,8 @@ from typing import Any
 from mcap.data_stream import ReadDataStream
 from mcap.records import Channel, Metadata, Schema
 from stemflex.daemon.log import topics as topics
-from stemflex.daemon.pipeline.control_events import ControlEvent, ControlEventError
+from stemflex.daemon.log.control_events import ControlEvent, ControlEventError
+from stemflex.drivers.acquisition import Gap
 from stemflex.drivers.records import CanFlags, RawRecord, RecordKind
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -115,7 +116,7 @@ class RecordedMessage:
 
 
 # An input of the pipeline: ("raw", log_time_ns, source_name, RawRecord),
-# ("control", log_time_ns, "", ControlEvent) or ("gap", log_time_ns, source_name, dict)
+# ("control", log_time_ns, "", ControlEvent) or ("gap", log_time_ns, source name, Gap)
 Input = tuple[str, int, str, Any]
 # (buffer, start, end, log_time_ns, publish_time_ns) -> the item to yield
 Converter = Callable[[bytes, int, int, int, int], Any]
@@ -513,10 +514,14 @@ def _control(buf: bytes, start: int, end: int, log_time: int, publish_time: int)
 
 
 def _gap(buf: bytes, start: int, end: int, log_time: int, publish_time: int) -> Input:
-    gap = topics.decode_json(buf[start:end])
-    if not isinstance(gap, dict):
+    data = topics.decode_json(buf[start:end])
+    if not isinstance(data, dict):
         raise ValueError("a gap must be a JSON object")
-    return ("gap", log_time, str(gap.get("source", "")), gap)
+    try:
+        gap = Gap.from_json(data)
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"not a gap: {exc!r}") from exc
+    return ("gap", log_time, gap.source, gap)
 
 
 def input_converter(info: ChannelInfo) -> Converter | None:

@@ -6,9 +6,10 @@ and the ``clock`` metadata record gives wall - monotonic at the file's start.
 
 Inputs (what replay feeds back into the pipeline): ``/raw/<source>`` (``RawRecord.encode()`` bytes,
 message encoding ``stemflex.raw.v1``, no schema: the layout is in the channel metadata),
-``/control`` and ``/gap`` (JSON). Outputs are JSON topics with JSON schemas, defined by their
-producers as :class:`JsonTopic` constants; ``/log`` uses Foxglove's ``foxglove.Log`` schema so a log
-viewer shows it as a log panel.
+``/control`` (:class:`ControlEvent`) and ``/gap`` (the drivers' :class:`Gap`), JSON. Outputs are
+JSON topics too, defined by their producers as :class:`JsonTopic` constants over a typed model
+(:class:`Message`) whose JSON schema is derived, never written by hand; ``/log`` uses Foxglove's
+``foxglove.Log`` schema so a log viewer shows it as a log panel.
 """
 
 from __future__ import annotations
@@ -17,6 +18,10 @@ import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+from stemflex.daemon.log.control_events import ControlEvent
+from stemflex.drivers.acquisition import Gap
 
 RAW_TOPIC_PREFIX = "/raw/"
 RAW_ENCODING = "stemflex.raw.v1"
@@ -106,88 +111,98 @@ def decode_json(data: bytes) -> dict[str, Any]:
     return json.loads(data)
 
 
+class Message(BaseModel):
+    """Base of the JSON messages of a log: a typed model that gives the message (``to_json``) and its
+    JSON schema (``JsonTopic.of``). Field order is the key order of the JSON."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    def to_json(self) -> dict[str, Any]:
+        """The message as JSON-ready values (NaN stays NaN: ``encode_json`` writes it as null)."""
+        return self.model_dump()
+
+
+def _inline(node: Any, defs: dict[str, Any]) -> Any:
+    """The schema with ``$ref`` to ``$defs`` inlined and ``anyOf [X, null]`` as ``type: [X, "null"]``
+    (the plain form JSON-schema viewers such as Foxglove read)."""
+    if isinstance(node, list):
+        return [_inline(v, defs) for v in node]
+    if not isinstance(node, dict):
+        return node
+    if "$ref" in node:
+        target = _inline(defs[node["$ref"].rsplit("/", 1)[-1]], defs)
+        return {**target, **{k: _inline(v, defs) for k, v in node.items() if k != "$ref"}}
+    out = {k: _inline(v, defs) for k, v in node.items() if k != "$defs"}
+    options = out.get("anyOf")
+    if isinstance(options, list) and len(options) == 2 and {"type": "null"} in options:
+        other = next(o for o in options if o != {"type": "null"})
+        if set(other) == {"type"} and isinstance(other["type"], str):
+            del out["anyOf"]
+            out["type"] = [other["type"], "null"]
+    return out
+
+
+def json_schema_of(message_type: type, title: str) -> dict[str, Any]:
+    """The JSON schema (draft 2020-12, references inlined) of a message type: a ``Message`` model
+    or a dataclass (pydantic derives both)."""
+    raw = TypeAdapter(message_type).json_schema()
+    body = _inline(raw, raw.get("$defs", {}))
+    body.pop("title", None)
+    body.pop("description", None)
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title, **body}
+
+
 @dataclass(frozen=True)
 class JsonTopic:
-    """A JSON topic and its JSON schema (Foxglove opens channels with ``jsonschema`` schemas)."""
+    """A JSON topic, the type of its messages and their JSON schema (Foxglove opens channels with
+    ``jsonschema`` schemas)."""
 
     name: str
     schema_name: str
     schema: dict[str, Any] = field(hash=False, compare=False)
+    message_type: type | None = field(default=None, hash=False, compare=False)
 
     def __post_init__(self) -> None:
         if not self.name.startswith("/"):
             raise ValueError(f"topic name must start with '/': {self.name!r}")
 
+    @classmethod
+    def of(cls, name: str, schema_name: str, message_type: type, title: str) -> JsonTopic:
+        """The topic whose schema is derived from ``message_type`` (never written by hand)."""
+        return cls(name, schema_name, json_schema_of(message_type, title), message_type)
+
     def schema_bytes(self) -> bytes:
         return json.dumps(self.schema, separators=(",", ":")).encode()
 
 
-def object_schema(title: str, properties: dict[str, Any], required: list[str]) -> dict[str, Any]:
-    """A JSON-schema object (draft 2020-12), the form Foxglove reads for a JSON channel."""
-    return {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": title,
-        "type": "object",
-        "properties": properties,
-        "required": required,
-    }
-
-
-CONTROL = JsonTopic(
-    "/control",
-    "stemflex.ControlEvent",
-    object_schema(
-        "A control input: plot start/end, tare",
-        {
-            "kind": {"type": "string", "enum": ["plot_start", "plot_end", "tare"]},
-            "t_mono_ns": {"type": "integer", "description": "host monotonic clock, ns"},
-            "t_wall_ns": {"type": "integer", "description": "host wall clock, ns since the epoch"},
-            "plot_id": {"type": ["string", "null"]},
-            "overrides": {"type": ["object", "null"], "description": "length_mm height_mm spacing_mm beams"},
-            "extra": {"type": ["object", "null"], "description": "the plot plan's other columns"},
-            "reason": {"type": ["string", "null"]},
-        },
-        ["kind", "t_mono_ns"],
-    ),
+CONTROL = JsonTopic.of(
+    "/control", "stemflex.ControlEvent", ControlEvent, "A control input: plot start/end, tare"
+)
+GAP = JsonTopic.of(
+    "/gap", "stemflex.Gap", Gap, "A stretch of time in which a source delivered nothing (lost, reopening)"
 )
 
-GAP = JsonTopic(
-    "/gap",
-    "stemflex.Gap",
-    object_schema(
-        "A stretch of time in which a source delivered nothing (lost, reopening)",
-        {
-            "source": {"type": "string", "description": "the source that was lost"},
-            "start_mono_ns": {"type": "integer"},
-            "end_mono_ns": {"type": ["integer", "null"]},
-            "reason": {"type": "string"},
-        },
-        ["source"],
-    ),
-)
 
-# foxglove.Log: https://docs.foxglove.dev/docs/visualization/message-schemas/log
+class LogTime(Message):
+    """Wall-clock time of a log record: whole seconds since the epoch and the ns within."""
+
+    sec: int
+    nsec: int
+
+
+class LogMessage(Message):
+    """A log record as ``foxglove.Log`` (https://docs.foxglove.dev/docs/visualization/message-schemas/log)."""
+
+    timestamp: LogTime
+    level: int = Field(ge=0, le=5, description="1 DEBUG ... 5 FATAL")
+    message: str
+    name: str
+    file: str
+    line: int = Field(ge=0)
+
+
 LOG_LEVELS = {"DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "CRITICAL": 5}
-LOG = JsonTopic(
-    "/log",
-    "foxglove.Log",
-    object_schema(
-        "A log message (foxglove.Log)",
-        {
-            "timestamp": {
-                "type": "object",
-                "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
-                "required": ["sec", "nsec"],
-            },
-            "level": {"type": "integer", "minimum": 0, "maximum": 5, "description": "1 DEBUG ... 5 FATAL"},
-            "message": {"type": "string"},
-            "name": {"type": "string"},
-            "file": {"type": "string"},
-            "line": {"type": "integer", "minimum": 0},
-        },
-        ["timestamp", "level", "message", "name", "file", "line"],
-    ),
-)
+LOG = JsonTopic.of("/log", "foxglove.Log", LogMessage, "A log message (foxglove.Log)")
 
 INPUT_TOPICS = (CONTROL.name, GAP.name)  # plus every /raw/<source>
 
@@ -196,11 +211,11 @@ def log_message(
     level_name: str, message: str, name: str, wall_ns: int, file: str = "", line: int = 0
 ) -> dict[str, Any]:
     """A ``foxglove.Log`` message (timestamp in wall-clock sec/nsec, as log viewers expect)."""
-    return {
-        "timestamp": {"sec": wall_ns // 1_000_000_000, "nsec": wall_ns % 1_000_000_000},
-        "level": LOG_LEVELS.get(level_name, 0),
-        "message": message,
-        "name": name,
-        "file": file,
-        "line": line,
-    }
+    return LogMessage(
+        timestamp=LogTime(sec=wall_ns // 1_000_000_000, nsec=wall_ns % 1_000_000_000),
+        level=LOG_LEVELS.get(level_name, 0),
+        message=message,
+        name=name,
+        file=file,
+        line=line,
+    ).to_json()

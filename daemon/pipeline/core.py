@@ -11,23 +11,25 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Mapping
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 from stemflex.config.processing import ProcessingSettings
+from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.pipeline import output_topics as topics
-from stemflex.daemon.pipeline.control_events import ControlEvent
-from stemflex.daemon.pipeline.plot_result import PlotResult, compute_plot_result, csv_row
-from stemflex.daemon.pipeline.sink import PipelineSink, emit_samples
+from stemflex.daemon.pipeline.output_topics import CalibrationMessage, RejectedRecord
+from stemflex.daemon.pipeline.plot_result import PlotResult, compute_plot_result, plot_event
+from stemflex.daemon.pipeline.sink import PipelineSink
 from stemflex.daemon.pipeline.tracker import OpenPlot, PlotGeometry
+from stemflex.drivers.acquisition import Gap
 from stemflex.drivers.chain import ChainOutput, SampleColumns
 from stemflex.drivers.record_batch import RecordBatch
 from stemflex.drivers.records import RawRecord, Rejection, Signal
 
+if TYPE_CHECKING:
+    from stemflex.config.settings import Settings
+
 log = logging.getLogger(__name__)
-
-
 
 class Chain(Protocol):
     """What the pipeline needs of stemflex.drivers.chain.SignalChain."""
@@ -39,23 +41,6 @@ class Chain(Protocol):
     def calibration(self) -> dict[str, Any]: ...
 
 
-def _gap_fields(gap: Any) -> tuple[str, int | None, int | None, str]:
-    """(source, start_mono_ns, end_mono_ns, reason) of a drivers Gap or its recorded JSON dict."""
-    if isinstance(gap, Mapping):
-        return (
-            str(gap.get("source", gap.get("source_name", ""))),
-            gap.get("start_mono_ns"),
-            gap.get("end_mono_ns"),
-            str(gap.get("reason", "")),
-        )
-    return (
-        str(getattr(gap, "source_name", getattr(gap, "source", ""))),
-        getattr(gap, "start_mono_ns", None),
-        getattr(gap, "end_mono_ns", None),
-        str(getattr(gap, "reason", "")),
-    )
-
-
 # where the open plot ends inside a batch: (record index, reason, end time s, keep samples until s)
 _PlotEnd = tuple[int, str, float, float | None]
 
@@ -64,12 +49,19 @@ class Pipeline:
     """``Pipeline(settings, sink)``: settings is the daemon's Settings (``.processing``, ``.sources``,
     ``.calibration``); or pass a ProcessingSettings and a ready ``chain=``."""
 
-    def __init__(self, settings: Any, sink: PipelineSink, *, chain: Chain | None = None) -> None:
-        processing = settings if isinstance(settings, ProcessingSettings) else settings.processing
-        if chain is None:
-            from stemflex.drivers.chain import SignalChain
+    def __init__(
+        self, settings: Settings | ProcessingSettings, sink: PipelineSink, *, chain: Chain | None = None
+    ) -> None:
+        if isinstance(settings, ProcessingSettings):
+            processing = settings
+            if chain is None:
+                raise TypeError("Pipeline(ProcessingSettings, ...) needs a chain=")
+        else:
+            processing = settings.processing
+            if chain is None:
+                from stemflex.drivers.chain import SignalChain
 
-            chain = SignalChain(settings.sources, settings.calibration)
+                chain = SignalChain(settings.sources, settings.calibration)
         self.processing: ProcessingSettings = processing
         self.chain: Chain = chain
         self.sink = sink
@@ -184,7 +176,7 @@ class Pipeline:
         ):
             a, b = np.searchsorted(cols.record, (first, end))
             if b > a:
-                emit_samples(self.sink, topic, key, batch.names, cols, mono, int(a), int(b))
+                self.sink.emit_samples(topic, key, batch.names, cols, mono, int(a), int(b))
 
     def on_control(self, event: ControlEvent) -> None:
         """A control event (already logged by the caller)."""
@@ -210,13 +202,12 @@ class Pipeline:
                 self.plot.tares += 1
             self._emit_calibration("tare", calibration, now)
 
-    def on_gap(self, gap: Any) -> None:
-        """A stretch in which a source delivered nothing (drivers Gap or its JSON form)."""
+    def on_gap(self, gap: Gap) -> None:
+        """A stretch in which a source delivered nothing (live, or read back from ``/gap``)."""
         self.gaps += 1
-        source, _start, end, reason = _gap_fields(gap)
-        if self.plot is not None and (end is None or end >= self.plot.start_mono_ns):
+        if self.plot is not None and gap.end_mono_ns >= self.plot.start_mono_ns:
             self.plot.gaps += 1
-            log.warning("gap in %s during plot %s (%s)", source, self.plot.plot_id, reason)
+            log.warning("gap in %s during plot %s (%s)", gap.source, self.plot.plot_id, gap.reason)
 
     def finish(self, t_mono_ns: int) -> None:
         """End of input (shutdown, end of a replayed log): an open plot ends as interrupted."""
@@ -241,7 +232,7 @@ class Pipeline:
             "state": "plot" if self.plot is not None else "idle",
             "plot": plot,
             "plots_finished": self.plots_finished,
-            "last_result": None if self.last_result is None else self.last_result.result_message(),
+            "last_result": None if self.last_result is None else self.last_result.result_message().to_json(),
             "records": self.records,
             "samples": dict(self.samples),
             "rejected": dict(self.rejected),
@@ -258,15 +249,20 @@ class Pipeline:
     def _wall_at(self, t_s: float) -> int:
         return round(t_s * 1e9) + self._wall_minus_mono_ns
 
-    def _emit_calibration(self, cause: str, calibration: dict[str, Any], now: int) -> None:
+    def _emit_calibration(
+        self, cause: Literal["start", "tare"], calibration: dict[str, Any], now: int
+    ) -> None:
         self._calibration_sent = True
-        self.sink.emit(topics.CALIBRATION, {"cause": cause, "calibration": calibration}, now)
+        message = CalibrationMessage(cause=cause, calibration=calibration)
+        self.sink.emit(topics.CALIBRATION, message.to_json(), now)
 
     def _reject(self, source_name: str, rejection: Rejection, now: int) -> None:
         self.rejected[rejection.reason] = self.rejected.get(rejection.reason, 0) + 1
         self.sink.emit(
             topics.REJECTION,
-            {"source": source_name, "reason": rejection.reason, "detail": rejection.detail, "t_mono_ns": now},
+            RejectedRecord(
+                source=source_name, reason=rejection.reason, detail=rejection.detail, t_mono_ns=now
+            ).to_json(),
             now,
         )
 
@@ -285,22 +281,10 @@ class Pipeline:
             self.processing.plots,
             last_position=self._last_position,
         )
-        self.sink.emit(
-            topics.PLOT,
-            {
-                "event": "start",
-                "plot_id": event.plot_id,
-                "t_mono_ns": event.t_mono_ns,
-                "t_wall_ns": event.t_wall_ns,
-                "reason": "",
-                "length_mm": geometry.length_mm,
-                "height_mm": geometry.height_mm,
-                "spacing_mm": geometry.spacing_mm,
-                "beams": geometry.beams,
-                "samples": 0,
-            },
-            event.t_mono_ns,
+        start = plot_event(
+            "start", event.plot_id, event.t_mono_ns, event.t_wall_ns, "", geometry, 0
         )
+        self.sink.emit(topics.PLOT, start.to_json(), event.t_mono_ns)
 
     def _end_plot(
         self, end_mono_ns: int, end_wall_ns: int, reason: str, now: int, until_t_s: float | None = None
@@ -317,28 +301,14 @@ class Pipeline:
             result.flag("processing_error")
             result.error = f"{type(exc).__name__}: {exc}"
         self.last_processing_s = time.process_time() - started
-        g = plot.geometry
-        self.sink.emit(
-            topics.PLOT,
-            {
-                "event": "end",
-                "plot_id": plot.plot_id,
-                "t_mono_ns": end_mono_ns,
-                "t_wall_ns": end_wall_ns,
-                "reason": reason,
-                "length_mm": g.length_mm,
-                "height_mm": g.height_mm,
-                "spacing_mm": g.spacing_mm,
-                "beams": g.beams,
-                "samples": int(plot.force_n.size),
-            },
-            now,
-        )
-        self.sink.emit(topics.PEAKS, result.peaks_message(), now)
-        self.sink.emit(topics.RESULT, result.result_message(), now)
+        end = result.end_message()
+        peaks, summary = result.peaks_message(), result.result_message()
+        self.sink.emit(topics.PLOT, end.to_json(), now)
+        self.sink.emit(topics.PEAKS, peaks.to_json(), now)
+        self.sink.emit(topics.RESULT, summary.to_json(), now)
         self.last_result = result
         self.plots_finished += 1
-        self.sink.plot_finished(csv_row(result))
+        self.sink.plot_finished(result.row(self.sink.mcap_file))
 
 
 def _at_record(cols: SampleColumns, record: int, source: int) -> SampleColumns:

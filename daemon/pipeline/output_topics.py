@@ -1,123 +1,123 @@
-"""The pipeline's output topics (JSON with JSON schemas, so Foxglove can open and plot them).
+"""The pipeline's output topics and the typed model of each one's messages (JSON with JSON schemas
+derived from the models, so Foxglove can open and plot them).
 
 Every output's ``log_time`` is the host monotonic clock in ns of the input that produced it.
-Units: forces N, positions mm, times s (``t_s``, host monotonic) or ns (``*_ns``).
+Units: forces N, positions mm, times s (``t_s``, host monotonic) or ns (``*_ns``). Samples are many
+(2+2 kHz): the pipeline hands them over in columns and builds their JSON without a model object
+each (``sink.sample_messages``); ``ForceSample``/``PositionSample`` still give their schema and
+field names.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
-from stemflex.daemon.log.topics import JsonTopic, object_schema
-
-_NUM = {"type": "number"}
-_NUM_OR_NULL = {"type": ["number", "null"]}
-_STR = {"type": "string"}
-_INT = {"type": "integer"}
-_INT_OR_NULL = {"type": ["integer", "null"]}
+from pydantic import Field
+from stemflex.daemon.log.topics import JsonTopic, Message
 
 
-def _sample_schema(title: str, value_key: str, unit: str) -> dict[str, Any]:
-    return object_schema(
-        title,
-        {
-            "source": _STR,
-            "t_s": {"type": "number", "description": "host monotonic time, s"},
-            "device_t_s": {"type": ["number", "null"], "description": "device clock, s"},
-            value_key: {"type": "number", "description": unit},
-        },
-        ["source", "t_s", value_key],
-    )
+class ForceSample(Message):
+    """Horizontal bar force Fx of one sample."""
+
+    source: str
+    t_s: float = Field(description="host monotonic time, s")
+    device_t_s: float | None = Field(description="device clock, s")
+    force_n: float = Field(description="N")
 
 
-SAMPLES_FORCE = JsonTopic(
-    "/samples/force", "stemflex.ForceSample", _sample_schema("Horizontal bar force Fx", "force_n", "N")
+class PositionSample(Message):
+    """Bar travel of one sample."""
+
+    source: str
+    t_s: float = Field(description="host monotonic time, s")
+    device_t_s: float | None = Field(description="device clock, s")
+    position_mm: float = Field(description="mm")
+
+
+class RejectedRecord(Message):
+    """A raw record kept in the log but not decoded, and why."""
+
+    source: str
+    reason: str
+    detail: str
+    t_mono_ns: int
+
+
+class CalibrationMessage(Message):
+    """The signal chain's calibration (at start and after each tare)."""
+
+    cause: Literal["start", "tare"]
+    calibration: dict[str, Any]
+
+
+class PlotEvent(Message):
+    """A plot started or ended (geometry in mm; ``samples``: force samples, 0 at the start)."""
+
+    event: Literal["start", "end"]
+    plot_id: str
+    t_mono_ns: int
+    t_wall_ns: int
+    reason: str
+    length_mm: float
+    height_mm: float
+    spacing_mm: float
+    beams: int | None
+    samples: int
+
+
+class PeaksMessage(Message):
+    """The stem peaks found in a plot (Fx against bar travel) and how many of the first were used."""
+
+    plot_id: str
+    x_mm: list[float | None]
+    fx_n: list[float | None]
+    t_s: list[float | None]
+    used: int = Field(description="the first m peaks are averaged")
+    noise_n: float | None
+    prominence_n: float | None
+
+
+class ResultMessage(Message):
+    """A plot's EI (N*mm^2) and its quality flags (None where unknown)."""
+
+    plot_id: str
+    length_mm: float
+    height_mm: float
+    spacing_mm: float
+    spacing_estimated_mm: float | None
+    beams: int | None
+    peaks_found: int
+    u: int | None
+    m: int | None
+    fx_peak_n: float | None
+    f_peak_n: float | None
+    ei_n_mm2: float | None
+    noise_n: float | None
+    spread: float | None = Field(description="relative std of the m peaks")
+    model: str
+    flags: list[str]
+    error: str
+    end_reason: str
+
+
+SAMPLES_FORCE = JsonTopic.of("/samples/force", "stemflex.ForceSample", ForceSample, "Horizontal bar force Fx")
+SAMPLES_POSITION = JsonTopic.of("/samples/position", "stemflex.PositionSample", PositionSample, "Bar travel")
+REJECTION = JsonTopic.of(
+    "/rejection", "stemflex.Rejection", RejectedRecord, "A raw record kept but not decoded"
 )
-SAMPLES_POSITION = JsonTopic(
-    "/samples/position", "stemflex.PositionSample", _sample_schema("Bar travel", "position_mm", "mm")
-)
-REJECTION = JsonTopic(
-    "/rejection",
-    "stemflex.Rejection",
-    object_schema(
-        "A raw record kept but not decoded",
-        {"source": _STR, "reason": _STR, "detail": _STR, "t_mono_ns": _INT},
-        ["source", "reason"],
-    ),
-)
-CALIBRATION = JsonTopic(
+CALIBRATION = JsonTopic.of(
     "/calibration",
     "stemflex.Calibration",
-    object_schema(
-        "The signal chain's calibration (at start and after each tare)",
-        {"cause": {"type": "string", "enum": ["start", "tare"]}, "calibration": {"type": "object"}},
-        ["cause", "calibration"],
-    ),
+    CalibrationMessage,
+    "The signal chain's calibration (at start and after each tare)",
 )
-PLOT = JsonTopic(
-    "/plot",
-    "stemflex.PlotEvent",
-    object_schema(
-        "A plot started or ended",
-        {
-            "event": {"type": "string", "enum": ["start", "end"]},
-            "plot_id": _STR,
-            "t_mono_ns": _INT,
-            "t_wall_ns": _INT,
-            "reason": _STR,
-            "length_mm": _NUM,
-            "height_mm": _NUM,
-            "spacing_mm": _NUM,
-            "beams": _INT_OR_NULL,
-            "samples": _INT,
-        },
-        ["event", "plot_id", "t_mono_ns"],
-    ),
-)
-PEAKS = JsonTopic(
+PLOT = JsonTopic.of("/plot", "stemflex.PlotEvent", PlotEvent, "A plot started or ended")
+PEAKS = JsonTopic.of(
     "/peaks",
     "stemflex.Peaks",
-    object_schema(
-        "The stem peaks found in a plot (Fx against bar travel) and the first m used",
-        {
-            "plot_id": _STR,
-            "x_mm": {"type": "array", "items": _NUM},
-            "fx_n": {"type": "array", "items": _NUM},
-            "t_s": {"type": "array", "items": _NUM},
-            "used": {"type": "integer", "description": "the first m peaks are averaged"},
-            "noise_n": _NUM_OR_NULL,
-            "prominence_n": _NUM_OR_NULL,
-        },
-        ["plot_id", "x_mm", "fx_n"],
-    ),
+    PeaksMessage,
+    "The stem peaks found in a plot (Fx against bar travel) and the first m used",
 )
-RESULT = JsonTopic(
-    "/result",
-    "stemflex.PlotResult",
-    object_schema(
-        "A plot's EI and its quality flags",
-        {
-            "plot_id": _STR,
-            "length_mm": _NUM,
-            "height_mm": _NUM,
-            "spacing_mm": _NUM,
-            "spacing_estimated_mm": _NUM_OR_NULL,
-            "beams": _INT_OR_NULL,
-            "peaks_found": _INT,
-            "u": _INT_OR_NULL,
-            "m": _INT_OR_NULL,
-            "fx_peak_n": _NUM_OR_NULL,
-            "f_peak_n": _NUM_OR_NULL,
-            "ei_n_mm2": _NUM_OR_NULL,
-            "noise_n": _NUM_OR_NULL,
-            "spread": {"type": ["number", "null"], "description": "relative std of the m peaks"},
-            "model": _STR,
-            "flags": {"type": "array", "items": _STR},
-            "error": _STR,
-            "end_reason": _STR,
-        },
-        ["plot_id", "flags"],
-    ),
-)
+RESULT = JsonTopic.of("/result", "stemflex.PlotResult", ResultMessage, "A plot's EI and its quality flags")
 
 OUTPUT_TOPICS = (SAMPLES_FORCE, SAMPLES_POSITION, REJECTION, CALIBRATION, PLOT, PEAKS, RESULT)

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from stemflex.config.processing import ProcessingSettings
+from stemflex.daemon.pipeline.output_topics import PeaksMessage, PlotEvent, ResultMessage
 from stemflex.daemon.pipeline.peaks import StemPeaks, find_stem_peaks
-from stemflex.daemon.pipeline.tracker import FinishedPlot
-from stemflex.daemon.results.plots_csv import DECIMALS, format_float, format_int, iso_utc
+from stemflex.daemon.pipeline.plot_row import PlotRow, plot_row
+from stemflex.daemon.pipeline.tracker import FinishedPlot, PlotGeometry
 from stemflex.solver import models
 from stemflex.solver.flags import flag_names
 
@@ -88,40 +89,76 @@ class PlotResult:
     def peaks_found(self) -> int:
         return 0 if self.peaks is None else len(self.peaks)
 
-    def result_message(self) -> dict[str, Any]:
+    def result_message(self) -> ResultMessage:
         g = self.plot.geometry
-        return {
-            "plot_id": self.plot.plot_id,
-            "length_mm": g.length_mm,
-            "height_mm": g.height_mm,
-            "spacing_mm": g.spacing_mm,
-            "spacing_estimated_mm": _num(self.spacing_estimated_mm),
-            "beams": g.beams,
-            "peaks_found": self.peaks_found,
-            "u": self.u,
-            "m": self.m,
-            "fx_peak_n": _num(self.fx_peak_n),
-            "f_peak_n": _num(self.f_peak_n),
-            "ei_n_mm2": _num(self.ei_n_mm2),
-            "noise_n": None if self.peaks is None else _num(self.peaks.noise_n),
-            "spread": _num(self.spread),
-            "model": self.model,
-            "flags": list(self.flags),
-            "error": self.error,
-            "end_reason": self.plot.end_reason,
-        }
+        return ResultMessage(
+            plot_id=self.plot.plot_id,
+            length_mm=g.length_mm,
+            height_mm=g.height_mm,
+            spacing_mm=g.spacing_mm,
+            spacing_estimated_mm=_num(self.spacing_estimated_mm),
+            beams=g.beams,
+            peaks_found=self.peaks_found,
+            u=self.u,
+            m=self.m,
+            fx_peak_n=_num(self.fx_peak_n),
+            f_peak_n=_num(self.f_peak_n),
+            ei_n_mm2=_num(self.ei_n_mm2),
+            noise_n=None if self.peaks is None else _num(self.peaks.noise_n),
+            spread=_num(self.spread),
+            model=self.model,
+            flags=list(self.flags),
+            error=self.error,
+            end_reason=self.plot.end_reason,
+        )
 
-    def peaks_message(self) -> dict[str, Any]:
+    def start_message(self) -> PlotEvent:
+        p = self.plot
+        return plot_event("start", p.plot_id, p.start_mono_ns, p.start_wall_ns, "", p.geometry, 0)
+
+    def end_message(self) -> PlotEvent:
+        p = self.plot
+        return plot_event(
+            "end", p.plot_id, p.end_mono_ns, p.end_wall_ns, p.end_reason, p.geometry, int(p.force_n.size)
+        )
+
+    def row(self, mcap_file: str) -> PlotRow:
+        """The plots.csv row (typed), from the messages the plot's end logs."""
+        return plot_row(
+            self.start_message(), self.end_message(), self.peaks_message(), self.result_message(),
+            self.plot.extra, mcap_file,
+        )  # fmt: skip
+
+    def peaks_message(self) -> PeaksMessage:
         p = self.peaks
-        return {
-            "plot_id": self.plot.plot_id,
-            "x_mm": [] if p is None else [_num(v) for v in p.x_mm],
-            "fx_n": [] if p is None else [_num(v) for v in p.fx_n],
-            "t_s": [] if p is None else [_num(v) for v in p.t_s],
-            "used": self.used,
-            "noise_n": None if p is None else _num(p.noise_n),
-            "prominence_n": None if p is None else _num(p.prominence_n),
-        }
+        return PeaksMessage(
+            plot_id=self.plot.plot_id,
+            x_mm=[] if p is None else [_num(v) for v in p.x_mm],
+            fx_n=[] if p is None else [_num(v) for v in p.fx_n],
+            t_s=[] if p is None else [_num(v) for v in p.t_s],
+            used=self.used,
+            noise_n=None if p is None else _num(p.noise_n),
+            prominence_n=None if p is None else _num(p.prominence_n),
+        )
+
+
+def plot_event(
+    event: Literal["start", "end"], plot_id: str, t_mono_ns: int, t_wall_ns: int, reason: str,
+    geometry: PlotGeometry, samples: int,
+) -> PlotEvent:  # fmt: skip
+    """A ``/plot`` message (``samples``: the plot's force samples, 0 at its start)."""
+    return PlotEvent(
+        event=event,
+        plot_id=plot_id,
+        t_mono_ns=t_mono_ns,
+        t_wall_ns=t_wall_ns,
+        reason=reason,
+        length_mm=geometry.length_mm,
+        height_mm=geometry.height_mm,
+        spacing_mm=geometry.spacing_mm,
+        beams=geometry.beams,
+        samples=samples,
+    )
 
 
 def _num(v: float) -> float | None:
@@ -273,36 +310,3 @@ def _solver_failed(result: PlotResult, solved: Any) -> PlotResult:
         result.flag(name)
     result.error = str(solved.error[0])
     return result
-
-
-def csv_row(result: PlotResult) -> dict[str, str]:
-    """The plots.csv row of a result: the standard columns (fixed formats), then the plan's columns.
-
-    ``mcap_file`` is left empty for the sink to fill. A plan column named like a standard one is
-    kept under ``plan_<name>`` so it can never overwrite a measured value.
-    """
-    p = result.plot
-    g = p.geometry
-    fx_peaks = [] if result.peaks is None else result.peaks.fx_n
-    row = {
-        "plot_id": p.plot_id,
-        "start_time": iso_utc(p.start_wall_ns),
-        "end_time": iso_utc(p.end_wall_ns),
-        "length_mm": format_float(g.length_mm, DECIMALS["length_mm"]),
-        "height_mm": format_float(g.height_mm, DECIMALS["height_mm"]),
-        "spacing_mm": format_float(g.spacing_mm, DECIMALS["spacing_mm"]),
-        "spacing_estimated_mm": format_float(result.spacing_estimated_mm, DECIMALS["spacing_estimated_mm"]),
-        "beams": format_int(g.beams),
-        "u": format_int(result.u),
-        "m": format_int(result.m),
-        "fx_peaks_n": ";".join(format_float(float(v), DECIMALS["fx_peaks_n"]) for v in fx_peaks),
-        "fx_peak_n": format_float(result.fx_peak_n, DECIMALS["fx_peak_n"]),
-        "f_peak_n": format_float(result.f_peak_n, DECIMALS["f_peak_n"]),
-        "ei_n_mm2": format_float(result.ei_n_mm2, DECIMALS["ei_n_mm2"]),
-        "model": result.model,
-        "flags": ";".join(result.flags),
-        "mcap_file": "",
-    }
-    for key, value in p.extra.items():
-        row[f"plan_{key}" if key in row else key] = value
-    return row

@@ -1,34 +1,51 @@
-"""Where the pipeline's outputs go: the PipelineSink protocol and its two usual forms.
+"""Where the pipeline's outputs go: the PipelineSink protocol, the sample-message builder, and
+``LogSink`` (outputs to an MCAP writer, rows to a plots.csv writer).
 
-Live: MCAP writer + plots.csv (``LogSink``). Replay: a new CSV and optionally a new MCAP (the same
-``LogSink`` with another writer, or ``MemorySink`` when only the rows matter).
+The sinks: ``LogSink`` here (``stemflex acquire``, and any writer + row writer), ``LiveSink`` in
+the service (the MCAP writer and plots.csv, rows kept and retried until written), ``ReplaySink`` in
+the replay (counts, rows, optionally a new MCAP) and ``MemorySink`` in results (everything in
+lists). Each gives the pipeline the name of its current MCAP file (``mcap_file``); the pipeline puts
+it into the row, so no sink fills rows.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 from stemflex.daemon.log.topics import JsonTopic
+from stemflex.daemon.pipeline.plot_row import PlotRow
 from stemflex.drivers.chain import SampleColumns
 
 
 class PipelineSink(Protocol):
     """What the pipeline writes to. ``log_time_ns`` is host monotonic ns."""
 
+    @property
+    def mcap_file(self) -> str:
+        """The name of the MCAP file a plot ending now is logged in ("" without one)."""
+        ...
+
     def emit(self, topic: JsonTopic, message: dict[str, Any], log_time_ns: int) -> None: ...
 
-    def plot_finished(self, row: dict[str, str]) -> None:
-        """One plots.csv row (column -> formatted text); ``mcap_file`` may be "" for the sink to fill."""
+    def emit_samples(
+        self, topic: JsonTopic, key: str, names: Sequence[str], cols: SampleColumns, log_time_ns: np.ndarray,
+        first: int, end: int,
+    ) -> None:  # fmt: skip
+        """Samples ``first..end-1`` of ``cols`` (``key``: "force_n" or "position_mm"), in columns, so a
+        sink that only counts them need not build a message each (``sample_messages`` builds them)."""
+        ...
+
+    def plot_finished(self, row: PlotRow) -> None:
+        """The plots.csv row of a finished plot (typed; ``results.plots_csv`` formats it)."""
         ...
 
 
 class JsonWriter(Protocol):
-    """The part of the MCAP LogWriter a LogSink uses."""
+    """The part of the MCAP LogWriter a sink uses."""
 
     @property
     def current_path(self) -> Path | None: ...
@@ -39,58 +56,22 @@ class JsonWriter(Protocol):
 class RowWriter(Protocol):
     """The part of PlotsCsv a LogSink uses."""
 
-    def append(self, row: dict[str, str]) -> bool: ...
+    def append(self, row: PlotRow) -> bool: ...
 
 
-@dataclass
-class MemorySink:
-    """Keeps everything in lists (tests, replay to CSV only). ``keep_samples=False`` drops samples."""
-
-    keep_samples: bool = True
-    messages: list[tuple[str, dict[str, Any], int]] = field(default_factory=list)
-    rows: list[dict[str, str]] = field(default_factory=list)
-    counts: dict[str, int] = field(default_factory=dict)
-    mcap_file: str = ""
-
-    def emit(self, topic: JsonTopic, message: dict[str, Any], log_time_ns: int) -> None:
-        self.counts[topic.name] = self.counts.get(topic.name, 0) + 1
-        if self.keep_samples or not topic.name.startswith("/samples/"):
-            self.messages.append((topic.name, message, log_time_ns))
-
-    def plot_finished(self, row: dict[str, str]) -> None:
-        if not row.get("mcap_file"):
-            row = {**row, "mcap_file": self.mcap_file}
-        self.rows.append(row)
-
-    def on_topic(self, name: str) -> list[dict[str, Any]]:
-        return [m for t, m, _ in self.messages if t == name]
-
-
-class LogSink:
-    """Outputs to an MCAP writer, rows to a plots.csv writer; fills ``mcap_file`` with the file name
-    the writer is on when the plot ends (the CSV sits in the same data folder)."""
-
-    def __init__(self, writer: JsonWriter | None, plots: RowWriter | None) -> None:
-        self.writer = writer
-        self.plots = plots
-
-    def emit(self, topic: JsonTopic, message: dict[str, Any], log_time_ns: int) -> None:
-        if self.writer is not None:
-            self.writer.write_json(topic, message, log_time_ns)
-
-    def plot_finished(self, row: dict[str, str]) -> None:
-        if not row.get("mcap_file") and self.writer is not None:
-            path = self.writer.current_path
-            row = {**row, "mcap_file": os.path.basename(path) if path else ""}
-        if self.plots is not None:
-            self.plots.append(row)
+def current_file_name(writer: JsonWriter | None) -> str:
+    """The name of the file ``writer`` is on ("" without a writer or an open file): what plots.csv's
+    ``mcap_file`` holds (the CSV sits in the same data folder)."""
+    path = None if writer is None else writer.current_path
+    return os.path.basename(path) if path else ""
 
 
 def sample_messages(
     key: str, names: Sequence[str], cols: SampleColumns, log_time_ns: np.ndarray, first: int, end: int
 ) -> Iterator[tuple[dict[str, Any], int]]:
-    """The JSON messages of samples ``first..end-1`` (``key``: "force_n" or "position_mm") and their
-    log times (the host monotonic ns of the record each came with)."""
+    """The JSON messages (``ForceSample``/``PositionSample`` fields, in their order) of samples
+    ``first..end-1`` and their log times (the host monotonic ns of the record each came with).
+    Built as dicts, not models: this is the hot path."""
     times = log_time_ns[cols.record[first:end]].tolist()
     sources = cols.source[first:end].tolist()
     device = cols.device_t_s[first:end].tolist()
@@ -100,15 +81,29 @@ def sample_messages(
         yield {"source": names[src], "t_s": t, "device_t_s": None if d != d else d, key: v}, log_t
 
 
-def emit_samples(
-    sink: Any, topic: JsonTopic, key: str, names: Sequence[str], cols: SampleColumns, log_time_ns: np.ndarray,
-    first: int, end: int,
-) -> None:
-    """Samples ``first..end-1`` of ``cols`` to ``sink``: by its ``emit_samples`` if it has one (a
-    sink that only counts them need not build a message each), else one ``emit`` per sample."""
-    batch_emit = getattr(sink, "emit_samples", None)
-    if batch_emit is not None:
-        batch_emit(topic, key, names, cols, log_time_ns, first, end)
-        return
-    for message, log_t in sample_messages(key, names, cols, log_time_ns, first, end):
-        sink.emit(topic, message, log_t)
+class LogSink:
+    """Outputs to an MCAP writer, rows to a plots.csv writer (either may be None)."""
+
+    def __init__(self, writer: JsonWriter | None, plots: RowWriter | None) -> None:
+        self.writer = writer
+        self.plots = plots
+
+    @property
+    def mcap_file(self) -> str:
+        return current_file_name(self.writer)
+
+    def emit(self, topic: JsonTopic, message: dict[str, Any], log_time_ns: int) -> None:
+        if self.writer is not None:
+            self.writer.write_json(topic, message, log_time_ns)
+
+    def emit_samples(
+        self, topic: JsonTopic, key: str, names: Sequence[str], cols: SampleColumns, log_time_ns: np.ndarray,
+        first: int, end: int,
+    ) -> None:  # fmt: skip
+        if self.writer is not None:
+            for message, log_t in sample_messages(key, names, cols, log_time_ns, first, end):
+                self.writer.write_json(topic, message, log_t)
+
+    def plot_finished(self, row: PlotRow) -> None:
+        if self.plots is not None:
+            self.plots.append(row)

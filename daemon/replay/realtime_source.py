@@ -20,8 +20,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.control_events import ControlEvent, ControlEventError
 from stemflex.daemon.log.reader import McapScan
-from stemflex.daemon.pipeline.control_events import ControlEvent, ControlEventError
 from stemflex.drivers.records import RawRecord
 from stemflex.drivers.source import Source, SourceLost
 

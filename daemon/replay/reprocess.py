@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource
@@ -26,9 +26,17 @@ from stemflex.config.settings import Settings, error_key, error_text, locate, re
 from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.batches import input_batches
 from stemflex.daemon.log.reader import McapScan, ReadReport, read_metadata
+from stemflex.daemon.log.topics import JsonTopic
+from stemflex.daemon.pipeline.plot_row import PlotRow
 from stemflex.daemon.pipeline.sink import sample_messages
+from stemflex.daemon.results.plots_csv import csv_row
+from stemflex.drivers.acquisition import Gap
 from stemflex.drivers.chain import SampleColumns
 from stemflex.drivers.record_batch import RecordBatch
+
+if TYPE_CHECKING:
+    import numpy as np
+    from stemflex.daemon.log.writer import LogWriter
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +135,7 @@ class SettingsChange:
 
 def parse_overrides(items: Iterable[str]) -> list[tuple[str | None, str, float | int]]:
     """``A12:length_mm=190`` -> ("A12", "length_mm", 190.0); no ``PLOT_ID:`` means every plot."""
-    from stemflex.daemon.pipeline.control_events import OVERRIDE_KEYS
+    from stemflex.daemon.log.control_events import OVERRIDE_KEYS
 
     out: list[tuple[str | None, str, float | int]] = []
     for item in items:
@@ -228,22 +236,22 @@ def recorded_name(path: Path) -> str:
 
 @dataclass
 class ReplaySink:
-    """The replay's PipelineSink: counts outputs, keeps the plots.csv rows; ``mcap_file`` is the
-    recorded name of the file being read (what the live sink wrote: the file current at the
+    """The replay's PipelineSink: counts outputs, keeps the plots.csv rows (formatted); ``mcap_file``
+    is the recorded name of the file being read (what the live sink wrote: the file current at the
     plot's end)."""
 
     mcap_file: str = ""
     rows: list[dict[str, str]] = field(default_factory=list)
     counts: dict[str, int] = field(default_factory=dict)
-    writer: Any = None  # a LogWriter for a new log of the reprocessed outputs (--mcap-dir)
+    writer: LogWriter | None = None  # a new log of the reprocessed outputs (--mcap-dir)
 
-    def emit(self, topic: Any, message: dict[str, Any], log_time_ns: int) -> None:
+    def emit(self, topic: JsonTopic, message: dict[str, Any], log_time_ns: int) -> None:
         self.counts[topic.name] = self.counts.get(topic.name, 0) + 1
         if self.writer is not None:
             self.writer.write_json(topic, message, log_time_ns)
 
     def emit_samples(
-        self, topic: Any, key: str, names: Sequence[str], cols: SampleColumns, log_time_ns: Any,
+        self, topic: JsonTopic, key: str, names: Sequence[str], cols: SampleColumns, log_time_ns: np.ndarray,
         first: int, end: int,
     ) -> None:  # fmt: skip
         """Samples are counted; they are built as messages only for a new log."""
@@ -252,10 +260,8 @@ class ReplaySink:
             for message, log_t in sample_messages(key, names, cols, log_time_ns, first, end):
                 self.writer.write_json(topic, message, log_t)
 
-    def plot_finished(self, row: dict[str, str]) -> None:
-        if not row.get("mcap_file"):
-            row = {**row, "mcap_file": self.mcap_file}
-        self.rows.append(row)
+    def plot_finished(self, row: PlotRow) -> None:
+        self.rows.append(csv_row(row))
 
 
 @dataclass
@@ -279,7 +285,9 @@ class ReplayResult:
         return any(not r.complete or r.damage or r.unknown_channel for r in self.reports)
 
 
-def _new_log(out_dir: Path, settings: Settings, files: Sequence[Path], change: SettingsChange) -> Any:
+def _new_log(
+    out_dir: Path, settings: Settings, files: Sequence[Path], change: SettingsChange
+) -> LogWriter:
     """A LogWriter for the reprocessed recording: its inputs as recorded and the new outputs."""
     from stemflex.config.recording import RecordingSettings
     from stemflex.daemon.log.writer import LogWriter, software_metadata
@@ -372,10 +380,9 @@ def _logging_inputs(writer: Any, on_raw: Any, on_control: Any, on_gap: Any) -> t
         writer.write_json(topics.CONTROL, event.to_dict(), event.t_mono_ns)
         on_control(event)
 
-    def gap(message: dict[str, Any]) -> None:
-        t = message.get("end_mono_ns") or message.get("start_mono_ns") or 0
-        writer.write_json(topics.GAP, message, int(t))
-        on_gap(message)
+    def gap(gap: Gap) -> None:
+        writer.write_json(topics.GAP, gap.to_json(), gap.end_mono_ns)
+        on_gap(gap)
 
     return raw, control, gap
 

@@ -17,9 +17,12 @@ import io
 import logging
 import math
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import TextIO
+
+from stemflex.daemon.pipeline.plot_row import PlotRow
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +75,46 @@ def iso_utc(wall_ns: int) -> str:
     seconds, ns = divmod(int(wall_ns), 1_000_000_000)
     stamp = datetime.fromtimestamp(seconds, tz=UTC).strftime("%Y-%m-%dT%H:%M:%S")
     return f"{stamp}.{ns // 1_000_000:03d}Z"
+
+
+def csv_row(row: PlotRow) -> dict[str, str]:
+    """The plots.csv text of a row: the standard columns (fixed formats), then the plan's columns.
+    A plan column named like a standard one is kept under ``plan_<name>`` so it can never overwrite
+    a measured value."""
+    text = {
+        "plot_id": row.plot_id,
+        "start_time": iso_utc(row.start_wall_ns),
+        "end_time": iso_utc(row.end_wall_ns),
+        "length_mm": format_float(row.length_mm, DECIMALS["length_mm"]),
+        "height_mm": format_float(row.height_mm, DECIMALS["height_mm"]),
+        "spacing_mm": format_float(row.spacing_mm, DECIMALS["spacing_mm"]),
+        "spacing_estimated_mm": format_float(row.spacing_estimated_mm, DECIMALS["spacing_estimated_mm"]),
+        "beams": format_int(row.beams),
+        "u": format_int(row.u),
+        "m": format_int(row.m),
+        "fx_peaks_n": ";".join(format_float(v, DECIMALS["fx_peaks_n"]) for v in row.fx_peaks_n),
+        "fx_peak_n": format_float(row.fx_peak_n, DECIMALS["fx_peak_n"]),
+        "f_peak_n": format_float(row.f_peak_n, DECIMALS["f_peak_n"]),
+        "ei_n_mm2": format_float(row.ei_n_mm2, DECIMALS["ei_n_mm2"]),
+        "model": row.model,
+        "flags": ";".join(row.flags),
+        "mcap_file": row.mcap_file,
+    }
+    for key, value in row.extra.items():
+        text[f"plan_{key}" if key in text else key] = value
+    return text
+
+
+def write_rows(rows: Sequence[Mapping[str, str]], out: TextIO) -> None:
+    """Rows (column -> text) as one CSV: the standard columns, then every other column in order of
+    appearance."""
+    columns = list(COLUMNS)
+    for row in rows:
+        columns += [k for k in row if k not in columns]
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([row.get(c, "") for c in columns])
 
 
 def plot_key(row: Mapping[str, str]) -> tuple[str, str]:
@@ -156,8 +199,11 @@ class PlotsCsv:
     def __contains__(self, row: Mapping[str, str]) -> bool:
         return plot_key(row) in self._keys
 
-    def append(self, row: Mapping[str, str]) -> bool:
-        """Append one row (column -> text) and fsync; False (and nothing written) if already there."""
+    def append(self, row: PlotRow | Mapping[str, str]) -> bool:
+        """Append one row (typed, or column -> text) and fsync; False (and nothing written) if
+        already there."""
+        if isinstance(row, PlotRow):
+            row = csv_row(row)
         key = plot_key(row)
         if key in self._keys:
             self.duplicates += 1

@@ -1,9 +1,9 @@
 """What a log stored, read back without recomputing: the plots' results and their samples.
 
 ``stored_rows`` rebuilds the plots.csv rows from the outputs the pipeline logged (``/plot`` start
-and end, ``/peaks``, ``/result``, and the plan columns of the ``/control`` plot start), in the
-same fixed formats as the live CSV. ``plot_samples`` gives time, bar travel and force of a plot
-(or of the whole log) for any spreadsheet. Units: s, mm, N.
+and end, ``/peaks``, ``/result``, and the plan columns of the ``/control`` plot start) with the
+pipeline's own row builder (``pipeline.plot_row``), so they are the live rows. ``plot_samples``
+gives time, bar travel and force of a plot (or of the whole log) for any spreadsheet. Units: s, mm, N.
 """
 
 from __future__ import annotations
@@ -18,6 +18,9 @@ from typing import Any
 import numpy as np
 from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.reader import McapScan, ReadReport
+from stemflex.daemon.pipeline.output_topics import PeaksMessage, PlotEvent, ResultMessage
+from stemflex.daemon.pipeline.plot_row import plot_row
+from stemflex.daemon.results.plots_csv import csv_row
 
 PLOT, PEAKS, RESULT = "/plot", "/peaks", "/result"
 FORCE, POSITION = "/samples/force", "/samples/position"
@@ -79,43 +82,22 @@ def stored_plots(paths: Iterable[Path], reports: list[ReadReport] | None = None)
 
 
 def stored_rows(paths: Iterable[Path], reports: list[ReadReport] | None = None) -> list[dict[str, str]]:
-    """The plots.csv rows of the finished plots, from the stored results (nothing recomputed)."""
-    from stemflex.daemon.results.plots_csv import DECIMALS, format_float, format_int, iso_utc
-
+    """The plots.csv rows of the finished plots, from the stored results (nothing recomputed): the
+    pipeline's own row builder over the logged messages, formatted as the live file."""
     rows = []
     for p in stored_plots(paths, reports):
-        r, end = p.result, p.end
-        if r is None or end is None:
+        if p.result is None or p.end is None:
             continue
-        fx_peaks = (p.peaks or {}).get("fx_n") or []
-
-        def num(key: str, r: dict[str, Any] = r) -> str:
-            return format_float(r.get(key), DECIMALS[key])
-
-        row = {
-            "plot_id": p.plot_id,
-            "start_time": iso_utc(int(p.start["t_wall_ns"])),
-            "end_time": iso_utc(int(end["t_wall_ns"])),
-            "length_mm": num("length_mm"),
-            "height_mm": num("height_mm"),
-            "spacing_mm": num("spacing_mm"),
-            "spacing_estimated_mm": num("spacing_estimated_mm"),
-            "beams": format_int(r.get("beams")),
-            "u": format_int(r.get("u")),
-            "m": format_int(r.get("m")),
-            "fx_peaks_n": ";".join(
-                format_float(float(v) if v is not None else None, DECIMALS["fx_peaks_n"]) for v in fx_peaks
-            ),
-            "fx_peak_n": num("fx_peak_n"),
-            "f_peak_n": num("f_peak_n"),
-            "ei_n_mm2": num("ei_n_mm2"),
-            "model": str(r.get("model", "")),
-            "flags": ";".join(r.get("flags") or []),
-            "mcap_file": p.mcap_file,
-        }
-        for key, value in p.extra.items():
-            row[f"plan_{key}" if key in row else key] = value
-        rows.append(row)
+        peaks = None if p.peaks is None else PeaksMessage.model_validate(p.peaks)
+        row = plot_row(
+            PlotEvent.model_validate(p.start),
+            PlotEvent.model_validate(p.end),
+            peaks,
+            ResultMessage.model_validate(p.result),
+            p.extra,
+            p.mcap_file,
+        )
+        rows.append(csv_row(row))
     return rows
 
 

@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 from stemflex.daemon.log.topics import JsonTopic
-from stemflex.daemon.results.plots_csv import PlotsCsv
+from stemflex.daemon.log.writer import LogWriter
+from stemflex.daemon.pipeline.plot_row import PlotRow
+from stemflex.daemon.pipeline.sink import current_file_name, sample_messages
+from stemflex.daemon.results.plots_csv import PlotsCsv, csv_row
+from stemflex.drivers.chain import SampleColumns
 
 log = logging.getLogger(__name__)
 
@@ -18,7 +24,7 @@ class LiveSink:
     last finished row is remembered for `stemflex status`.
     """
 
-    def __init__(self, writer: Any, plots: PlotsCsv) -> None:
+    def __init__(self, writer: LogWriter, plots: PlotsCsv) -> None:
         self.writer = writer
         self.plots = plots
         self.last_row: dict[str, str] | None = None
@@ -26,15 +32,24 @@ class LiveSink:
         self.rows_pending: list[dict[str, str]] = []
         self.csv_error: str | None = None
 
+    @property
+    def mcap_file(self) -> str:
+        return current_file_name(self.writer)
+
     def emit(self, topic: JsonTopic, message: dict[str, Any], log_time_ns: int) -> None:
         self.writer.write_json(topic, message, log_time_ns)
 
-    def plot_finished(self, row: dict[str, str]) -> None:
-        if not row.get("mcap_file"):
-            path = self.writer.current_path
-            row = {**row, "mcap_file": path.name if path else ""}
-        self.last_row = dict(row)
-        self.rows_pending.append(dict(row))
+    def emit_samples(
+        self, topic: JsonTopic, key: str, names: Sequence[str], cols: SampleColumns, log_time_ns: np.ndarray,
+        first: int, end: int,
+    ) -> None:  # fmt: skip
+        for message, log_t in sample_messages(key, names, cols, log_time_ns, first, end):
+            self.writer.write_json(topic, message, log_t)
+
+    def plot_finished(self, row: PlotRow) -> None:
+        text = csv_row(row)
+        self.last_row = dict(text)
+        self.rows_pending.append(text)
         self.retry()
 
     def retry(self) -> None:

@@ -30,7 +30,7 @@ from typing import Any
 
 from stemflex.config.settings import Settings
 from stemflex.daemon.log import topics as topics
-from stemflex.daemon.pipeline.control_events import ControlEvent, ControlEventError
+from stemflex.daemon.log.control_events import ControlEvent, ControlEventError
 from stemflex.daemon.results.plots_csv import PlotsCsv
 from stemflex.daemon.service.control_socket import ControlServer
 from stemflex.daemon.service.health import check_health, status_line
@@ -278,21 +278,14 @@ class Service:
             log.exception("pipeline failed on an input of %s (%d so far)", what, self.pipeline_errors)
 
     def _on_gap(self, gap: Gap) -> None:
-        message = {
-            "source": gap.source_name,
-            "start_mono_ns": gap.start_mono_ns,
-            "end_mono_ns": gap.end_mono_ns,
-            "reason": gap.reason,
-            "detail": gap.detail,
-        }
-        self.writer.write_json(topics.GAP, message, gap.end_mono_ns)
+        self.writer.write_json(topics.GAP, gap.to_json(), gap.end_mono_ns)
         try:
             self.pipeline.on_gap(gap)
         except Exception:
-            self._pipeline_failed(f"gap of {gap.source_name}")
+            self._pipeline_failed(f"gap of {gap.source}")
         self._gaps += 1
         took = (gap.end_mono_ns - gap.start_mono_ns) / 1e9
-        log.warning("source %s: %s for %.2f s (%s)", gap.source_name, gap.reason, took, gap.detail)
+        log.warning("source %s: %s for %.2f s (%s)", gap.source, gap.reason, took, gap.detail)
 
     def _reopening(self) -> list[str]:
         """Sources that are not connected now (their readers are retrying with backoff)."""

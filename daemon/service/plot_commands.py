@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from stemflex.daemon.pipeline.control_events import OVERRIDE_KEYS, ControlEvent
+from stemflex.daemon.log.control_events import OVERRIDE_KEYS, ControlEvent
 from stemflex.daemon.service.plot_plan import PlotPlan
 
 

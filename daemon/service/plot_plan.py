@@ -17,7 +17,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from stemflex.daemon.pipeline.control_events import ControlEvent
+from stemflex.daemon.log.control_events import ControlEvent
 
 # accepted header spellings -> override key (units mm; beams a count)
 GEOMETRY_COLUMNS = {

@@ -1,0 +1,67 @@
+"""The plots.csv row of a finished plot, typed (numbers, not text): one builder for the live
+pipeline and for a log read back (``stemflex export``), so both give the same row by construction.
+
+Built from the plot's logged messages (``/plot`` start and end, ``/peaks``, ``/result``) and the
+plot plan's columns; ``stemflex.daemon.results.plots_csv`` formats it as text. Units: mm, N, N*mm^2,
+wall clock ns.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field
+from stemflex.daemon.log.topics import Message
+from stemflex.daemon.pipeline.output_topics import PeaksMessage, PlotEvent, ResultMessage
+
+
+class PlotRow(Message):
+    """One plots.csv row before formatting (None or NaN where unknown)."""
+
+    plot_id: str
+    start_wall_ns: int = Field(description="host wall clock at the plot's start, ns since the epoch")
+    end_wall_ns: int = Field(description="host wall clock at the plot's end, ns since the epoch")
+    length_mm: float
+    height_mm: float
+    spacing_mm: float
+    spacing_estimated_mm: float | None
+    beams: int | None
+    u: int | None
+    m: int | None
+    fx_peaks_n: list[float | None]
+    fx_peak_n: float | None
+    f_peak_n: float | None
+    ei_n_mm2: float | None
+    model: str
+    flags: list[str]
+    mcap_file: str = Field(description="the MCAP file (name) current when the plot ended")
+    extra: dict[str, str] = Field(description="the plot plan's other columns, unchanged")
+
+
+def plot_row(
+    start: PlotEvent,
+    end: PlotEvent,
+    peaks: PeaksMessage | None,
+    result: ResultMessage,
+    extra: dict[str, str],
+    mcap_file: str,
+) -> PlotRow:
+    """The row of a plot from its messages (``peaks`` None when the log lost them)."""
+    return PlotRow(
+        plot_id=result.plot_id,
+        start_wall_ns=start.t_wall_ns,
+        end_wall_ns=end.t_wall_ns,
+        length_mm=result.length_mm,
+        height_mm=result.height_mm,
+        spacing_mm=result.spacing_mm,
+        spacing_estimated_mm=result.spacing_estimated_mm,
+        beams=result.beams,
+        u=result.u,
+        m=result.m,
+        fx_peaks_n=[] if peaks is None else list(peaks.fx_n),
+        fx_peak_n=result.fx_peak_n,
+        f_peak_n=result.f_peak_n,
+        ei_n_mm2=result.ei_n_mm2,
+        model=result.model,
+        flags=list(result.flags),
+        mcap_file=mcap_file,
+        extra=dict(extra),
+    )
