@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
+from typing import Any
 
 import can
 from stemflex.config.sources import CanSourceSettings
@@ -45,7 +46,7 @@ class CanSource(Source):
 
     def open(self) -> None:
         s = self.settings
-        kwargs: dict[str, object] = dict(s.bus_options)
+        kwargs: dict[str, Any] = dict(s.bus_options)
         if s.bitrate is not None:
             kwargs["bitrate"] = s.bitrate
         if s.filters is not None:

@@ -212,7 +212,10 @@ class DbcDecoder:
             import cantools
         except ImportError as exc:  # pragma: no cover - the extra is part of the test install
             raise RuntimeError("a dbc file needs cantools: pip install 'stemflex[dbc]'") from exc
-        self._db = cantools.database.load_file(str(settings.dbc.file))
+        db = cantools.database.load_file(str(settings.dbc.file))
+        if not isinstance(db, cantools.database.can.Database):
+            raise ValueError(f"{settings.dbc.file} is not a CAN database (DBC)")
+        self._db = db
         self._signals = {k: v for k, v in settings.dbc.signals.items() if v.role != "ignore"}
         self._lengths = {m.frame_id: m.length for m in self._db.messages}
         self._ids = set(self._lengths)
@@ -229,12 +232,14 @@ class DbcDecoder:
             decoded = self._db.decode_message(record.can_id, record.data, decode_choices=False)
         except Exception as exc:  # cantools raises several types on data it cannot take
             return Rejection("dbc_decode", str(exc)[:80])
+        if not isinstance(decoded, dict):  # a container message: no signals of its own
+            return Rejection("dbc_decode", f"id {record.can_id:#x}: not a signal message")
         values: dict[str, float] = {}
         for name, f in self._signals.items():
             if name not in decoded:
                 continue
             try:
-                raw = float(decoded[name])  # type: ignore[arg-type]
+                raw = float(decoded[name])  # type: ignore[arg-type]  # decode_choices=False: no choice names
             except (TypeError, ValueError):
                 return Rejection("number_format", name)
             v = _check((raw * f.scale + f.offset) * f.factor, f)

@@ -130,7 +130,7 @@ class LineDecoder:
             return decode_each(self.decode, batch, rows)
         joined = self._all_plain(batch, rows)
         if joined is not None:  # the usual batch: every line plain, checked in a few C calls
-            plain, texts, other = list(range(rows.size)), [joined], []
+            plain, texts, other = list(range(rows.size)), [joined], list[int]()
         else:
             plain, texts, other = self._plain_lines(batch, rows)
         out = Readings(rows.size)
@@ -138,7 +138,9 @@ class LineDecoder:
             out.put(other, decode_each(self.decode, batch, rows[other]))
         if not plain:
             return out
-        numbers = np.fromstring(self._separator.join(texts), sep=self._separator)  # type: ignore[call-overload]
+        sep = self._separator
+        assert sep is not None  # set with the plain pattern
+        numbers = np.fromstring(sep.join(texts), sep=sep)
         if numbers.size != len(plain) * self._ncols:  # cannot happen for lines the pattern took
             out.put(plain, decode_each(self.decode, batch, rows[plain]))
             return out

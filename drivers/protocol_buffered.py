@@ -24,7 +24,7 @@ class BufferedSerial(serial.Serial):
     def __init__(self, *args: object, **kwargs: object) -> None:
         self._rbuf = b""
         self._rpos = 0
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        super().__init__(*args, **kwargs)
 
     @property
     def in_waiting(self) -> int:

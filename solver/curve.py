@@ -46,7 +46,7 @@ class ForceCurve:
 
     def value_at(self, x_mm: FloatArray | float) -> FloatArray:
         """Fx (N) at bar positions x_mm by linear interpolation (0 outside the curve)."""
-        return np.interp(x_mm, self.x_mm, self.fx_n, left=0.0, right=0.0)
+        return np.asarray(np.interp(x_mm, self.x_mm, self.fx_n, left=0.0, right=0.0))
 
 
 def force_curve(
@@ -75,7 +75,7 @@ def force_curve(
     length, spacing = float(length_mm), float(spacing_mm)
     x1h = float(peaks.x_mm[0, 0])  # the first stem's tip at its maximum deflection
     offsets = spacing * np.arange(t)
-    peak_x = offsets + x1h
+    peak_x = np.asarray(offsets + x1h, dtype=np.float64)
 
     # the tip positions sampled on each segment, all segments in one vectorized call
     npts = int(n_points_per_stem)

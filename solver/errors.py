@@ -80,13 +80,15 @@ def check_inputs(
     if len(given) != 1:
         raise ValueError(f"give exactly one of {', '.join(LOAD_NAMES)} (got {given or 'none'})")
     load_name = given[0]
+    load = loads[load_name]
+    assert load is not None  # given
     arrays = {
         "length_mm": _as_float("length_mm", length_mm),
         "height_mm": _as_float("height_mm", height_mm),
         "spacing_mm": _as_float("spacing_mm", spacing_mm),
         "beams": _as_float("beams", np.nan if beams is None else beams),
         "height_factor": _as_float("height_factor", height_factor),
-        load_name: _as_float(load_name, loads[load_name]),
+        load_name: _as_float(load_name, load),
     }
     try:
         flat = [np.array(a, dtype=float).ravel() for a in np.broadcast_arrays(*arrays.values())]

@@ -95,7 +95,9 @@ class ExactTable:
             & (s <= self.spacing_ratios[-1])
         )
 
-    def peaks_hat(self, height_ratio: ArrayLike, spacing_ratio: ArrayLike) -> tuple[Array, Array, Array]:
+    def peaks_hat(
+        self, height_ratio: ArrayLike, spacing_ratio: ArrayLike
+    ) -> tuple[Array, Array, NDArray[np.int64]]:
         """(fx_hat, f_hat, chain length) at the points; NaN / 0 outside the table."""
         h = np.asarray(height_ratio, float).ravel()
         s = np.asarray(spacing_ratio, float).ravel()

@@ -26,11 +26,13 @@ segments of the piece, G a function of three scalars whose gradient and Hessian 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
 
 BLEND = 0.1
@@ -49,7 +51,7 @@ def bending_matrix(n_segments: int) -> Array:
     return k / ds
 
 
-def node_positions(theta: Array, x_base: float | Array) -> tuple[Array, Array]:
+def node_positions(theta: Array, x_base: float | NDArray[np.floating[Any]]) -> tuple[Array, Array]:
     """Node coordinates (..., n + 1), base first, of stems with segment angles theta (..., n)."""
     theta = np.asarray(theta, dtype=float)
     ds = 1.0 / theta.shape[-1]
@@ -87,7 +89,7 @@ class Crossings:
 
 def crossings(
     theta: Array,
-    x_base: Array,
+    x_base: float | Array,
     y_level: Array,
     *,
     curve: str = DEFAULT_CURVE,
@@ -152,7 +154,7 @@ def crossings(
     return Crossings(x[rows, ref] + gx, g[:, 2].copy(), ref, ia, ib, g, hg, seg)
 
 
-def _straight(a: Array, b: Array, w: Array, ds: float) -> tuple[Array, Array, Array, Array]:
+def _straight(a: Array, b: Array, w: Array, ds: float) -> tuple[Array, Array, Array, BoolArray]:
     """G = w tan(a): the line of segment a through its lower node."""
     t = np.tan(a)
     sec2 = 1.0 + t * t
@@ -165,7 +167,7 @@ def _straight(a: Array, b: Array, w: Array, ds: float) -> tuple[Array, Array, Ar
     return w * t, g, h, np.zeros(a.size, dtype=bool)
 
 
-def _blend_piece(a: Array, b: Array, w: Array, ds: float) -> tuple[Array, Array, Array, Array]:
+def _blend_piece(a: Array, b: Array, w: Array, ds: float) -> tuple[Array, Array, Array, BoolArray]:
     """G = tan(a) w + (tan(b) - tan(a)) (w + delta)^2 / (4 delta), |w| <= delta = BLEND ds: C1 at the node."""
     delta = BLEND * ds
     ta, tb = np.tan(a), np.tan(b)
@@ -183,7 +185,7 @@ def _blend_piece(a: Array, b: Array, w: Array, ds: float) -> tuple[Array, Array,
     return ta * w + (tb - ta) * q, g, h, w >= 0
 
 
-def _spline_piece(a: Array, b: Array, w: Array, ds: float) -> tuple[Array, Array, Array, Array]:
+def _spline_piece(a: Array, b: Array, w: Array, ds: float) -> tuple[Array, Array, Array, BoolArray]:
     """The parabola from the midpoint of segment a over the node to the midpoint of segment b.
 
     P(u) - node = ds/2 [u^2 (sin b, cos b) - (1 - u)^2 (sin a, cos a)], u in [0, 1]; the height w fixes
@@ -318,7 +320,7 @@ def _offset_solve(a: Array, b: Array, w: Array, ds: float, radius: float) -> tup
 
 def _offset_spline_piece(
     a: Array, b: Array, w: Array, ds: float, radius: float
-) -> tuple[Array, Array, Array, Array]:
+) -> tuple[Array, Array, Array, BoolArray]:
     """The offset of a spline piece: value and gradient exact, the 3 x 3 Hessian of G by central
     differences of the exact gradient (step 1e-6: error ~1e-10, enough for Newton's quadratic range)."""
     m = a.size

@@ -207,7 +207,7 @@ class RowModel:
         """Gaps (nb - 1, n) of the nodes 1..n of each stem of a block to the next stem's contact surface."""
         x, y = node_positions(th, self.s * (front + np.arange(th.shape[0])))
         gaps, pb, node, cr = self._candidates(th, x, y, front)
-        if pb.size:
+        if cr is not None:  # the nodes near the next stem (pb not empty)
             gaps[pb, node - 1] = cr.x - x[pb, node]
         return gaps
 
@@ -327,7 +327,7 @@ class RowModel:
             jac[sl, sl] -= block
         return r, jac
 
-    def _contact_law(self, gap: float) -> tuple[float, float]:
+    def _contact_law(self, gap: Array) -> tuple[Array, Array]:
         """Penalty force f(gap) = kappa (sqrt(gap^2 + eps^2) - gap) / 2 and df/dgap.
 
         Smooth (a plain kappa * max(-gap, 0) has a kink at contact onset that stalls Newton); the force
@@ -624,7 +624,8 @@ def run_row(
         tr.fx.append(fx)
         tr.fy.append(fy)
         tr.front.append(state.front if state.bar_active and state.front < model.t else -1)
-        tr.in_contact.append([bool(v) for v in (state.mu >= 0.5 * model.kappa * model.eps).any(axis=1)])
+        touching = np.asarray((state.mu >= 0.5 * model.kappa * model.eps).any(axis=1))
+        tr.in_contact.append([bool(v) for v in touching])
         tr.slip.append(slip)
         if keep_shapes:
             tr.shapes.append(model.shapes(state.theta))

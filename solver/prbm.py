@@ -383,6 +383,7 @@ def chain_geometry(
     for col in reversed(columns):
         torque = col.theta.copy()
         if ahead is not None:
+            assert ahead.force_over_k is not None  # set on the way back, one stem ahead
             torque[ahead.in_prev] += ahead.force_over_k * ahead.arm_back
         col.force_over_k = torque / col.arm_in
         ahead = col
@@ -506,6 +507,7 @@ def _assemble(
     names = ("theta", "theta_o", "gamma", "n", "x", "d")
     per_stem = {name: np.full((stems, size), np.nan) for name in (*names, "force")}
     for j, col in enumerate(geo.columns[:stems]):
+        keep: slice | NDArray[np.bool_]
         if identity:
             target, keep = col.rows, slice(None)
         else:
@@ -513,6 +515,7 @@ def _assemble(
             target = idx[col.rows[keep]]
         for name in names:
             per_stem[name][j, target] = getattr(col, name)[keep]
+        assert col.force_over_k is not None  # every column's force is set by the back pass
         per_stem["force"][j, target] = col.force_over_k[keep] * k[col.rows[keep]]  # F = K * (F / K)
     per_stem = {name: a.T for name, a in per_stem.items()}
 

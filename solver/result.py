@@ -114,7 +114,7 @@ class SolveResult:
 
     def take(self, index: NDArray[np.intp] | slice) -> SolveResult:
         """A new result holding only the selected rows (per-stem columns kept as they are)."""
-        values = {}
+        values: dict[str, Any] = {}
         for f in fields(self):
             v = getattr(self, f.name)
             values[f.name] = v[index] if isinstance(v, np.ndarray) else v

@@ -104,8 +104,8 @@ def _one_blas_thread_per_process() -> Iterator[None]:
 
 
 def grid_peaks(
-    height_ratios: Sequence[float],
-    spacing_ratios: Sequence[float],
+    height_ratios: Sequence[float] | NDArray[np.float64],
+    spacing_ratios: Sequence[float] | NDArray[np.float64],
     stems: int = PAPER_STEMS,
     *,
     segments: int = DEFAULT_SEGMENTS,

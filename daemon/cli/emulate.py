@@ -154,9 +154,9 @@ def run(args: argparse.Namespace) -> int:
             monitor.shutdown()
         signal.signal(signal.SIGTERM, old)
         signal.signal(signal.SIGUSR1, old_usr1)
-    sent = getattr(emulator, "lines_sent", None)
-    if sent is None:
-        sent = emulator.frames.frames_sent
+    from stemflex.drivers.emulators.socem import SocemEmulator
+
+    sent = emulator.lines_sent if isinstance(emulator, SocemEmulator) else emulator.frames.frames_sent
     sys.stderr.write(f"stopped: {sent} records sent, garbage {dict(emulator.injected)}\n")
     return 0
 

@@ -97,7 +97,11 @@ def summarize(path: Path) -> dict[str, Any]:
         "end_time": _iso(last_wall),
         "start_ns": report.start_ns,
         "end_ns": report.end_ns,
-        "duration_s": (report.end_ns - report.start_ns) / 1e9 if report.start_ns is not None else 0.0,
+        "duration_s": (
+            (report.end_ns - report.start_ns) / 1e9
+            if report.start_ns is not None and report.end_ns is not None
+            else 0.0
+        ),
         "software": software,
         "metadata": sorted(scan.metadata),
     }

@@ -39,7 +39,7 @@ def _load_grid(path: Path | None) -> tuple[Any, float | None]:
             return _load_grid(Path(p))
     with np.load(path) as d:
         scalars = {"stems", "segments"}
-        values = {
+        values: dict[str, Any] = {
             f.name: int(d[f.name]) if f.name in scalars else d[f.name]
             for f in fields(GridPeaks)
             if f.name != "curve"

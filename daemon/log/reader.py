@@ -282,9 +282,8 @@ class McapScan:
         rec_unpack, recmsg_unpack = _REC.unpack_from, _RECMSG.unpack_from
         channels = self.channels
         report = self.report
-        start_ns, end_ns, count = report.start_ns, report.end_ns, report.messages
-        if start_ns is None:
-            start_ns, end_ns = 2**64, -1
+        count = report.messages
+        start_ns, end_ns = (2**64, -1) if report.start_ns is None else (report.start_ns, report.end_ns or 0)
         try:
             while p + 9 <= n:
                 if p + 31 <= n:

@@ -330,7 +330,7 @@ class LogWriter:
         self._fh, self._writer, self._path = fh, writer, path
         self._files.append(path)
         self._channels = {}
-        self._channel_table: dict[str, str] = {}
+        self._channel_table = {}
         self._sequence += 1
         self._file_opened_mono = time.monotonic()
         self._pending_bytes = 0

@@ -154,7 +154,11 @@ class Pipeline:
         end_record, reason = cut[0], cut[1]
         # a record gives its position before its force(s): an idle end comes before its force
         n_pos = int(np.searchsorted(pos.record, end_record, side="right"))
-        n_force = int(np.searchsorted(forces.record, end_record)) if reason == "idle" else overdue + 1
+        if reason == "idle":
+            n_force = int(np.searchsorted(forces.record, end_record))
+        else:  # max_duration: cut at the overdue force sample
+            assert overdue is not None
+            n_force = overdue + 1
         plot.add_positions(pos.t_s[:n_pos], pos.value[:n_pos])
         plot.add_forces(forces.t_s[:n_force], forces.value[:n_force])
         for i, why in out.rejections:

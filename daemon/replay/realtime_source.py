@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.control_events import ControlEvent, ControlEventError
@@ -256,7 +257,7 @@ class ControlPlayer(threading.Thread):
                 # the records recorded before the event reach the service first, even if a source lags
                 if not self.clock.wait_sources(event.t_mono_ns, SOURCE_WAIT_S):
                     log.warning("control event %s sent before a lagging source caught up", event.kind)
-                fields: dict[str, object] = {}
+                fields: dict[str, Any] = {}
                 if event.kind == "plot_start":
                     fields = {"plot_id": event.plot_id, "overrides": dict(event.overrides)}
                     fields["extra"] = dict(event.extra)  # the plan's columns, carried as recorded

@@ -25,6 +25,7 @@ from pydantic_settings import BaseSettings, PydanticBaseSettingsSource
 from stemflex.config.settings import Settings, error_key, error_text, locate, read_toml
 from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.batches import input_batches
+from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.log.reader import McapScan, ReadReport, read_metadata
 from stemflex.daemon.log.topics import JsonTopic
 from stemflex.daemon.pipeline.plot_row import PlotRow
@@ -152,7 +153,7 @@ def parse_overrides(items: Iterable[str]) -> list[tuple[str | None, str, float |
     return out
 
 
-def override_event(event: Any, overrides: list[tuple[str | None, str, float | int]]) -> Any:
+def override_event(event: ControlEvent, overrides: list[tuple[str | None, str, float | int]]) -> ControlEvent:
     """The plot start with its geometry replaced where an override names it (or all plots)."""
     if event.kind != "plot_start" or not overrides:
         return event
@@ -329,7 +330,9 @@ def replay_recording(
     sink = ReplaySink()
     writer = sink.writer = _new_log(mcap_dir, settings, result.files, change) if mcap_dir else None
     pipeline = Pipeline(settings, sink)
-    on_raw, on_control, on_gap = pipeline.on_raw_batch, pipeline.on_control, pipeline.on_gap
+    on_raw: Callable[[RecordBatch], None] = pipeline.on_raw_batch
+    on_control: Callable[[ControlEvent], None] = pipeline.on_control
+    on_gap: Callable[[Gap], None] = pipeline.on_gap
     if writer is not None:
         on_raw, on_control, on_gap = _logging_inputs(writer, on_raw, on_control, on_gap)
     last_t = 0
@@ -368,7 +371,12 @@ def replay_recording(
     return result
 
 
-def _logging_inputs(writer: Any, on_raw: Any, on_control: Any, on_gap: Any) -> tuple[Any, Any, Any]:
+def _logging_inputs(
+    writer: LogWriter,
+    on_raw: Callable[[RecordBatch], None],
+    on_control: Callable[[ControlEvent], None],
+    on_gap: Callable[[Gap], None],
+) -> tuple[Callable[[RecordBatch], None], Callable[[ControlEvent], None], Callable[[Gap], None]]:
     """The pipeline's input methods, each writing its input to the new log first (as live does)."""
 
     def raw(batch: RecordBatch) -> None:
@@ -376,7 +384,7 @@ def _logging_inputs(writer: Any, on_raw: Any, on_control: Any, on_gap: Any) -> t
             writer.write_raw(batch.source_name(i), batch.record(i))
         on_raw(batch)
 
-    def control(event: Any) -> None:
+    def control(event: ControlEvent) -> None:
         writer.write_json(topics.CONTROL, event.to_dict(), event.t_mono_ns)
         on_control(event)
 
@@ -428,7 +436,7 @@ def replay_many(
                 raise
             except Exception as exc:
                 log.exception("replaying %s failed", files[0])
-                out.append(ReplayResult(files, error=f"{type(exc).__name__}: {exc}"))
+                out.append(ReplayResult(list(files), error=f"{type(exc).__name__}: {exc}"))
         return out
     import multiprocessing
     import queue as queue_mod
@@ -438,7 +446,7 @@ def replay_many(
     results: dict[int, ReplayResult] = {}
     workers = min(jobs, len(recordings))
     with ProcessPoolExecutor(workers, ctx, initializer=_init_worker, initargs=(progress_queue,)) as pool:
-        futures = {pool.submit(_job, files, change, mcap_dir): i for i, files in enumerate(recordings)}
+        futures = {pool.submit(_job, list(files), change, mcap_dir): i for i, files in enumerate(recordings)}
         pending = set(futures)
         while pending:
             try:

@@ -13,7 +13,7 @@ import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 from stemflex.daemon.log import topics as topics
@@ -166,10 +166,10 @@ def _plot_ids(t_s: np.ndarray, plots: list[StoredPlot]) -> list[str]:
     return ids
 
 
-def write_samples_csv(samples: Samples, out: Path | Any) -> int:
+def write_samples_csv(samples: Samples, out: str | Path | TextIO) -> int:
     """time_s, travel_mm, force_n, t_mono_s, plot_id; returns the number of rows."""
     own = isinstance(out, str | Path)
-    fh = open(out, "w", newline="") if own else out  # noqa: SIM115
+    fh: TextIO = open(out, "w", newline="") if isinstance(out, str | Path) else out  # noqa: SIM115
     try:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["time_s", "travel_mm", "force_n", "t_mono_s", "plot_id"])

@@ -143,7 +143,8 @@ class ControlServer:
                 ) from None
             tcp.owner = self
             self._serve(tcp, "control-tcp")
-            self.tcp_address = tcp.server_address[:2]
+            host, port = tcp.server_address[:2]
+            self.tcp_address = (str(host), int(port))
             log.warning("control also listens on TCP %s:%d", *self.tcp_address)
         log.info("control socket %s (mode %#o)", self.socket_path, self.mode)
 

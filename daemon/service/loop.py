@@ -147,7 +147,7 @@ class Service:
             self._recover_unfinished()
         plots = PlotsCsv(s.data_dir / PLOTS_CSV_NAME, extra_columns=self._plan_columns())
         if self.plan is not None:
-            self._skip_done_plan_rows(plots)
+            self._skip_done_plan_rows(self.plan, plots)
         from stemflex.daemon.log.writer import LogWriter, software_metadata
 
         metadata = {
@@ -207,10 +207,10 @@ class Service:
     def _plan_columns(self) -> list[str]:
         return list(self.plan.extra_columns) if self.plan is not None else []
 
-    def _skip_done_plan_rows(self, plots: PlotsCsv) -> None:
+    def _skip_done_plan_rows(self, plan: PlotPlan, plots: PlotsCsv) -> None:
         """After a restart, continue the plan after the last plot that is already in plots.csv."""
         known = plots.keys()  # (plot_id, start_time) of every row already in the file
-        skipped = self.plan.skip_done(plot_id for plot_id, _ in known)
+        skipped = plan.skip_done(plot_id for plot_id, _ in known)
         if skipped:
             log.info("plot plan: %d plots already in %s, continuing after them", skipped, plots.path)
 
