@@ -20,6 +20,7 @@ from pydantic import Field, ValidationError, field_validator
 from pydantic.fields import FieldInfo
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 from stemflex.config.base import StrictModel
+from stemflex.config.errors import StemflexError
 from stemflex.config.paths import default_socket_path
 from stemflex.config.processing import (
     PeakSettings,
@@ -129,7 +130,7 @@ class Settings(BaseSettings):
         return json.dumps(self.model_dump(mode="json"), sort_keys=True)
 
 
-class SettingsError(ValueError):
+class SettingsError(StemflexError, ValueError):
     """Settings that cannot be used; the message names each bad key and its file or variable."""
 
     def __init__(self, problems: list[str]) -> None:

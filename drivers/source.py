@@ -10,11 +10,12 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from types import TracebackType
 
+from stemflex.config.errors import StemflexError
 from stemflex.config.sources import CanSourceSettings, CommandSettings, SerialSourceSettings
 from stemflex.drivers.records import RawRecord
 
 
-class SourceLost(Exception):
+class SourceLost(StemflexError):
     """The device went away (USB unplugged, pty closed, bus-off); reopen it later."""
 
 

@@ -19,6 +19,11 @@ LOAD_NAMES = ("ei_nmm2", "f_peak_n", "fx_peak_n")
 ERROR_MODES = ("raise", "mark")
 
 
+class SolverError(Exception):
+    """Base of the solver's own exceptions (the solver imports nothing of stemflex, so it has its own
+    base beside ``stemflex.config.errors.StemflexError``). Bad arguments raise ValueError."""
+
+
 @dataclass(frozen=True)
 class CheckedInputs:
     """The broadcast, flattened inputs and the invalid rows' messages."""

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import LinAlgError
 from scipy.optimize import minimize_scalar
+from stemflex.solver.errors import SolverError
 from stemflex.solver.hifi_beam import (
     DEFAULT_CURVE,
     Crossings,
@@ -92,7 +93,7 @@ def _newton(
     return None
 
 
-class RowSolveError(RuntimeError):
+class RowSolveError(SolverError, RuntimeError):
     """The equilibrium could not be followed (no converged state even at the smallest step)."""
 
 

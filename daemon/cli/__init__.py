@@ -14,6 +14,7 @@ import sys
 import types
 from collections.abc import Sequence
 
+from stemflex.config.errors import StemflexError
 from stemflex.daemon.version import software_version
 
 # command name -> module of this package that implements it, in the order `--help` lists them
@@ -36,7 +37,7 @@ COMMANDS: dict[str, str] = {
 }
 
 
-class CommandError(Exception):
+class CommandError(StemflexError):
     """A user-facing error: printed as one line, exit status 2, no traceback."""
 
 

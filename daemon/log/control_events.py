@@ -14,13 +14,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from stemflex.config.errors import StemflexError
+
 KINDS = ("plot_start", "plot_end", "tare")
 END_REASONS = ("command", "idle", "next", "interrupted", "source_lost")
 # per-plot overrides of the plot defaults; units mm, beams is a stem count
 OVERRIDE_KEYS = ("length_mm", "height_mm", "spacing_mm", "beams")
 
 
-class ControlEventError(ValueError):
+class ControlEventError(StemflexError, ValueError):
     """A control event (JSON or constructor arguments) that is not valid."""
 
 

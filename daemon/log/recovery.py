@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
+from stemflex.config.errors import StemflexError
 from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.reader import MAGIC, ChannelInfo, Damage, McapScan
 
@@ -80,7 +81,7 @@ def is_complete(path: Path | str) -> bool:
     return tail[-len(MAGIC) :] == MAGIC and tail[0] == 0x02
 
 
-class FileInUse(OSError):
+class FileInUse(StemflexError, OSError):
     """The file is still being written (a running writer holds its lock): repairing it would lose
     whatever the writer adds after the copy."""
 

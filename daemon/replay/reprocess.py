@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource
+from stemflex.config.errors import StemflexError
 from stemflex.config.settings import Settings, error_key, error_text, locate, read_toml
 from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.batches import input_batches
@@ -44,7 +45,7 @@ log = logging.getLogger(__name__)
 Progress = Callable[[int], None]  # bytes read since the last call
 
 
-class ReplaySettingsError(ValueError):
+class ReplaySettingsError(StemflexError, ValueError):
     """Settings for a replay that cannot be used (bad --set item, unknown key, invalid value)."""
 
 

@@ -27,6 +27,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from stemflex.config.errors import StemflexError
+
 log = logging.getLogger(__name__)
 
 MAX_LINE_BYTES = 64 * 1024
@@ -36,7 +38,7 @@ COMMANDS = ("status", "plot_start", "plot_end", "plot_next", "tare")
 Handler = Callable[[dict[str, Any]], dict[str, Any]]
 
 
-class ControlError(Exception):
+class ControlError(StemflexError):
     """The control socket cannot be served or reached; the message says which and why."""
 
 

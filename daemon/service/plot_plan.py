@@ -17,6 +17,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from stemflex.config.errors import StemflexError
 from stemflex.daemon.log.control_events import ControlEvent
 
 # accepted header spellings -> override key (units mm; beams a count)
@@ -32,7 +33,7 @@ GEOMETRY_COLUMNS = {
 }
 
 
-class PlanError(ValueError):
+class PlanError(StemflexError, ValueError):
     """A plot plan that cannot be used; the message names the file, line and column."""
 
 
