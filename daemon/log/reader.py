@@ -470,6 +470,12 @@ def read_metadata(path: Path | str) -> dict[str, dict[str, str]]:
     return scan.metadata
 
 
+def recorded_name(path: Path) -> str:
+    """The name the file had when it was written (what the live plots.csv calls it), even if it
+    was renamed or copied since; the current name for logs without that record."""
+    return read_metadata(path).get(topics.METADATA_CLOCK, {}).get("file_name") or path.name
+
+
 def read_settings_json(path: Path | str) -> dict[str, Any] | None:
     """The recorded effective settings (metadata ``settings``), None if the file has none."""
     record = read_metadata(path).get(topics.METADATA_SETTINGS)

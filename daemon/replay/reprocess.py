@@ -27,7 +27,7 @@ from stemflex.config.settings import Settings, error_key, error_text, locate, re
 from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.batches import input_batches
 from stemflex.daemon.log.control_events import ControlEvent
-from stemflex.daemon.log.reader import McapScan, ReadReport, read_metadata
+from stemflex.daemon.log.reader import McapScan, ReadReport, read_metadata, recorded_name
 from stemflex.daemon.log.topics import JsonTopic
 from stemflex.daemon.pipeline.plot_row import PlotRow
 from stemflex.daemon.pipeline.sink import sample_messages
@@ -230,12 +230,6 @@ def group_recordings(paths: Sequence[Path]) -> list[list[Path]]:
 
 
 # ----- one recording
-def recorded_name(path: Path) -> str:
-    """The name the file had when it was written (what the live plots.csv calls it), even if it
-    was renamed or copied since; the current name for logs without that record."""
-    return read_metadata(path).get(topics.METADATA_CLOCK, {}).get("file_name") or path.name
-
-
 @dataclass
 class ReplaySink:
     """The replay's PipelineSink: counts outputs, keeps the plots.csv rows (formatted); ``mcap_file``

@@ -17,7 +17,7 @@ from typing import Any, TextIO
 
 import numpy as np
 from stemflex.daemon.log import topics as topics
-from stemflex.daemon.log.reader import McapScan, ReadReport
+from stemflex.daemon.log.reader import McapScan, ReadReport, recorded_name
 from stemflex.daemon.pipeline.output_topics import PeaksMessage, PlotEvent, ResultMessage
 from stemflex.daemon.pipeline.plot_row import plot_row
 from stemflex.daemon.results.plots_csv import csv_row
@@ -53,8 +53,6 @@ def stored_plots(paths: Iterable[Path], reports: list[ReadReport] | None = None)
     plots: list[StoredPlot] = []
     extra_of_next: list[dict[str, str]] = []
     current: StoredPlot | None = None
-    from stemflex.daemon.replay.reprocess import recorded_name
-
     for path in paths:
         scan = McapScan(path)
         name = recorded_name(path)
