@@ -12,11 +12,12 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
 from stemflex.config.errors import StemflexError
 
-KINDS = ("plot_start", "plot_end", "tare")
+Kind = Literal["plot_start", "plot_end", "tare"]
+KINDS: tuple[Kind, ...] = get_args(Kind)
 END_REASONS = ("command", "idle", "next", "interrupted", "source_lost")
 # per-plot overrides of the plot defaults; units mm, beams is a stem count
 OVERRIDE_KEYS = ("length_mm", "height_mm", "spacing_mm", "beams")
@@ -55,7 +56,7 @@ class ControlEvent:
     ``extra``: the plot plan's other columns (strings), carried unchanged to the plots.csv row.
     """
 
-    kind: str
+    kind: Kind
     t_mono_ns: int
     t_wall_ns: int
     plot_id: str = ""
