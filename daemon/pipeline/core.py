@@ -31,6 +31,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+
 class Chain(Protocol):
     """What the pipeline needs of stemflex.drivers.chain.SignalChain."""
 
