@@ -22,7 +22,8 @@ class _Models(Mapping[str, Callable[..., SolveResult]]):
 
     def __getitem__(self, name: str) -> Callable[..., SolveResult]:
         module = importlib.import_module(f"stemflex.solver.{_MODULES[name]}")
-        return module.solve  # type: ignore[no-any-return]
+        solve: Callable[..., SolveResult] = module.solve
+        return solve
 
     def __iter__(self) -> Iterator[str]:
         return iter(_MODULES)
