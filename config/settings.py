@@ -16,7 +16,7 @@ from contextvars import ContextVar
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field, ValidationError, field_validator
+from pydantic import Field, SecretStr, ValidationError, field_validator
 from pydantic.fields import FieldInfo
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 from stemflex.config.base import StrictModel
@@ -46,6 +46,11 @@ class ControlSettings(StrictModel):
     tcp_enabled: bool = False
     tcp_host: str = "127.0.0.1"
     tcp_port: int = Field(7471, ge=1, le=65535)
+    token: SecretStr | None = Field(
+        None,
+        description="bearer token for controls from the network (web page, TCP); none: generated at start "
+        "and logged once when a listener is bound to a non-loopback address",
+    )
 
     @field_validator("socket_mode")
     @classmethod
@@ -74,6 +79,29 @@ class ServiceSettings(StrictModel):
     min_disk_free_warning_bytes: int = Field(
         1_000_000_000, ge=0, description="status warns (but keeps recording) below this much free space"
     )
+
+
+class WebSettings(StrictModel):
+    """The operator's browser page (`stemflex run --web [HOST:]PORT`), served inside the daemon.
+
+    Loopback by default; bound to any other address every request needs ``control.token``.
+    """
+
+    enabled: bool = False
+    host: str = "127.0.0.1"
+    port: int = Field(8470, ge=0, le=65535, description="0: any free port (the URL is logged)")
+    update_hz: float = Field(20.0, ge=10.0, le=60.0, description="live trace updates sent per second")
+    trace_resolution_mm: float = Field(
+        0.25, gt=0, le=10.0, description="travel per min/max bucket of the live trace, mm"
+    )
+
+
+class FoxgloveSettings(StrictModel):
+    """A live Foxglove WebSocket server (foxglove-sdk) publishing the decoded topics the log holds."""
+
+    enabled: bool = False
+    host: str = "127.0.0.1"
+    port: int = Field(8765, ge=0, le=65535, description="0: any free port (logged)")
 
 
 _file_data: ContextVar[dict[str, Any] | None] = ContextVar("stemflex_settings_file_data", default=None)
@@ -106,6 +134,8 @@ class Settings(BaseSettings):
     quality: QualitySettings = Field(default_factory=QualitySettings)
     control: ControlSettings = Field(default_factory=ControlSettings)
     service: ServiceSettings = Field(default_factory=ServiceSettings)
+    web: WebSettings = Field(default_factory=WebSettings)
+    foxglove: FoxgloveSettings = Field(default_factory=FoxgloveSettings)
 
     @classmethod
     def settings_customise_sources(
@@ -262,9 +292,15 @@ def cli_overrides(
     socket_path: Path | str | None = None,
     profile: str | None = None,
     port: str | None = None,
+    web: str | None = None,
+    foxglove: str | None = None,
 ) -> dict[str, Any]:
-    """The nested override dict of `stemflex run`'s options (None = not given)."""
+    """The nested override dict of `stemflex run`'s options (None = not given); ``web`` and
+    ``foxglove`` are ``[HOST:]PORT`` and switch that server on."""
     out: dict[str, Any] = {}
+    for key, value in (("web", web), ("foxglove", foxglove)):
+        if value is not None:
+            out[key] = {"enabled": True, **_host_port(value, f"--{key}")}
     if data_dir is not None:
         out["data_dir"] = Path(data_dir)
     if socket_path is not None:
@@ -279,12 +315,25 @@ def cli_overrides(
     return out
 
 
+def _host_port(text: str, option: str) -> dict[str, Any]:
+    """``8470``, ``0.0.0.0:8470`` or ``[::1]:8470`` -> {"host": ..., "port": ...} (host only if given)."""
+    host, sep, port = text.rpartition(":")
+    if not port.isdigit():
+        raise SettingsError([f"command line: {option} {text!r}: use [HOST:]PORT, e.g. 8470 or 0.0.0.0:8470"])
+    out: dict[str, Any] = {"port": int(port)}
+    if sep and host:
+        out["host"] = host.strip("[]")
+    return out
+
+
 __all__ = [
     "DEFAULT_CONFIG_PATH",
     "ControlSettings",
+    "FoxgloveSettings",
     "ServiceSettings",
     "Settings",
     "SettingsError",
+    "WebSettings",
     "cli_overrides",
     "default_socket_path",
     "load_settings",

@@ -28,6 +28,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--plan", type=Path, metavar="PLAN.csv", help="plot plan to step through with `plot next`"
     )
+    parser.add_argument(
+        "--web", metavar="[HOST:]PORT", help="serve the operator's page (loopback unless HOST; docs/web.md)"
+    )
+    parser.add_argument(
+        "--foxglove", metavar="[HOST:]PORT", help="live Foxglove server (extra `foxglove`; docs/web.md)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -35,7 +41,12 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         overrides = cli_overrides(
-            data_dir=args.data_dir, socket_path=args.socket, profile=args.profile, port=args.port
+            data_dir=args.data_dir,
+            socket_path=args.socket,
+            profile=args.profile,
+            port=args.port,
+            web=args.web,
+            foxglove=args.foxglove,
         )
         settings, used = load_settings(args.config, overrides)
     except SettingsError as exc:

@@ -21,12 +21,14 @@ class LiveSink:
     """The pipeline's sink in the live service: outputs to the MCAP writer, rows to plots.csv.
 
     A row that cannot be written (disk full, I/O error) is kept and retried, never dropped; the
-    last finished row is remembered for `stemflex status`.
+    last finished row is remembered for `stemflex status`. ``live`` (a ``LiveHub``): what is logged is
+    also handed to the screens (web page, Foxglove), after the log has it, without ever waiting.
     """
 
-    def __init__(self, writer: LogWriter, plots: PlotsCsv) -> None:
+    def __init__(self, writer: LogWriter, plots: PlotsCsv, live: Any = None) -> None:
         self.writer = writer
         self.plots = plots
+        self.live = live
         self.last_row: dict[str, str] | None = None
         self.rows_written = 0
         self.rows_pending: list[dict[str, str]] = []
@@ -38,6 +40,8 @@ class LiveSink:
 
     def emit(self, topic: JsonTopic, message: dict[str, Any], log_time_ns: int) -> None:
         self.writer.write_json(topic, message, log_time_ns)
+        if self.live is not None:
+            self.live.event(topic.name, message, log_time_ns)
 
     def emit_samples(
         self, topic: JsonTopic, key: str, names: Sequence[str], cols: SampleColumns, log_time_ns: np.ndarray,
@@ -45,6 +49,8 @@ class LiveSink:
     ) -> None:  # fmt: skip
         for message, log_t in sample_messages(key, names, cols, log_time_ns, first, end):
             self.writer.write_json(topic, message, log_t)
+        if self.live is not None:  # to the screens as one chunk, after the log has every sample
+            self.live.samples(key, names, cols, log_time_ns, first, end)
 
     def plot_finished(self, row: PlotRow) -> None:
         text = csv_row(row)

@@ -106,6 +106,8 @@ class Service:
         self.pipeline: Any = None
         self.sink: LiveSink | None = None
         self.control: ControlServer | None = None
+        self.live: Any = None  # LiveHub: what the screens (web page, Foxglove) are handed
+        self.screens: list[Any] = []
         self.commands = PlotCommands(plan, self._open_plot_id, self._feed_control)
 
     # -- public -------------------------------------------------------------------------------
@@ -157,7 +159,11 @@ class Service:
         self.writer = LogWriter(s.recording, s.data_dir, metadata)
         self._log_handler = self.writer.log_handler(logging.INFO)
         logging.getLogger("stemflex").addHandler(self._log_handler)
-        self.sink = LiveSink(self.writer, plots)
+        if s.web.enabled or s.foxglove.enabled:
+            from stemflex.daemon.web.live_hub import LiveHub
+
+            self.live = LiveHub()
+        self.sink = LiveSink(self.writer, plots, self.live)
         from stemflex.daemon.pipeline.core import Pipeline
 
         self.pipeline = Pipeline(s, self.sink)
@@ -172,6 +178,10 @@ class Service:
             self._submit, control.socket_path, mode=control.socket_mode, tcp_address=tcp
         )
         self.control.start()
+        if self.live is not None:
+            from stemflex.daemon.web.screens import start_screens
+
+            self.screens = start_screens(self)
         self.state = "running"
         self._last_record_mono = time.monotonic()
         path = self.writer.current_path
@@ -278,7 +288,7 @@ class Service:
             log.exception("pipeline failed on an input of %s (%d so far)", what, self.pipeline_errors)
 
     def _on_gap(self, gap: Gap) -> None:
-        self.writer.write_json(topics.GAP, gap.to_json(), gap.end_mono_ns)
+        self.sink.emit(topics.GAP, gap.to_json(), gap.end_mono_ns)  # logged, and to the screens
         try:
             self.pipeline.on_gap(gap)
         except Exception:
@@ -378,7 +388,7 @@ class Service:
 
     def _feed_control(self, event: ControlEvent) -> None:
         """Record the event to /control first, then give it to the pipeline."""
-        self.writer.write_json(topics.CONTROL, event.to_dict(), event.t_mono_ns)
+        self.sink.emit(topics.CONTROL, event.to_dict(), event.t_mono_ns)  # logged, and to the screens
         self.pipeline.on_control(event)
         log.info("control: %s", event.to_json())
 
@@ -428,6 +438,13 @@ class Service:
                 "requests": self.control.counters.requests if self.control else 0,
                 "rejected": self.control.counters.rejected if self.control else 0,
             },
+            "watchdog": {
+                "interval_s": watchdog_interval_s(),
+                "last_ping_age_s": round(time.monotonic() - self._last_watchdog_mono, 3)
+                if self._last_watchdog_mono
+                else None,
+            },
+            "screens": [screen.describe() for screen in self.screens],
         }
 
     def _free_bytes(self) -> int | None:
@@ -454,6 +471,8 @@ class Service:
             self._deadline.daemon = True
             self._deadline.start()
         try:
+            for screen in self.screens:
+                screen.close()
             if self.control is not None:
                 self.control.close()
             self._fail_pending_commands()

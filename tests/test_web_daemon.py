@@ -1,0 +1,328 @@
+"""The operator's page and the Foxglove live server, against `stemflex run` as a subprocess.
+
+One daemon for the module: the SOCEM emulator on a pty plays two plots; the daemon serves the web
+page (`--web 127.0.0.1:0`, a bearer token from STEMFLEX_CONTROL__TOKEN) and the Foxglove server.
+Plot W1 is driven through the HTTP API (httpx: a real client on a real socket), W2 by clicking in
+headless Chromium (Debian's `chromium` + `chromedriver`, driven by Selenium). What the API and the
+page show is checked against what the daemon wrote to plots.csv, read directly from the file.
+
+The traces are the model's curves (``force_curve``) with noise: the checks here are of what the
+screen shows and which controls it takes, not of the model.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import shutil
+import struct
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from daemon_harness import Daemon
+from stemflex.daemon.results.plots_csv import read_rows
+from stemflex.daemon.service.control_socket import ControlError, request
+from stemflex.drivers.emulators.player import PlayerConfig
+from stemflex.drivers.emulators.trace import PlotRun, Trace
+from stemflex.solver.curve import force_curve
+
+TOKEN = "field-cart-7f3a"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+SPEED_MM_S, RATE_HZ = 120.0, 1000.0
+GEOMETRY = {"length_mm": 180.0, "height_mm": 160.0, "spacing_mm": 25.0, "beams": 8}
+FIRST_PAUSE_S, PAUSE_S, PLOTS = 6.0, 3.5, 12  # the tests take the next plot whose pause is still ahead
+SETTINGS = "[plots]\nidle_end_s = 0\n"
+
+
+class Session:
+    def __init__(self, tmp: Path) -> None:
+        from stemflex.drivers.emulators.socem import SocemEmulator
+
+        trace = Trace.from_curve(force_curve(180.0, 160.0, 25.0, 8, 2.0e5))
+        self.trace = trace
+        runs = [PlotRun(trace, pause_before_s=FIRST_PAUSE_S if i == 0 else PAUSE_S) for i in range(PLOTS)]
+        player = PlayerConfig(rate_hz=RATE_HZ, speed_mm_s=SPEED_MM_S, noise_n=0.02)
+        self.emulator = SocemEmulator(runs, player)
+        port = self.emulator.start()
+        (tmp / "stemflex.toml").write_text(SETTINGS)
+        (tmp / "plan.csv").write_text("plot_id,rep\nW1,1\nW2,1\nW3,2\n")
+        args = ["--config", str(tmp / "stemflex.toml"), "--profile", "socem", "--port", port]
+        args += ["--plan", str(tmp / "plan.csv"), "--web", "127.0.0.1:0", "--foxglove", "127.0.0.1:0"]
+        self.daemon = Daemon(tmp, args, env={"STEMFLEX_CONTROL__TOKEN": TOKEN})
+        self.daemon.start()
+        status = json.loads(self.daemon.cli("status", "--json").stdout)
+        screens = {s["kind"]: s for s in status["screens"]}
+        self.url = screens["web"]["url"]
+        self.foxglove_port = screens["foxglove"]["port"]
+        self.csv = self.daemon.data_dir / "plots.csv"
+
+    def travel_window(self, i: int) -> tuple[float, float]:
+        """Monotonic start and end of plot i's bar travel."""
+        start = self.emulator.t0 + self.emulator.player.motion.start_s[i]
+        return start, start + self.trace.length_mm / SPEED_MM_S
+
+    def next_travel(self, lead_s: float) -> tuple[float, float]:
+        """The next bar travel that starts at least ``lead_s`` from now, once the bar stands still
+        before it (a plot started now gets that travel whole; the start of `stemflex run` and of a
+        browser take a varying time on a busy machine)."""
+        now = time.monotonic()
+        for i in range(PLOTS):
+            start, end = self.travel_window(i)
+            if start - now >= lead_s:
+                if i:
+                    _wait_until(self.travel_window(i - 1)[1] + 0.3)
+                return start, end
+        raise AssertionError("the emulator has played all its plots")
+
+    def close(self) -> None:
+        try:
+            if self.daemon.proc is not None and self.daemon.proc.poll() is None:
+                rc, _ = self.daemon.terminate()
+                assert rc == 0, self.daemon.output()
+        finally:
+            self.emulator.stop()
+
+
+def _wait_until(t_mono: float) -> None:
+    delay = t_mono - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
+    s = Session(tmp_path_factory.mktemp("web"))
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def _sse(url: str, events: list[tuple[float, str, dict]], stop: threading.Event) -> None:
+    with httpx.stream("GET", url, timeout=30) as resp:
+        name = ""
+        for line in resp.iter_lines():
+            if stop.is_set():
+                return
+            if line.startswith("event: "):
+                name = line[7:]
+            elif line.startswith("data: "):
+                events.append((time.monotonic(), name, json.loads(line[6:])))
+
+
+def test_api_status_controls_token_and_plots(session: Session) -> None:
+    url, daemon = session.url, session.daemon
+    # read-only: the token in a header or in the URL; nothing without it
+    assert httpx.get(url + "api/status").status_code == 401
+    assert httpx.get(url + "api/plots").status_code == 401
+    assert httpx.get(url + "api/status", headers={"Authorization": "Bearer wrong"}).status_code == 401
+    status = httpx.get(url + f"api/status?token={TOKEN}").json()
+    assert {"sources", "recording", "open_plot", "plan"} <= set(status)
+    (src,) = status["sources"]
+    assert src["name"] == "socem" and src["connected"] is True
+    assert abs(src["rate_hz"] / RATE_HZ - 1) < 0.2
+    assert status["recording"]["file"].endswith(".mcap") and status["recording"]["size_bytes"] > 0
+    assert status["plan"] == {"index": 0, "total": 3, "next": "W1", "current": None}
+    assert status["open_plot"] is None
+    start = {"plot_id": "W1", **GEOMETRY}
+    events: list[tuple[float, str, dict]] = []
+    stop = threading.Event()
+    reader = threading.Thread(target=_sse, args=(url + f"api/live?token={TOKEN}", events, stop), daemon=True)
+    reader.start()
+    t_start, t_end = session.next_travel(0.5)
+    reply = httpx.post(url + "api/plot/start", json=start, headers=AUTH)
+    assert reply.status_code == 200, reply.text
+    assert reply.json()["result"]["started"] == "W1"
+    assert reply.json()["result"]["plan"] == {"index": 1, "total": 3, "next": "W2"}
+    during = httpx.get(url + "api/status", headers=AUTH).json()
+    assert during["open_plot"]["plot_id"] == "W1" and during["plan"]["current"] == "W1"
+    _wait_until(t_end + 0.4)
+    reply = httpx.post(url + "api/plot/end", json={}, headers=AUTH)
+    assert reply.json() == {"ok": True, "result": {"ended": "W1"}}
+    deadline = time.monotonic() + 10
+    while not any(n == "result" for _, n, _ in events) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    stop.set()
+
+    # controls: POST only, JSON only, bearer token only (the URL's token does not drive the cart)
+    assert httpx.post(url + "api/plot/start", json=start).status_code == 401
+    assert httpx.post(url + f"api/plot/start?token={TOKEN}", json=start).status_code == 401
+    assert httpx.get(url + "api/plot/start", headers=AUTH).status_code == 405
+    text = {**AUTH, "Content-Type": "text/plain"}
+    plain = httpx.post(url + "api/plot/start", content=json.dumps(start), headers=text)
+    assert plain.status_code == 415
+    foreign = httpx.post(url + "api/plot/start", json=start, headers={**AUTH, "Origin": "http://evil.example"})
+    assert foreign.status_code == 403
+    assert httpx.get(url + "api/status", headers=AUTH).json()["open_plot"] is None  # none started one
+    # the socket's validation, word for word
+    bad = {"plot_id": "W1", "overrides": {"length_mm": 180.0, "lenght_mm": 1.0}}
+    reply = httpx.post(url + "api/plot/start", json=bad, headers=AUTH)
+    with pytest.raises(ControlError) as socket_error:
+        request(daemon.socket, "plot_start", **bad)
+    assert reply.status_code == 400 and reply.json()["error"] == str(socket_error.value)
+    refused = httpx.post(url + "api/plot/end", json={}, headers=AUTH)
+    assert refused.status_code == 400 and refused.json() == {"ok": False, "error": "no plot is open"}
+
+
+    # the row the API gives is the row in plots.csv
+    (row,) = [r for r in read_rows(session.csv) if r["plot_id"] == "W1"]
+    rows = httpx.get(url + "api/plots", headers=AUTH).json()
+    assert [r for r in rows if r["plot_id"] == "W1"] == [row]
+    assert list(rows[0]) == list(read_rows(session.csv)[0])  # same columns, same order
+    assert row["beams"] == "8" and row["length_mm"] == "180.00" and row["rep"] == "1"  # plan column kept
+    assert row["ei_n_mm2"] and float(row["ei_n_mm2"]) > 0
+    day = row["start_time"][:10]
+    assert httpx.get(url + f"api/plots?day={day}", headers=AUTH).json() == rows
+    assert httpx.get(url + "api/plots?day=1999-01-01", headers=AUTH).json() == []
+    assert httpx.get(url + "api/plots.csv", headers=AUTH).content == session.csv.read_bytes()
+
+    # the live stream: >= 10 trace updates a second over the travel, then the result card
+    trace = [(t, d) for t, n, d in events if n == "trace" and d["plot_id"] == "W1"]
+    in_travel = [t for t, _ in trace if t_start + 0.2 <= t <= t_end - 0.2]
+    assert len(in_travel) >= 10 * (t_end - t_start - 0.4), (len(in_travel), t_end - t_start)
+    points = sum(len(d["x"]) for _, d in trace)
+    travel_mm = session.trace.length_mm
+    assert 0 < points <= 2 * travel_mm / 0.25 + 50  # decimated: <= 2 points per 0.25 mm bucket
+    (card,) = [d for _, n, d in events if n == "result"]
+    assert card["result"]["plot_id"] == "W1"
+    assert f"{card['result']['ei_n_mm2']:.1f}" == row["ei_n_mm2"]
+    assert card["verdict"] == ("good" if not row["flags"] else "doubtful")
+    assert len(card["peaks"]["x"]) == len(row["fx_peaks_n"].split(";"))
+    assert card["model_curve"]["x"] and len(card["model_curve"]["peak_x"]) == 8
+    live_peaks = [d for _, n, d in events if n == "peaks" and d["plot_id"] == "W1"]
+    assert live_peaks and len(live_peaks[-1]["x"]) >= len(card["peaks"]["x"]) - 1  # found as it went
+
+    # a history row opens its trace and peaks (what `stemflex figure` draws)
+    got = httpx.get(url + "api/plot/trace", params={"plot_id": "W1", "token": TOKEN}).json()
+    assert got["samples"] > 0.8 * RATE_HZ * (t_end - t_start)
+    assert [f"{v:.4f}" for v in got["peaks"]["f"]] == row["fx_peaks_n"].split(";")
+    assert got["model_curve"] is not None
+
+
+def _browser() -> object:
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    os.environ.setdefault("SE_OFFLINE", "true")  # never let Selenium look for a driver online
+    options = webdriver.ChromeOptions()
+    options.binary_location = shutil.which("chromium") or "/usr/bin/chromium"
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"):
+        options.add_argument(arg)
+    options.add_argument("--window-size=1600,1180")
+    service = Service(executable_path=shutil.which("chromedriver") or "/usr/bin/chromedriver")
+    return webdriver.Chrome(options=options, service=service)
+
+
+def test_browser_live_trace_controls_result_and_history(session: Session) -> None:
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    driver = _browser()
+    try:
+        driver.get(session.url + f"?token={TOKEN}")
+        wait = WebDriverWait(driver, 15, poll_frequency=0.05)
+        wait.until(lambda d: d.find_element(By.ID, "conn").text == "live")
+        wait.until(lambda d: d.find_elements(By.CSS_SELECTOR, '#history tbody tr[data-plot-id="W1"]'))
+        canvas = driver.find_element(By.ID, "trace")
+        _, t_end = session.next_travel(2.0)
+        driver.find_element(By.ID, "in-plot-id").send_keys("W2")
+        for key, el in (("length_mm", "in-length"), ("height_mm", "in-height"), ("spacing_mm", "in-spacing")):
+            driver.find_element(By.ID, el).send_keys(str(GEOMETRY[key]))
+        driver.find_element(By.ID, "in-beams").send_keys("8")
+        driver.find_element(By.ID, "btn-start").click()
+        wait.until(lambda d: d.find_element(By.ID, "plot-id").text == "W2")
+        assert "started W2" in driver.find_element(By.ID, "message").text
+        seen = []
+        while time.monotonic() < t_end:
+            seen.append(int(canvas.get_attribute("data-points")))
+            time.sleep(0.25)
+        grew = [b for a, b in itertools.pairwise(seen) if b > a]
+        assert len(grew) >= 0.6 * len(seen), seen  # the trace grows while the bar moves
+        _wait_until(t_end + 0.4)
+        driver.find_element(By.ID, "btn-end").click()
+        wait.until(lambda d: d.find_element(By.ID, "result-plot").text == "W2")
+        (row,) = [r for r in read_rows(session.csv) if r["plot_id"] == "W2"]
+        card = driver.find_element(By.ID, "result-card")
+        assert card.get_attribute("data-verdict") == ("good" if not row["flags"] else "doubtful")
+        assert driver.find_element(By.ID, "ei").text == f"{round(float(row['ei_n_mm2'])):,}"
+        assert driver.find_element(By.ID, "r-model").text == row["model"]
+        wait.until(lambda d: d.find_element(By.ID, "trace").get_attribute("data-model") == "1")
+        assert int(canvas.get_attribute("data-peaks")) == len(row["fx_peaks_n"].split(";"))
+        wait.until(lambda d: d.find_elements(By.CSS_SELECTOR, '#history tbody tr[data-plot-id="W2"]'))
+        assert driver.find_element(By.ID, "plan-next").text == "W3"
+        shot = os.environ.get("STEMFLEX_WEB_SCREENSHOT")
+        if shot:  # the README's picture of the live view is taken here
+            driver.save_screenshot(shot)
+        stats = driver.execute_script("return window.stemflexStats")
+        assert stats["updates"] > 0 and stats["draws"] > 0
+        # a history row opens its trace
+        driver.find_element(By.CSS_SELECTOR, '#history tbody tr[data-plot-id="W1"]').click()
+        wait.until(lambda d: int(d.find_element(By.ID, "history-trace").get_attribute("data-points")) > 100)
+    finally:
+        driver.quit()
+
+
+def test_foxglove_live_server_speaks_its_protocol(session: Session) -> None:
+    import asyncio
+
+    import websockets
+
+    async def talk() -> tuple[dict, dict, list[dict]]:
+        uri = f"ws://127.0.0.1:{session.foxglove_port}"
+        # foxglove-sdk 0.30 speaks the protocol as `foxglove.sdk.v1` (and refuses the old name alone)
+        protocols = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+        async with websockets.connect(uri, subprotocols=protocols, max_size=None) as ws:
+            assert ws.subprotocol == "foxglove.sdk.v1"
+            info, channels = None, {}
+            while info is None or "/samples/force" not in channels:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
+                if msg["op"] == "serverInfo":
+                    info = msg
+                elif msg["op"] == "advertise":
+                    channels.update({c["topic"]: c for c in msg["channels"]})
+            force = channels["/samples/force"]
+            subscribe = {"op": "subscribe", "subscriptions": [{"id": 7, "channelId": force["id"]}]}
+            await ws.send(json.dumps(subscribe))
+            bodies = []
+            while len(bodies) < 20:
+                data = await asyncio.wait_for(ws.recv(), 10)
+                if isinstance(data, bytes) and data[0] == 0x01:  # message data
+                    sub_id, log_time_ns = struct.unpack_from("<IQ", data, 1)
+                    assert sub_id == 7 and log_time_ns > 0
+                    bodies.append(json.loads(data[13:]))
+            return info, channels, bodies
+
+    info, channels, bodies = asyncio.run(talk())
+    assert info["name"] == "stemflex"
+    expected = {"/samples/force", "/samples/position", "/plot", "/peaks", "/result", "/control", "/gap"}
+    assert expected <= set(channels)
+    assert channels["/result"]["encoding"] == "json"
+    assert channels["/result"]["schemaName"] == "stemflex.PlotResult"
+    assert all(b["source"] == "socem" and isinstance(b["force_n"], float) for b in bodies)
+    times = [b["t_s"] for b in bodies]
+    assert times == sorted(times)
+
+
+def test_foxglove_layout_names_topics_the_bundled_sessions_hold() -> None:
+    import re
+
+    from mcap.reader import make_reader
+
+    root = Path(__file__).resolve().parent.parent
+    layout = (root / "config" / "foxglove_layout.json").read_text()
+    json.loads(layout)
+    named = set(re.findall(r'"(/[a-z_/]+)(?:[.\[]|")', layout))
+    assert {"/samples/force", "/samples/position", "/result", "/peaks"} <= named
+    sessions = sorted((root / "replay_data").glob("*.mcap"))
+    assert sessions
+    for path in sessions:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        assert summary is not None
+        topics = {ch.topic for ch in summary.channels.values()}
+        assert named <= topics, (path.name, named - topics)
