@@ -6,8 +6,10 @@ Plot W1 is driven through the HTTP API (httpx: a real client on a real socket), 
 headless Chromium (Debian's `chromium` + `chromedriver`, driven by Selenium). What the API and the
 page show is checked against what the daemon wrote to plots.csv, read directly from the file.
 
-The traces are the model's curves (``force_curve``) with noise: the checks here are of what the
-screen shows and which controls it takes, not of the model.
+The emulator plays the large-deflection reference's trace of an 8-stem row (tests/data/, made with
+`stemflex simulate --length 180 --height 160 --spacing 25 --beams 8 --ei 200000`; where a slip drops at one x
+the second point is moved 0.001 mm on, as the emulator wants strictly increasing travel) with noise. The
+checks are of what the screen shows and which controls it takes, against plots.csv.
 """
 
 from __future__ import annotations
@@ -29,8 +31,8 @@ from stemflex.daemon.results.plots_csv import read_rows
 from stemflex.daemon.service.control_socket import ControlError, request
 from stemflex.drivers.emulators.player import PlayerConfig
 from stemflex.drivers.emulators.trace import PlotRun, Trace
-from stemflex.solver.curve import force_curve
 
+REFERENCE_TRACE = Path(__file__).parent / "data" / "reference_row_l180_h160_s25_t8_ei2e5.csv"
 TOKEN = "field-cart-7f3a"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 SPEED_MM_S, RATE_HZ = 120.0, 1000.0
@@ -43,7 +45,7 @@ class Session:
     def __init__(self, tmp: Path) -> None:
         from stemflex.drivers.emulators.socem import SocemEmulator
 
-        trace = Trace.from_curve(force_curve(180.0, 160.0, 25.0, 8, 2.0e5))
+        trace = Trace.from_csv(REFERENCE_TRACE)
         self.trace = trace
         runs = [PlotRun(trace, pause_before_s=FIRST_PAUSE_S if i == 0 else PAUSE_S) for i in range(PLOTS)]
         player = PlayerConfig(rate_hz=RATE_HZ, speed_mm_s=SPEED_MM_S, noise_n=0.02)
@@ -134,7 +136,9 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
     stop = threading.Event()
     reader = threading.Thread(target=_sse, args=(url + f"api/live?token={TOKEN}", events, stop), daemon=True)
     reader.start()
-    t_start, t_end = session.next_travel(0.5)
+    t_start, t_end = session.next_travel(1.0)
+    # the bar stands still: zero the load cell (the daemon may have come up while the bar moved)
+    assert httpx.post(url + "api/tare", json={}, headers=AUTH).json() == {"ok": True, "result": {"tared": True}}
     reply = httpx.post(url + "api/plot/start", json=start, headers=AUTH)
     assert reply.status_code == 200, reply.text
     assert reply.json()["result"]["started"] == "W1"
@@ -176,6 +180,7 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
     assert list(rows[0]) == list(read_rows(session.csv)[0])  # same columns, same order
     assert row["beams"] == "8" and row["length_mm"] == "180.00" and row["rep"] == "1"  # plan column kept
     assert row["ei_n_mm2"] and float(row["ei_n_mm2"]) > 0
+    assert all(float(v) > 0.5 for v in row["fx_peaks_n"].split(";"))  # tared while the bar stood still
     day = row["start_time"][:10]
     assert httpx.get(url + f"api/plots?day={day}", headers=AUTH).json() == rows
     assert httpx.get(url + "api/plots?day=1999-01-01", headers=AUTH).json() == []
@@ -213,7 +218,7 @@ def _browser() -> object:
     options.binary_location = shutil.which("chromium") or "/usr/bin/chromium"
     for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"):
         options.add_argument(arg)
-    options.add_argument("--window-size=1600,1180")
+    options.add_argument("--window-size=1600,1400")
     service = Service(executable_path=shutil.which("chromedriver") or "/usr/bin/chromedriver")
     return webdriver.Chrome(options=options, service=service)
 
@@ -229,7 +234,7 @@ def test_browser_live_trace_controls_result_and_history(session: Session) -> Non
         wait.until(lambda d: d.find_element(By.ID, "conn").text == "live")
         wait.until(lambda d: d.find_elements(By.CSS_SELECTOR, '#history tbody tr[data-plot-id="W1"]'))
         canvas = driver.find_element(By.ID, "trace")
-        _, t_end = session.next_travel(2.0)
+        _, t_end = session.next_travel(2.5)
         driver.find_element(By.ID, "in-plot-id").send_keys("W2")
         for key, el in (("length_mm", "in-length"), ("height_mm", "in-height"), ("spacing_mm", "in-spacing")):
             driver.find_element(By.ID, el).send_keys(str(GEOMETRY[key]))
@@ -237,6 +242,9 @@ def test_browser_live_trace_controls_result_and_history(session: Session) -> Non
         driver.find_element(By.ID, "btn-start").click()
         wait.until(lambda d: d.find_element(By.ID, "plot-id").text == "W2")
         assert "started W2" in driver.find_element(By.ID, "message").text
+        driver.find_element(By.ID, "btn-tare").click()  # during a plot: the page asks first
+        WebDriverWait(driver, 5).until(lambda d: d.switch_to.alert).dismiss()
+        assert "started W2" in driver.find_element(By.ID, "message").text  # dismissed: nothing sent
         seen = []
         while time.monotonic() < t_end:
             seen.append(int(canvas.get_attribute("data-points")))

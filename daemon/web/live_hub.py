@@ -48,12 +48,12 @@ class Event:
 class Reader:
     """One consumer's bounded queue; ``take()`` returns what came since the last call."""
 
-    def __init__(self, name: str, capacity: int) -> None:
+    def __init__(self, name: str, capacity: int, first_seq: int = 1) -> None:
         self.name = name
         self.items: deque[SampleChunk | Event] = deque(maxlen=capacity)
         self.taken = 0
         self.dropped = 0
-        self._last_seq = 0
+        self._last_seq = first_seq - 1
 
     def take(self) -> list[SampleChunk | Event]:
         out: list[SampleChunk | Event] = []
@@ -66,7 +66,7 @@ class Reader:
         if out:
             # items are numbered per hub: a jump means the deque dropped the oldest for this reader
             first = out[0].seq
-            if self._last_seq and first > self._last_seq + 1:
+            if first > self._last_seq + 1:
                 self.dropped += first - self._last_seq - 1
             self._last_seq = out[-1].seq
             self.taken += len(out)
@@ -86,7 +86,7 @@ class LiveHub:
 
     def reader(self, name: str) -> Reader:
         with self._lock:
-            r = Reader(name, self.capacity)
+            r = Reader(name, self.capacity, first_seq=self._seq + 1)
             self._readers = (*self._readers, r)
             return r
 

@@ -189,7 +189,7 @@ $("btn-start-next").onclick = () => control("plot/next", {});
 $("btn-next").onclick = () => control("plot/next", {});
 $("btn-end").onclick = () => control("plot/end", {});
 $("btn-tare").onclick = () => {
-  const during = lastStatus && lastStatus.open_plot;
+  const during = openPlot && !openPlot.ended ? openPlot : lastStatus && lastStatus.open_plot;
   if (during && !window.confirm("A plot is open (" + during.plot_id + "). Tare the load cell now?")) return;
   control("tare", {});
 };

@@ -41,22 +41,24 @@ class TraceChart {
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     ctx.clearRect(0, 0, w, h);
     const pad = { l: 56, r: 14, t: 12, b: 38 };
-    let xmax = Math.max(this.xHint, 10), fmax = 0.5, xmin = 0;
-    const scan = (xs, fs) => { for (let i = 0; i < xs.length; i++) { if (xs[i] > xmax) xmax = xs[i]; if (xs[i] < xmin) xmin = xs[i]; if (fs[i] > fmax) fmax = fs[i]; } };
+    let xmax = Math.max(this.xHint, 10), fmax = 0.5, xmin = 0, fmin = 0;
+    const scan = (xs, fs) => { for (let i = 0; i < xs.length; i++) { if (xs[i] > xmax) xmax = xs[i]; if (xs[i] < xmin) xmin = xs[i]; if (fs[i] > fmax) fmax = fs[i]; if (fs[i] < fmin) fmin = fs[i]; } };
     scan(this.x, this.f); scan(this.tailX, this.tailF); scan(this.peaks.x, this.peaks.f);
     if (this.model) scan(this.model.x, this.model.f);
-    xmax = niceCeil(xmax); fmax = niceCeil(fmax * 1.08);
+    xmax = roundUp(xmax, xmax - xmin); xmin = -roundUp(-xmin, xmax - xmin);
+    fmax = roundUp(fmax * 1.05, fmax - fmin); fmin = -roundUp(-fmin * 1.05, fmax - fmin);
     const X = (v) => pad.l + (v - xmin) / (xmax - xmin) * (w - pad.l - pad.r);
-    const Y = (v) => h - pad.b - v / fmax * (h - pad.t - pad.b);
+    const Y = (v) => h - pad.b - (v - fmin) / (fmax - fmin) * (h - pad.t - pad.b);
     // axes and grid
     ctx.font = "13px sans-serif"; ctx.fillStyle = "#333"; ctx.strokeStyle = "#ddd"; ctx.lineWidth = 1;
     for (const v of ticks(xmin, xmax)) { ctx.beginPath(); ctx.moveTo(X(v), pad.t); ctx.lineTo(X(v), h - pad.b); ctx.stroke(); ctx.textAlign = "center"; ctx.fillText(fmt(v), X(v), h - pad.b + 16); }
-    for (const v of ticks(0, fmax)) { ctx.beginPath(); ctx.moveTo(pad.l, Y(v)); ctx.lineTo(w - pad.r, Y(v)); ctx.stroke(); ctx.textAlign = "right"; ctx.fillText(fmt(v), pad.l - 6, Y(v) + 4); }
+    for (const v of ticks(fmin, fmax)) { ctx.beginPath(); ctx.moveTo(pad.l, Y(v)); ctx.lineTo(w - pad.r, Y(v)); ctx.stroke(); ctx.textAlign = "right"; ctx.fillText(fmt(v), pad.l - 6, Y(v) + 4); }
     ctx.textAlign = "center"; ctx.fillText("bar travel, mm", (pad.l + w - pad.r) / 2, h - 4);
     ctx.save(); ctx.translate(14, (pad.t + h - pad.b) / 2); ctx.rotate(-Math.PI / 2); ctx.fillText("Fx, N", 0, 0); ctx.restore();
+    if (fmin < 0) { ctx.strokeStyle = "#888"; ctx.beginPath(); ctx.moveTo(pad.l, Y(0)); ctx.lineTo(w - pad.r, Y(0)); ctx.stroke(); }
     // model curve under the trace
     if (this.model) {
-      ctx.strokeStyle = "rgba(20,140,60,0.85)"; ctx.lineWidth = 3; ctx.beginPath();
+      ctx.strokeStyle = "rgba(20,140,60,0.75)"; ctx.lineWidth = 3.5; ctx.beginPath();
       this.model.x.forEach((v, i) => (i ? ctx.lineTo(X(v), Y(this.model.f[i])) : ctx.moveTo(X(v), Y(this.model.f[i]))));
       ctx.stroke();
     }
@@ -84,6 +86,11 @@ function niceCeil(v) {
   if (v <= 0) return 1;
   const e = Math.pow(10, Math.floor(Math.log10(v))), m = v / e;
   return (m <= 1 ? 1 : m <= 2 ? 2 : m <= 2.5 ? 2.5 : m <= 5 ? 5 : 10) * e;
+}
+function roundUp(v, range) {
+  if (v <= 0) return 0;
+  const step = niceCeil(range / 6);
+  return Math.ceil(v / step - 1e-9) * step;
 }
 function ticks(lo, hi) {
   const step = niceCeil((hi - lo) / 6), out = [];
