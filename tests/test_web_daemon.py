@@ -138,7 +138,8 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
     reader.start()
     t_start, t_end = session.next_travel(1.0)
     # the bar stands still: zero the load cell (the daemon may have come up while the bar moved)
-    assert httpx.post(url + "api/tare", json={}, headers=AUTH).json() == {"ok": True, "result": {"tared": True}}
+    tared = httpx.post(url + "api/tare", json={}, headers=AUTH)
+    assert tared.json() == {"ok": True, "result": {"tared": True}}
     reply = httpx.post(url + "api/plot/start", json=start, headers=AUTH)
     assert reply.status_code == 200, reply.text
     assert reply.json()["result"]["started"] == "W1"
