@@ -83,3 +83,27 @@ def test_offline_security_score_is_ok(tmp_path: Path) -> None:
     line = next(x for x in proc.stdout.splitlines() if "Overall exposure level" in x)
     score = float(line.split(":")[1].split()[0])
     assert score <= 3.0, line  # systemd rates <= 3.9 "OK"; the unit scores 2.0 today
+
+
+def test_web_drop_in_keeps_the_deny_adds_only_the_carts_network(tmp_path: Path) -> None:
+    """config/web-network.conf: valid directives (verified with the unit), the deny untouched, an
+    allowed private subnet, the page on every address (where it then asks for the token)."""
+    import ipaddress
+
+    drop_in = UNIT.with_name("web-network.conf")
+    parser = configparser.ConfigParser(strict=False, interpolation=None)
+    parser.optionxform = str
+    parser.read(drop_in)
+    assert parser.sections() == ["Service"]
+    service = parser["Service"]
+    assert "IPAddressDeny" not in service
+    (allowed,) = [ipaddress.ip_network(v) for v in service["IPAddressAllow"].split()]
+    assert allowed.is_private and not allowed.is_loopback
+    env = [line for line in drop_in.read_text().splitlines() if line.startswith("Environment=")]
+    assert "Environment=STEMFLEX_WEB__HOST=0.0.0.0" in env and "Environment=STEMFLEX_WEB__ENABLED=true" in env
+    venv_exe = Path(sys.executable).with_name("stemflex")
+    unit = tmp_path / "stemflex.service"  # a unit file may repeat a section: the drop-in appended
+    unit.write_text(UNIT.read_text().replace(EXEC, str(venv_exe)) + "\n" + drop_in.read_text())
+    proc = subprocess.run([_analyze(), "verify", str(unit)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "stemflex.service" not in proc.stderr, proc.stderr

@@ -45,6 +45,9 @@ class TraceChart {
     const scan = (xs, fs) => { for (let i = 0; i < xs.length; i++) { if (xs[i] > xmax) xmax = xs[i]; if (xs[i] < xmin) xmin = xs[i]; if (fs[i] > fmax) fmax = fs[i]; if (fs[i] < fmin) fmin = fs[i]; } };
     scan(this.x, this.f); scan(this.tailX, this.tailF); scan(this.peaks.x, this.peaks.f);
     if (this.model) scan(this.model.x, this.model.f);
+    // below zero only when it matters (a trace that dips a hair under 0 keeps its axis at 0)
+    if (xmin > -0.03 * xmax) xmin = 0;
+    if (fmin > -0.03 * fmax) fmin = 0;
     xmax = roundUp(xmax, xmax - xmin); xmin = -roundUp(-xmin, xmax - xmin);
     fmax = roundUp(fmax * 1.05, fmax - fmin); fmin = -roundUp(-fmin * 1.05, fmax - fmin);
     const X = (v) => pad.l + (v - xmin) / (xmax - xmin) * (w - pad.l - pad.r);
@@ -65,8 +68,10 @@ class TraceChart {
     // trace
     ctx.strokeStyle = "#1b1b1b"; ctx.lineWidth = 1.2; ctx.beginPath();
     const xs = this.x.concat(this.tailX), fs = this.f.concat(this.tailF);
+    ctx.save(); ctx.beginPath(); ctx.rect(pad.l, pad.t, w - pad.l - pad.r, h - pad.t - pad.b); ctx.clip();
+    ctx.beginPath();
     for (let i = 0; i < xs.length; i++) { if (i) ctx.lineTo(X(xs[i]), Y(fs[i])); else ctx.moveTo(X(xs[i]), Y(fs[i])); }
-    ctx.stroke();
+    ctx.stroke(); ctx.restore();
     // peaks: open circles, the m used filled
     for (let i = 0; i < this.peaks.x.length; i++) {
       const used = i < this.peaks.used;
