@@ -47,9 +47,7 @@ class ControlSettings(StrictModel):
     tcp_host: str = "127.0.0.1"
     tcp_port: int = Field(7471, ge=1, le=65535)
     token: SecretStr | None = Field(
-        None,
-        description="bearer token for controls from the network (web page, TCP); none: generated at start "
-        "and logged once when a listener is bound to a non-loopback address",
+        None, description="shared secret every TCP request (and the web page) carries; needed off loopback"
     )
 
     @field_validator("socket_mode")

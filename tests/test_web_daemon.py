@@ -33,7 +33,7 @@ from stemflex.drivers.emulators.player import PlayerConfig
 from stemflex.drivers.emulators.trace import PlotRun, Trace
 
 REFERENCE_TRACE = Path(__file__).parent / "data" / "reference_row_l180_h160_s25_t8_ei2e5.csv"
-TOKEN = "field-cart-7f3a"
+TOKEN = "field-cart-7f3a-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 SPEED_MM_S, RATE_HZ = 120.0, 1000.0
 GEOMETRY = {"length_mm": 180.0, "height_mm": 160.0, "spacing_mm": 25.0, "beams": 8}
@@ -235,7 +235,7 @@ def test_browser_live_trace_controls_result_and_history(session: Session) -> Non
         wait.until(lambda d: d.find_element(By.ID, "conn").text == "live")
         wait.until(lambda d: d.find_elements(By.CSS_SELECTOR, '#history tbody tr[data-plot-id="W1"]'))
         canvas = driver.find_element(By.ID, "trace")
-        _, t_end = session.next_travel(2.5)
+        t_start, t_end = session.next_travel(2.5)
         driver.find_element(By.ID, "in-plot-id").send_keys("W2")
         for key, el in (("length_mm", "in-length"), ("height_mm", "in-height"), ("spacing_mm", "in-spacing")):
             driver.find_element(By.ID, el).send_keys(str(GEOMETRY[key]))
@@ -247,7 +247,8 @@ def test_browser_live_trace_controls_result_and_history(session: Session) -> Non
         WebDriverWait(driver, 5).until(lambda d: d.switch_to.alert).dismiss()
         assert "started W2" in driver.find_element(By.ID, "message").text  # dismissed: nothing sent
         seen = []
-        while time.monotonic() < t_end:
+        _wait_until(t_start + 0.2)
+        while time.monotonic() < t_end - 0.1:
             seen.append(int(canvas.get_attribute("data-points")))
             time.sleep(0.25)
         grew = [b for a, b in itertools.pairwise(seen) if b > a]

@@ -151,8 +151,8 @@ def test_web_settings_and_option() -> None:
 
 
 def test_token_from_the_environment_is_never_written_out(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("STEMFLEX_CONTROL__TOKEN", "do-not-log-me")
+    monkeypatch.setenv("STEMFLEX_CONTROL__TOKEN", "do-not-log-me-please")
     settings, _ = load_settings(None, required=False)
     assert settings.control.token is not None
-    assert settings.control.token.get_secret_value() == "do-not-log-me"
-    assert "do-not-log-me" not in settings.to_json()  # the log and every MCAP file keep the settings
+    assert settings.control.token.get_secret_value() == "do-not-log-me-please"
+    assert "do-not-log-me-please" not in settings.to_json()  # the log and every MCAP file keep the settings

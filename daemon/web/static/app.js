@@ -74,22 +74,32 @@ function frame() {
 }
 
 // -- result card --------------------------------------------------------------------------
+// every flag the pipeline and the solver set (daemon/pipeline/plot_result.py, solver/flags.py)
 const FLAG_TEXT = {
   too_few_peaks: "fewer stem peaks than the model needs",
-  peak_count_mismatch: "the number of peaks differs from the stems declared",
-  peak_pattern_mismatch: "the peaks are not m equal ones then decreasing",
+  peak_count_mismatch: "not as many peaks as stems declared",
+  peak_pattern_mismatch: "the peaks are not m equal ones, then decreasing",
   peak_spread_high: "the m peaks used differ a lot from each other",
-  dropout: "a device was lost during the plot",
+  spacing_mismatch: "the stem spacing from the peaks differs from the one declared",
+  noise_high: "the force signal is noisy",
+  dropout: "a device delivered nothing for a while during the plot",
+  sensor_saturation: "the load cell reached its limit",
+  encoder_backwards: "the bar travelled backwards",
+  no_position: "no bar travel recorded",
+  no_samples: "no force recorded",
+  rejected_records: "some device records could not be read",
+  tare_in_plot: "the load cell was tared during the plot",
+  plot_interrupted: "the plot was cut short (daemon stopped)",
   plot_too_long: "the plot was open far too long",
-  processing_error: "the plot could not be processed",
+  geometry_invalid: "the plot's geometry cannot be solved",
   solver_error: "the model could not be solved",
-  height_ratio_over_0_9: "bar height above 0.9 of the stem length (outside the model's validated range)",
-  "height_ratio_over_0.9": "bar height above 0.9 of the stem length (outside the model's validated range)",
+  processing_error: "the plot could not be processed",
   deflection_over_50deg: "stem deflection above 50° (outside the model's validated range)",
+  "height_ratio_over_0.9": "bar height above 0.9 of the stem length (outside the model's validated range)",
+  n_outside_fit: "outside the range of the model's fitted constants",
+  no_contact: "the first stem does not reach the second (no interaction)",
+  not_converged: "the model's solution did not converge",
   outside_hifi_table: "outside the exact model's table",
-  noisy: "the force signal is noisy",
-  tared_during_plot: "the load cell was tared during the plot",
-  interrupted: "the plot was interrupted",
 };
 function flagText(f) { return FLAG_TEXT[f] || f.replace(/_/g, " "); }
 const VERDICT_TEXT = { good: "good", doubtful: "doubtful", failed: "failed" };
