@@ -23,8 +23,11 @@ ALLOWED = {
     # the real-time replay drives a live service through its control socket
     "daemon.replay": {"solver", "config", "drivers", "daemon.log", "daemon.pipeline", "daemon.results",
                       "daemon.service"},
+    # the operator's screens read a running service (its status, its control server)
+    "daemon.web": {"solver", "config", "drivers", "daemon.log", "daemon.pipeline", "daemon.results",
+                   "daemon.service"},
     "daemon.cli": {"solver", "config", "drivers", "daemon.log", "daemon.pipeline", "daemon.results",
-                   "daemon.service", "daemon.replay"},
+                   "daemon.service", "daemon.replay", "daemon.web"},
 }
 SHARED = {"daemon", "daemon.version"}
 

@@ -57,8 +57,14 @@ def run(args: argparse.Namespace) -> int:
     from stemflex.daemon.service.control_socket import ControlError
     from stemflex.daemon.service.loop import Service
 
+    hub, screens = None, None
+    if settings.web.enabled or settings.foxglove.enabled:
+        from stemflex.daemon.web.live_hub import LiveHub
+        from stemflex.daemon.web.screens import start_screens
+
+        hub, screens = LiveHub(), start_screens
     try:
-        return Service(settings, plan=plan, config_file=used).run()
+        return Service(settings, plan=plan, config_file=used, live=hub, screens=screens).run()
     except ControlError as exc:
         raise CommandError(str(exc)) from None
     except PermissionError as exc:

@@ -23,7 +23,7 @@ import shutil
 import signal
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -64,6 +64,9 @@ class Service:
 
     ``sources``: ready-made ``Source`` objects instead of the configured devices (real-time replay
     plugs a recorded session in this way). ``plan``: a plot plan to step through with `plot next`.
+    ``live`` and ``screens``: the hub the loop hands its outputs to and the function that starts the
+    screens reading it (the web page, Foxglove: ``stemflex.daemon.web.screens.start_screens``),
+    given by `stemflex run` when the settings ask for them; the loop only appends to the hub.
     """
 
     def __init__(
@@ -74,6 +77,8 @@ class Service:
         sources: Sequence[Any] | None = None,
         notifier: Notifier | None = None,
         config_file: Path | None = None,
+        live: Any = None,
+        screens: Callable[[Service], list[Any]] | None = None,
     ) -> None:
         self.settings = settings
         self.plan = plan
@@ -106,7 +111,8 @@ class Service:
         self.pipeline: Any = None
         self.sink: LiveSink | None = None
         self.control: ControlServer | None = None
-        self.live: Any = None  # LiveHub: what the screens (web page, Foxglove) are handed
+        self.live = live  # LiveHub: what the screens (web page, Foxglove) are handed
+        self._start_screens = screens
         self.screens: list[Any] = []
         self.commands = PlotCommands(plan, self._open_plot_id, self._feed_control)
 
@@ -159,10 +165,6 @@ class Service:
         self.writer = LogWriter(s.recording, s.data_dir, metadata)
         self._log_handler = self.writer.log_handler(logging.INFO)
         logging.getLogger("stemflex").addHandler(self._log_handler)
-        if s.web.enabled or s.foxglove.enabled:
-            from stemflex.daemon.web.live_hub import LiveHub
-
-            self.live = LiveHub()
         self.sink = LiveSink(self.writer, plots, self.live)
         from stemflex.daemon.pipeline.core import Pipeline
 
@@ -178,10 +180,8 @@ class Service:
             self._submit, control.socket_path, mode=control.socket_mode, tcp_address=tcp
         )
         self.control.start()
-        if self.live is not None:
-            from stemflex.daemon.web.screens import start_screens
-
-            self.screens = start_screens(self)
+        if self._start_screens is not None:
+            self.screens = self._start_screens(self)
         self.state = "running"
         self._last_record_mono = time.monotonic()
         path = self.writer.current_path
@@ -288,6 +288,7 @@ class Service:
             log.exception("pipeline failed on an input of %s (%d so far)", what, self.pipeline_errors)
 
     def _on_gap(self, gap: Gap) -> None:
+        assert self.sink is not None  # made at start, before any input
         self.sink.emit(topics.GAP, gap.to_json(), gap.end_mono_ns)  # logged, and to the screens
         try:
             self.pipeline.on_gap(gap)
@@ -388,6 +389,7 @@ class Service:
 
     def _feed_control(self, event: ControlEvent) -> None:
         """Record the event to /control first, then give it to the pipeline."""
+        assert self.sink is not None  # made at start, before any command
         self.sink.emit(topics.CONTROL, event.to_dict(), event.t_mono_ns)  # logged, and to the screens
         self.pipeline.on_control(event)
         log.info("control: %s", event.to_json())

@@ -27,7 +27,7 @@ from starlette.requests import Request
 from starlette.responses import FileResponse, JSONResponse, Response, StreamingResponse
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
-from stemflex.daemon.pipeline.control_events import OVERRIDE_KEYS
+from stemflex.daemon.log.control_events import OVERRIDE_KEYS
 from stemflex.daemon.web.access import Access
 from stemflex.daemon.web.broadcast import KEEPALIVE_S, Broadcaster
 from stemflex.daemon.web.history import plot_rows, plot_trace

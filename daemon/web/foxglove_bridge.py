@@ -16,12 +16,14 @@ import logging
 import threading
 from typing import Any
 
+import numpy as np
 from stemflex.daemon.log import topics as log_topics
 from stemflex.daemon.pipeline import output_topics
 from stemflex.daemon.pipeline.sink import sample_messages
 from stemflex.daemon.service.control_socket import ControlError
 from stemflex.daemon.web.live_hub import LiveHub, SampleChunk
 from stemflex.daemon.web.screens import thread_cpu_s
+from stemflex.drivers.chain import SampleColumns
 
 log = logging.getLogger(__name__)
 
@@ -29,17 +31,10 @@ TOPICS = (*output_topics.OUTPUT_TOPICS, log_topics.CONTROL, log_topics.GAP)
 POLL_S = 0.02
 
 
-class _Columns:
-    """A SampleChunk seen as the pipeline's SampleColumns (for ``sample_messages``)."""
-
-    def __init__(self, chunk: SampleChunk) -> None:
-        import numpy as np
-
-        n = chunk.t_s.size
-        self.source, self.t_s, self.device_t_s, self.value = (
-            chunk.source, chunk.t_s, chunk.device_t_s, chunk.value,
-        )  # fmt: skip
-        self.record = np.arange(n)
+def _columns(chunk: SampleChunk) -> SampleColumns:
+    """A SampleChunk as the pipeline's SampleColumns, one record per sample (for ``sample_messages``)."""
+    n = chunk.t_s.size
+    return SampleColumns(np.arange(n), chunk.source, chunk.t_s, chunk.device_t_s, chunk.value)
 
 
 class FoxgloveScreen:
@@ -98,16 +93,16 @@ class FoxgloveScreen:
                 channel = channels[topic]
                 if not channel.has_sinks():
                     continue
-                cols = _Columns(item)
+                cols = _columns(item)
                 for message, log_t in sample_messages(
                     item.key, item.names, cols, item.log_time_ns, 0, item.t_s.size
                 ):
                     channel.log(message, log_time=int(log_t))
                     self.messages += 1
             else:
-                channel = channels.get(item.topic)
-                if channel is not None and channel.has_sinks():
-                    channel.log(item.message, log_time=int(item.log_time_ns))
+                other = channels.get(item.topic)
+                if other is not None and other.has_sinks():
+                    other.log(item.message, log_time=int(item.log_time_ns))
                     self.messages += 1
 
     def close(self) -> None:
