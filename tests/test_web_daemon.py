@@ -286,7 +286,8 @@ def test_foxglove_live_server_speaks_its_protocol(session: Session) -> None:
         uri = f"ws://127.0.0.1:{session.foxglove_port}"
         # foxglove-sdk 0.30 speaks the protocol as `foxglove.sdk.v1` (and refuses the old name alone)
         protocols = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
-        async with websockets.connect(uri, subprotocols=protocols, max_size=None) as ws:
+        # close_timeout: the SDK's server does not answer a client's close frame; no need to wait 10 s
+        async with websockets.connect(uri, subprotocols=protocols, max_size=None, close_timeout=0.5) as ws:
             assert ws.subprotocol == "foxglove.sdk.v1"
             info, channels = None, {}
             while info is None or "/samples/force" not in channels:
