@@ -1,4 +1,5 @@
-"""The base of every settings model: unknown keys are errors, values are immutable once loaded."""
+"""The base of every settings model: unknown keys are errors, numbers are finite (inf and NaN are
+refused), values are immutable once loaded."""
 
 from pydantic import BaseModel, ConfigDict
 
@@ -6,4 +7,4 @@ from pydantic import BaseModel, ConfigDict
 class StrictModel(BaseModel):
     """Settings section that rejects keys it does not know (a typo must not be silently ignored)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)

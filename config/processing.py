@@ -11,24 +11,36 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 from stemflex.config.base import StrictModel
+from stemflex.config.bounds import (
+    DURATION_MAX_S,
+    LENGTH_MAX_MM,
+    Beams,
+    DurationS,
+    HeightMm,
+    LengthMm,
+    SpacingMm,
+)
 
 
 class PlotSettings(StrictModel):
     """Defaults for a plot's geometry (a plot start or the plan can override them) and its automatic end."""
 
-    length_mm: float = Field(180.0, gt=0, description="stem length l, mm")
-    height_mm: float = Field(165.0, gt=0, description="force bar height h above the stem bases, mm")
-    spacing_mm: float = Field(24.9, gt=0, description="stem spacing s along the row, mm")
-    beams: int | None = Field(None, ge=1, description="stems in the row t; None: count the peaks")
-    idle_end_s: float = Field(
-        3.0, ge=0, description="end a plot after the bar stood still this long (s); 0 disables"
+    length_mm: LengthMm = Field(180.0, description="stem length l, mm")
+    height_mm: HeightMm = Field(165.0, description="force bar height h above the stem bases, mm")
+    spacing_mm: SpacingMm = Field(24.9, description="stem spacing s along the row, mm")
+    beams: Beams | None = Field(None, description="stems in the row t; None: count the peaks")
+    idle_end_s: DurationS = Field(
+        3.0, description="end a plot after the bar stood still this long (s); 0 disables"
     )
-    idle_travel_mm: float = Field(2.0, gt=0, description="travel below this counts as standing still, mm")
+    idle_travel_mm: float = Field(
+        2.0, gt=0, le=LENGTH_MAX_MM, description="travel below this counts as standing still, mm"
+    )
     min_travel_mm: float = Field(
-        10.0, ge=0, description="the idle end applies only after the bar has moved this far in the plot, mm"
+        10.0, ge=0, le=100 * LENGTH_MAX_MM,
+        description="the idle end applies only after the bar has moved this far in the plot, mm",
     )
-    max_plot_s: float = Field(
-        600.0, ge=0, description="a plot still open this long ends (flag plot_too_long), s; 0 disables"
+    max_plot_s: DurationS = Field(
+        600.0, description="a plot still open this long ends (flag plot_too_long), s; 0 disables"
     )
 
     @model_validator(mode="after")
@@ -90,7 +102,10 @@ class QualitySettings(StrictModel):
         0.05, ge=0, description="noise level above this fraction of the Fx peak: noise_high"
     )
     dropout_s: float = Field(
-        0.25, gt=0, description="no force sample for longer than this inside a plot: dropout (s)"
+        0.25,
+        gt=0,
+        le=DURATION_MAX_S,
+        description="no force sample for longer than this inside a plot: dropout (s)",
     )
     backward_tolerance_mm: float = Field(
         2.0, ge=0, description="bar travel going back more than this: encoder_backwards (mm)"

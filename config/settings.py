@@ -9,17 +9,21 @@ a field setting must never be silently ignored.
 
 from __future__ import annotations
 
+import difflib
+import ipaddress
 import json
 import os
 import tomllib
 from contextvars import ContextVar
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import Field, SecretStr, ValidationError, field_validator
+from pydantic import BaseModel, Field, SecretStr, ValidationError, field_validator, model_validator
 from pydantic.fields import FieldInfo
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+from pydantic_settings import SettingsError as PydanticSettingsError
 from stemflex.config.base import StrictModel
+from stemflex.config.bounds import NonEmptyPath
 from stemflex.config.errors import StemflexError
 from stemflex.config.paths import default_socket_path
 from stemflex.config.processing import (
@@ -36,19 +40,41 @@ DEFAULT_CONFIG_PATH = Path("/etc/stemflex/stemflex.toml")
 DEFAULT_DATA_DIR = Path("/var/lib/stemflex")
 ENV_PREFIX = "STEMFLEX_"
 DEFAULT_PROFILE = ("socem", "/dev/ttyACM0")
+TOKEN_MIN_CHARS = 16
+
+
+def _loopback(host: str) -> bool:
+    if host.strip().lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
 class ControlSettings(StrictModel):
     """The control socket the CLI (`stemflex plot/tare/status`) talks to."""
 
-    socket_path: Path = Field(default_factory=default_socket_path)
     socket_mode: int = Field(0o660, ge=0, le=0o777, description="permission bits of the socket file")
+    socket_path: Annotated[Path, NonEmptyPath] = Field(default_factory=default_socket_path)
     tcp_enabled: bool = False
-    tcp_host: str = "127.0.0.1"
+    tcp_host: str = Field("127.0.0.1", min_length=1, max_length=253)
     tcp_port: int = Field(7471, ge=1, le=65535)
     token: SecretStr | None = Field(
-        None, description="shared secret every TCP request (and the web page) carries; needed off loopback"
+        None,
+        min_length=TOKEN_MIN_CHARS,
+        max_length=256,
+        description="shared secret every TCP request (and the web page) carries; needed off loopback",
     )
+
+    @model_validator(mode="after")
+    def _token_off_loopback(self) -> ControlSettings:
+        if self.tcp_enabled and self.token is None and not _loopback(self.tcp_host):
+            raise ValueError(
+                f"tcp_host {self.tcp_host!r} is not a loopback address: set control.token "
+                "(STEMFLEX_CONTROL__TOKEN) so that only clients with the token can steer the cart"
+            )
+        return self
 
     @field_validator("socket_mode")
     @classmethod
@@ -64,13 +90,19 @@ class ServiceSettings(StrictModel):
     stale_after_s: float = Field(
         5.0,
         gt=0,
+        le=3600,
         description="no frame for this long (and no device reopening) = unhealthy: no watchdog ping",
     )
     ready_wait_s: float = Field(
-        5.0, ge=0, description="READY waits this long for every device to open (then READY anyway, reopening)"
+        5.0,
+        ge=0,
+        le=600,
+        description="READY waits this long for every device to open (then READY anyway, reopening)",
     )
-    status_interval_s: float = Field(1.0, gt=0, description="how often STATUS= and the rates are refreshed")
-    stop_timeout_s: float = Field(5.0, gt=0, description="longest time an orderly stop may take")
+    status_interval_s: float = Field(
+        1.0, gt=0, le=60, description="how often STATUS= and the rates are refreshed"
+    )
+    stop_timeout_s: float = Field(5.0, gt=0, le=600, description="longest time an orderly stop may take")
     recover_on_start: bool = Field(
         True, description="repair footerless MCAP files in the data folder at start"
     )
@@ -119,11 +151,18 @@ class Settings(BaseSettings):
     """Everything `stemflex run` needs; ``model_dump(mode="json")`` is what the log and MCAP metadata keep."""
 
     model_config = SettingsConfigDict(
-        env_prefix=ENV_PREFIX, env_nested_delimiter="__", extra="forbid", frozen=True, case_sensitive=False
+        env_prefix=ENV_PREFIX,
+        env_nested_delimiter="__",
+        extra="forbid",
+        frozen=True,
+        case_sensitive=False,
+        allow_inf_nan=False,
     )
 
-    data_dir: Path = Field(DEFAULT_DATA_DIR, description="MCAP files and plots.csv")
-    sources: list[SourceSettings] = Field(default_factory=lambda: profile_settings(*DEFAULT_PROFILE))
+    data_dir: Annotated[Path, NonEmptyPath] = Field(DEFAULT_DATA_DIR, description="MCAP files and plots.csv")
+    sources: list[SourceSettings] = Field(
+        default_factory=lambda: profile_settings(*DEFAULT_PROFILE), min_length=1, max_length=8
+    )
     calibration: CalibrationSettings = Field(default_factory=CalibrationSettings)
     recording: RecordingSettings = Field(default_factory=RecordingSettings)
     plots: PlotSettings = Field(default_factory=PlotSettings)
@@ -195,16 +234,74 @@ def load_settings(
     data: dict[str, Any] = {}
     used: Path | None = None
     if must_exist or file.exists():
+        if file.is_dir():
+            raise SettingsError([f"{file}: is a folder, not a settings file"])
         data = read_toml(file)
         used = file
+    unknown = unknown_environment()
+    if unknown:
+        raise SettingsError(unknown)
     token = _file_data.set(data)
     try:
         settings = Settings(**(overrides or {}))
     except ValidationError as exc:
         raise SettingsError(_describe(exc, data, used, overrides or {})) from None
+    except PydanticSettingsError as exc:  # a variable that should hold JSON does not
+        raise SettingsError(_describe_env_parse(exc)) from None
+    except (ValueError, TypeError, RecursionError) as exc:  # never a traceback for bad settings
+        raise SettingsError([f"settings: {type(exc).__name__}: {str(exc)[:300]}"]) from None
     finally:
         _file_data.reset(token)
     return settings, used
+
+
+def _env_names(model: type[BaseModel], prefix: str) -> list[str]:
+    """Every variable name a settings key can come from (a section also as a whole, as JSON)."""
+    names = []
+    for name, info in model.model_fields.items():
+        full = f"{prefix}{name.upper()}"
+        names.append(full)
+        annotation = info.annotation
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            names += _env_names(annotation, full + "__")
+    return names
+
+
+def unknown_environment(environ: dict[str, str] | None = None) -> list[str]:
+    """A problem per STEMFLEX_ variable that names no setting (a typo must not be ignored)."""
+    env = os.environ if environ is None else environ
+    known = _env_names(Settings, ENV_PREFIX)
+    known_set = set(known)
+    problems = []
+    for name in sorted(env):
+        upper = name.upper()
+        if not upper.startswith(ENV_PREFIX) or upper in known_set:
+            continue
+        top = ENV_PREFIX + upper[len(ENV_PREFIX) :].split("__")[0]
+        if top in known_set and "__" in upper and _nested_free(top):
+            continue  # inside a free-form section (checked by the model, which names the key)
+        if top in known_set and top != upper:
+            continue  # an unknown key of a known section: the model reports it with its dotted name
+        close = difflib.get_close_matches(upper, known, n=1, cutoff=0.75)
+        hint = f"; did you mean {close[0]}?" if close else ""
+        problems.append(f"environment variable {name}: unknown setting {name}{hint}")
+    return problems
+
+
+def _nested_free(top: str) -> bool:
+    field = Settings.model_fields.get(top[len(ENV_PREFIX) :].lower())
+    annotation = field.annotation if field else None
+    return not (isinstance(annotation, type) and issubclass(annotation, BaseModel))
+
+
+def _describe_env_parse(exc: Exception) -> list[str]:
+    """pydantic-settings' JSON parse failure of a complex variable, as a problem naming it."""
+    text = str(exc)
+    field = text.split('"')[1] if text.count('"') >= 2 else ""
+    names = [n for n in os.environ if n.upper() == f"{ENV_PREFIX}{field.upper()}"]
+    where = f"environment variable {names[0]}" if names else "environment"
+    return [f"{where}: {field or 'a setting'} must be JSON (a list or table), e.g. '{{\"length_mm\": 190}}': "
+            f"{text.split(':', 1)[-1].strip()[:160]}"]
 
 
 def _describe(

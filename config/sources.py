@@ -13,6 +13,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 from stemflex.config.base import StrictModel
+from stemflex.config.bounds import NonEmptyPath
 
 Role = Literal["force", "position", "device_time", "ignore"]
 
@@ -68,7 +69,7 @@ class LineProtocolSettings(StrictModel):
     def _consistent(self) -> LineProtocolSettings:
         if (self.separator is None) == (self.regex is None):
             raise ValueError("give exactly one of separator and regex")
-        names = set(re.compile(self.regex).groupindex) if self.regex else set(self.columns)
+        names = set(_compile(self.regex, "regex").groupindex) if self.regex else set(self.columns)
         if self.separator is not None and not self.separator:
             raise ValueError("separator must not be empty")
         if self.separator is not None and not self.columns:
@@ -76,9 +77,17 @@ class LineProtocolSettings(StrictModel):
         unknown = set(self.fields) - names
         if unknown:
             raise ValueError(f"fields {sorted(unknown)} are not columns / named groups of the protocol")
-        for pattern in self.skip:
-            re.compile(pattern)
+        for i, pattern in enumerate(self.skip):
+            _compile(pattern, f"skip[{i}]")
         return self
+
+
+def _compile(pattern: str, field: str) -> re.Pattern[str]:
+    """A settings regex compiled; a ValueError naming the field (not re.error) when it is not one."""
+    try:
+        return re.compile(pattern)
+    except (re.error, RecursionError, OverflowError) as exc:
+        raise ValueError(f"{field} {pattern!r} is not a valid regular expression: {exc}") from None
 
 
 class CommandSettings(StrictModel):
@@ -96,14 +105,14 @@ class SerialSourceSettings(StrictModel):
     """A line-oriented serial device (pyserial), e.g. the SOCEM Arduino."""
 
     kind: Literal["serial"] = "serial"
-    name: str = "serial"
-    port: str
-    baudrate: int = 115200
+    name: str = Field("serial", min_length=1, max_length=64)
+    port: Annotated[str, NonEmptyPath]
+    baudrate: int = Field(115200, ge=50, le=4_000_000)
     parity: Literal["N", "E", "O"] = "N"
     stopbits: Literal[1, 2] = 1
     terminator: Literal["\n", "\r", "\r\n"] = "\r\n"
-    max_line_bytes: int = Field(256, ge=8)
-    line_timeout_s: float = Field(0.5, gt=0)  # a line without terminator for this long is cut (partial)
+    max_line_bytes: int = Field(256, ge=8, le=65536)
+    line_timeout_s: float = Field(0.5, gt=0, le=60)  # a line without terminator this long is cut (partial)
     protocol: LineProtocolSettings
     commands: CommandSettings = CommandSettings()
     profile: str | None = None
@@ -161,10 +170,10 @@ class CanSourceSettings(StrictModel):
     """A CAN bus through python-can: any interface it supports (socketcan, slcan, pcan, virtual, ...)."""
 
     kind: Literal["can"] = "can"
-    name: str = "can"
-    interface: str = "socketcan"
-    channel: str
-    bitrate: int | None = 500000
+    name: str = Field("can", min_length=1, max_length=64)
+    interface: str = Field("socketcan", min_length=1)
+    channel: Annotated[str, NonEmptyPath]
+    bitrate: int | None = Field(500000, ge=1000, le=10_000_000)
     filters: list[CanFilterSettings] | None = None
     frames: list[CanFrameSettings] = Field(default_factory=list)
     dbc: DbcSettings | None = None
@@ -195,7 +204,7 @@ class CalibrationSettings(StrictModel):
     """
 
     tare_at_start: bool = True
-    tare_samples: int = Field(50, ge=1)
+    tare_samples: int = Field(50, ge=1, le=1_000_000)
     load_cell_n_per_count: float = 1.0
     force_gain: float = 1.0
     counts_per_mm: float = Field(40.0, gt=0)

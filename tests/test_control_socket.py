@@ -33,7 +33,9 @@ def server(tmp_path: Path):
 def test_request_reply_and_owner_only_mode(server: ControlServer) -> None:
     assert stat.S_IMODE(server.socket_path.stat().st_mode) == 0o600
     result = request(server.socket_path, "plot_start", plot_id="A1", overrides={"length_mm": 190.0})
-    assert result == {"echo": {"cmd": "plot_start", "plot_id": "A1", "overrides": {"length_mm": 190.0}}}
+    assert result == {
+        "echo": {"cmd": "plot_start", "plot_id": "A1", "overrides": {"length_mm": 190.0}, "extra": {}}
+    }
 
 
 def test_refusal_and_internal_error_become_error_replies(server: ControlServer) -> None:
@@ -74,7 +76,7 @@ def test_concurrent_clients(server: ControlServer) -> None:
     lock = threading.Lock()
 
     def one(i: int) -> None:
-        r = request(server.socket_path, "status", n=i)
+        r = request(server.socket_path, "plot_start", plot_id=f"P{i}")
         with lock:
             results.append(r)
 
@@ -83,7 +85,7 @@ def test_concurrent_clients(server: ControlServer) -> None:
         t.start()
     for t in threads:
         t.join()
-    assert sorted(r["echo"]["n"] for r in results) == list(range(16))
+    assert sorted(int(r["echo"]["plot_id"][1:]) for r in results) == list(range(16))
 
 
 def test_stale_socket_is_replaced_live_one_refused(tmp_path: Path) -> None:

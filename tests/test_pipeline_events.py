@@ -34,10 +34,10 @@ START = {"kind": "plot_start", "t_mono_ns": 1, "t_wall_ns": 1, "plot_id": "A"}
     ("data", "message"),
     [
         ({"kind": "plot_pause", "t_mono_ns": 1, "t_wall_ns": 1}, "unknown control event kind"),
-        ({"kind": "plot_start", "t_mono_ns": 1, "t_wall_ns": 1}, "non-empty plot_id"),
-        ({"kind": "plot_start", "t_mono_ns": 1, "t_wall_ns": 1, "plot_id": "a\nb"}, "one line"),
+        ({"kind": "plot_start", "t_mono_ns": 1, "t_wall_ns": 1}, "plot_id must not be empty"),
+        ({**START, "plot_id": "a\nb"}, "not printable text: U\\+000A"),
         ({**START, "overrides": {"width_mm": 3}}, "unknown plot override 'width_mm'"),
-        ({**START, "overrides": {"spacing_mm": -1}}, "positive finite length"),
+        ({**START, "overrides": {"spacing_mm": -1}}, r"finite length in \(0, 1000\] mm"),
         ({**START, "overrides": {"beams": 2.5}}, "whole number"),
         ({"kind": "plot_end", "t_mono_ns": 1, "t_wall_ns": 1, "reason": "lunch"}, "unknown plot_end reason"),
         ({"kind": "tare", "t_mono_ns": 1.5, "t_wall_ns": 1}, "t_mono_ns must be an integer"),

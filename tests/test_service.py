@@ -138,7 +138,7 @@ def test_commands_refused_with_reasons_and_stop_interrupts_open_plot(
             request(path, "plot_end")
         with pytest.raises(ControlError, match="no plot plan"):
             request(path, "plot_next")
-        with pytest.raises(ControlError, match="unknown plot overrides: width_mm"):
+        with pytest.raises(ControlError, match="unknown plot override 'width_mm'"):
             request(path, "plot_start", plot_id="X", overrides={"width_mm": 3})
         with pytest.raises(ControlError, match="plot_start needs a non-empty plot_id"):
             request(path, "plot_start", plot_id="  ")

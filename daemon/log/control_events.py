@@ -9,18 +9,18 @@ Times are the host clocks in integer nanoseconds (monotonic and wall) when the e
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
+from stemflex.config.bounds import OVERRIDE_KEYS, check_extra, check_overrides, check_plot_id
 from stemflex.config.errors import StemflexError
 
 Kind = Literal["plot_start", "plot_end", "tare"]
 KINDS: tuple[Kind, ...] = get_args(Kind)
+
+__all__ = ["END_REASONS", "KINDS", "OVERRIDE_KEYS", "ControlEvent", "ControlEventError", "Kind"]
 END_REASONS = ("command", "idle", "next", "interrupted", "source_lost")
-# per-plot overrides of the plot defaults; units mm, beams is a stem count
-OVERRIDE_KEYS = ("length_mm", "height_mm", "spacing_mm", "beams")
 
 
 class ControlEventError(StemflexError, ValueError):
@@ -28,25 +28,18 @@ class ControlEventError(StemflexError, ValueError):
 
 
 def _check_overrides(overrides: Mapping[str, Any]) -> dict[str, float | int]:
-    out: dict[str, float | int] = {}
-    for key, value in overrides.items():
-        if key not in OVERRIDE_KEYS:
-            raise ControlEventError(f"unknown plot override {key!r} (known: {', '.join(OVERRIDE_KEYS)})")
-        if value is None:
-            continue
-        if key == "beams":
-            if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value):
-                raise ControlEventError(f"beams must be a whole number of stems, got {value!r}")
-            if int(value) < 1:
-                raise ControlEventError(f"beams must be >= 1, got {value!r}")
-            out[key] = int(value)
-        else:
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ControlEventError(f"{key} must be a number in mm, got {value!r}")
-            if not math.isfinite(value) or value <= 0:
-                raise ControlEventError(f"{key} must be a positive finite length in mm, got {value!r}")
-            out[key] = float(value)
-    return out
+    """Per-plot geometry within the bounds of stemflex.config.bounds (mm; beams a stem count)."""
+    try:
+        return check_overrides(dict(overrides))
+    except ValueError as exc:
+        raise ControlEventError(str(exc)) from None
+
+
+def _check_start(plot_id: Any, extra: Mapping[str, Any]) -> tuple[str, dict[str, str]]:
+    try:
+        return check_plot_id(plot_id), check_extra(dict(extra))
+    except ValueError as exc:
+        raise ControlEventError(str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -72,12 +65,10 @@ class ControlEvent:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ControlEventError(f"{name} must be an integer (ns), got {value!r}")
         if self.kind == "plot_start":
-            if not isinstance(self.plot_id, str) or not self.plot_id.strip():
-                raise ControlEventError("plot_start needs a non-empty plot_id")
-            if any(c in self.plot_id for c in "\r\n"):
-                raise ControlEventError("plot_id must be one line")
+            plot_id, extra = _check_start(self.plot_id, self.extra)
+            object.__setattr__(self, "plot_id", plot_id)
             object.__setattr__(self, "overrides", _check_overrides(self.overrides))
-            object.__setattr__(self, "extra", {str(k): str(v) for k, v in self.extra.items()})
+            object.__setattr__(self, "extra", extra)
         else:
             if self.overrides or self.extra:
                 raise ControlEventError(f"{self.kind} takes no overrides or extra columns")

@@ -9,13 +9,17 @@ One request per line, one reply per line, UTF-8 JSON objects::
 Commands: ``status``, ``plot_start``, ``plot_end``, ``plot_next``, ``tare`` (the service defines
 what they do). The Unix socket is created owner-only or owner+group (0600/0660) so only the
 operators' group can steer the cart; a TCP listener exists only when the settings ask for one and
-binds 127.0.0.1 unless told otherwise. A bad request gets an error reply and is counted; it never
-takes the server down.
+binds 127.0.0.1 unless told otherwise; another address needs a token, which every TCP request
+then carries (``"token": "..."``). A bad request gets an error reply and is counted; it never
+takes the server down. Limits (docs/bounds.md): a request line of 64 KiB, nesting 8 deep, 16
+connections at a time (one more gets an error reply and is closed), 5 s idle per connection.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hmac
+import ipaddress
 import json
 import logging
 import os
@@ -23,17 +27,22 @@ import socket
 import socketserver
 import stat
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from stemflex.config.errors import StemflexError
+from stemflex.daemon.service.commands import CommandRefused, parse_command
 
 log = logging.getLogger(__name__)
 
-MAX_LINE_BYTES = 64 * 1024
-IDLE_TIMEOUT_S = 60.0
-COMMANDS = ("status", "plot_start", "plot_end", "plot_next", "tare")
+MAX_LINE_BYTES = 64 * 1024  # one request line
+MAX_DEPTH = 8  # nesting of arrays and objects in a request (a plot start needs 2)
+MAX_CONNECTIONS = 16  # open connections at once (Unix and TCP together); more are refused at once
+IDLE_TIMEOUT_S = 5.0  # a connection with no complete request for this long is closed
+REQUEST_DEADLINE_S = 10.0  # one request line must arrive within this (a byte at a time does not hold a slot)
+REPLY_TIMEOUT_S = 2.0  # a client that does not read its reply loses it
 
 Handler = Callable[[dict[str, Any]], dict[str, Any]]
 
@@ -55,52 +64,162 @@ class _Counters:
             self.errors[reason] = self.errors.get(reason, 0) + 1
 
 
-class _RequestHandler(socketserver.StreamRequestHandler):
-    timeout = IDLE_TIMEOUT_S
+def _encode_reply(reply: dict[str, Any]) -> bytes:
+    # ensure_ascii: whatever text the daemon holds, the reply is plain ASCII JSON
+    return json.dumps(reply, separators=(",", ":"), default=str, ensure_ascii=True).encode() + b"\n"
+
+
+def json_depth_exceeds(line: bytes, limit: int) -> bool:
+    """True when arrays/objects in ``line`` nest deeper than ``limit`` (strings are skipped)."""
+    depth = 0
+    in_string = escaped = False
+    for byte in line:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif byte == 0x5C:  # backslash
+                escaped = True
+            elif byte == 0x22:
+                in_string = False
+        elif byte == 0x22:
+            in_string = True
+        elif byte in (0x5B, 0x7B):  # [ {
+            depth += 1
+            if depth > limit:
+                return True
+        elif byte in (0x5D, 0x7D):
+            depth -= 1
+    return False
+
+
+class _RequestHandler(socketserver.BaseRequestHandler):
     server: _UnixServer | _TcpServer
 
     def handle(self) -> None:
         owner: ControlServer = self.server.owner
+        via_tcp = isinstance(self.server, _TcpServer)
+        sock: socket.socket = self.request
+        buffer = b""
         while True:
-            try:
-                line = self.rfile.readline(MAX_LINE_BYTES + 1)
-            except (TimeoutError, OSError):
+            line, buffer, problem = _read_line(sock, buffer)
+            if problem == "closed":
                 return
-            if not line:
-                return
-            if len(line) > MAX_LINE_BYTES and not line.endswith(b"\n"):
+            if problem == "too_long":
                 owner.counters.reject("line_too_long")
                 self._reply({"ok": False, "error": f"request longer than {MAX_LINE_BYTES} bytes"})
                 return
+            if problem == "slow":
+                owner.counters.reject("too_slow")
+                self._reply({"ok": False, "error": f"no complete request within {REQUEST_DEADLINE_S:g} s"})
+                return
             if not line.strip():
                 continue
-            self._reply(owner.dispatch(line))
+            if not self._reply(owner.dispatch(line, via_tcp=via_tcp)):
+                return
 
-    def _reply(self, reply: dict[str, Any]) -> None:
-        with contextlib.suppress(OSError):
-            self.wfile.write(json.dumps(reply, separators=(",", ":"), default=str).encode() + b"\n")
-            self.wfile.flush()
+    def _reply(self, reply: dict[str, Any]) -> bool:
+        try:
+            self.request.settimeout(REPLY_TIMEOUT_S)
+            self.request.sendall(_encode_reply(reply))
+        except OSError:
+            return False
+        return True
 
 
-class _UnixServer(socketserver.ThreadingMixIn, socketserver.UnixStreamServer):
+def _read_line(sock: socket.socket, buffer: bytes) -> tuple[bytes, bytes, str | None]:
+    """One request line from ``sock``: (line, rest of the buffer, problem or None).
+
+    Problems: "closed" (the client left or was idle for IDLE_TIMEOUT_S), "too_long", "slow" (a
+    line begun but not finished within REQUEST_DEADLINE_S).
+    """
+    deadline = None
+    while True:
+        end = buffer.find(b"\n")
+        if end >= 0:
+            if end > MAX_LINE_BYTES:
+                return b"", b"", "too_long"
+            return buffer[:end], buffer[end + 1 :], None
+        if len(buffer) > MAX_LINE_BYTES:
+            return b"", b"", "too_long"
+        now = time.monotonic()
+        if buffer and deadline is None:
+            deadline = now + REQUEST_DEADLINE_S
+        wait = IDLE_TIMEOUT_S if deadline is None else min(IDLE_TIMEOUT_S, deadline - now)
+        if wait <= 0:
+            return b"", b"", "slow"
+        try:
+            sock.settimeout(wait)
+            chunk = sock.recv(65536)
+        except TimeoutError:
+            if deadline is not None and time.monotonic() >= deadline:
+                return b"", b"", "slow"
+            return b"", b"", "closed"
+        except OSError:
+            return b"", b"", "closed"
+        if not chunk:
+            return (buffer, b"", None) if buffer.strip() else (b"", b"", "closed")
+        buffer += chunk
+
+
+class _Limited(socketserver.ThreadingMixIn):
+    """At most MAX_CONNECTIONS connections at a time, each on its own thread; one more is told so
+    and closed at once, without a thread."""
+
     daemon_threads = True
-    request_queue_size = 64  # listen backlog: a burst of CLI calls must not get EAGAIN
+    block_on_close = False
     owner: ControlServer
 
+    def process_request(self, request: Any, client_address: Any) -> None:
+        owner = self.owner
+        if not owner.slots.acquire(blocking=False):
+            owner.counters.reject("too_many_connections")
+            with contextlib.suppress(OSError):
+                request.settimeout(0.2)
+                limit = owner.max_connections
+                error = f"too many connections (at most {limit} at a time): try again"
+                request.sendall(_encode_reply({"ok": False, "error": error}))
+            self.shutdown_request(request)
+            return
+        try:
+            super().process_request(request, client_address)
+        except BaseException:
+            owner.slots.release()
+            raise
 
-class _TcpServer(socketserver.ThreadingMixIn, socketserver.TCPServer):
-    daemon_threads = True
+    def process_request_thread(self, request: Any, client_address: Any) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self.owner.slots.release()
+
+
+class _UnixServer(_Limited, socketserver.UnixStreamServer):
+    request_queue_size = 64  # listen backlog: a burst of CLI calls must not get EAGAIN
+
+
+class _TcpServer(_Limited, socketserver.TCPServer):
     request_queue_size = 64
     allow_reuse_address = True
-    owner: ControlServer
+
+
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and "localhost"; every other host is reachable from elsewhere."""
+    if host.strip().lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
 class ControlServer:
     """Serves ``handler(request) -> result dict`` on a Unix socket (and TCP on request), on threads.
 
-    ``handler`` may raise ``ValueError`` (or ``ControlError``) for a request it refuses: the client
-    gets ``{"ok": false, "error": str(exc)}``. Any other exception is logged and reported the same
-    way, so one bad request never stops the server.
+    ``handler`` gets the checked request (``commands.parse_command``) and may raise ``ValueError``
+    (or ``ControlError``) for a request it refuses: the client gets ``{"ok": false, "error":
+    str(exc)}``. Any other exception is logged and reported the same way, so one bad request never
+    stops the server. ``token``: every TCP request must carry it (``"token": "..."``); without a
+    token TCP may only listen on a loopback address.
     """
 
     def __init__(
@@ -110,9 +229,20 @@ class ControlServer:
         *,
         mode: int = 0o660,
         tcp_address: tuple[str, int] | None = None,
+        token: str | None = None,
+        max_connections: int = MAX_CONNECTIONS,
     ) -> None:
         if mode & 0o007:
             raise ControlError(f"socket mode {mode:#o} would let every user steer the daemon")
+        if tcp_address is not None and not token and not is_loopback(tcp_address[0]):
+            raise ControlError(
+                f"control TCP on {tcp_address[0]} is reachable from other machines and the protocol has "
+                "no authentication without a token: set control.token (STEMFLEX_CONTROL__TOKEN) or "
+                "listen on 127.0.0.1"
+            )
+        self.token = token or None
+        self.max_connections = max_connections
+        self.slots = threading.BoundedSemaphore(max_connections)
         self.handler = handler
         self.socket_path = Path(socket_path)
         self.mode = mode
@@ -180,24 +310,37 @@ class ControlServer:
         self.close()
 
     # -- one request --------------------------------------------------------------------------
-    def dispatch(self, line: bytes) -> dict[str, Any]:
+    def dispatch(self, line: bytes, *, via_tcp: bool = False) -> dict[str, Any]:
         """Parse, check and handle one request line; always returns a reply (never raises)."""
         with self.counters.lock:
             self.counters.requests += 1
+        if len(line) > MAX_LINE_BYTES:
+            self.counters.reject("line_too_long")
+            return {"ok": False, "error": f"request longer than {MAX_LINE_BYTES} bytes"}
+        if json_depth_exceeds(line, MAX_DEPTH):
+            self.counters.reject("too_deep")
+            return {"ok": False, "error": f"request nests arrays/objects deeper than {MAX_DEPTH} levels"}
         try:
             request = json.loads(line)
-        except (ValueError, UnicodeDecodeError) as exc:
+        except (ValueError, UnicodeDecodeError, RecursionError) as exc:
             self.counters.reject("not_json")
-            return {"ok": False, "error": f"request is not JSON: {exc}"}
+            return {"ok": False, "error": f"request is not JSON: {str(exc)[:200]}"}
         if not isinstance(request, dict):
             self.counters.reject("not_object")
             return {"ok": False, "error": "request must be a JSON object"}
-        cmd = request.get("cmd")
-        if cmd not in COMMANDS:
-            self.counters.reject("unknown_command")
-            return {"ok": False, "error": f"unknown command {cmd!r} (known: {', '.join(COMMANDS)})"}
+        if via_tcp and self.token is not None:
+            given = request.get("token")
+            if not isinstance(given, str) or not hmac.compare_digest(given.encode(), self.token.encode()):
+                self.counters.reject("bad_token")
+                return {"ok": False, "error": "missing or wrong token (TCP requests carry \"token\")"}
         try:
-            return {"ok": True, "result": self.handler(request)}
+            command = parse_command(request)
+        except CommandRefused as exc:
+            self.counters.reject("unknown_command" if str(exc).startswith("unknown command") else "invalid")
+            return {"ok": False, "error": str(exc)}
+        cmd = command.cmd
+        try:
+            return {"ok": True, "result": self.handler(command.to_request())}
         except (ValueError, ControlError) as exc:
             self.counters.reject("refused")
             return {"ok": False, "error": str(exc)}
@@ -230,15 +373,26 @@ def _prepare_path(path: Path) -> None:
 
 
 # -- client -----------------------------------------------------------------------------------
-def request(address: Path | str, cmd: str, *, timeout_s: float = 5.0, **fields: Any) -> dict[str, Any]:
+TOKEN_ENV = "STEMFLEX_CONTROL__TOKEN"
+
+
+def request(
+    address: Path | str, cmd: str, *, timeout_s: float = 5.0, token: str | None = None, **fields: Any
+) -> dict[str, Any]:
     """Send one command and return its ``result``; ControlError with the daemon's message otherwise.
 
-    ``address``: a socket path, or ``tcp://HOST:PORT`` for a daemon that listens on TCP.
+    ``address``: a socket path, or ``tcp://HOST:PORT`` for a daemon that listens on TCP; a TCP
+    request carries ``token`` (default: $STEMFLEX_CONTROL__TOKEN, when set).
     """
     text = str(address)
+    message: dict[str, Any] = {"cmd": cmd, **fields}
+    if text.startswith("tcp://"):
+        token = token if token is not None else os.environ.get(TOKEN_ENV)
+        if token:
+            message["token"] = token
     sock = _connect(text, timeout_s)
     try:
-        sock.sendall(json.dumps({"cmd": cmd, **fields}).encode() + b"\n")
+        sock.sendall(json.dumps(message).encode() + b"\n")
         with sock.makefile("rb") as f:
             line = f.readline(16 * MAX_LINE_BYTES)
     except TimeoutError:
@@ -253,6 +407,8 @@ def request(address: Path | str, cmd: str, *, timeout_s: float = 5.0, **fields: 
         reply = json.loads(line)
     except ValueError:
         raise ControlError(f"the daemon at {text} sent something that is not JSON") from None
+    if not isinstance(reply, dict):
+        raise ControlError(f"the daemon at {text} sent a reply that is not a JSON object")
     if not reply.get("ok"):
         raise ControlError(str(reply.get("error", "request refused")))
     result = reply.get("result")

@@ -13,12 +13,22 @@ import csv
 import io
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from stemflex.config.errors import StemflexError
+from stemflex.config.bounds import (
+    EXTRA_MAX_COLUMNS,
+    EXTRA_VALUE_MAX_CHARS,
+    check_column_name,
+    check_override,
+    check_plot_id,
+    check_text,
+)
 from stemflex.daemon.log.control_events import ControlEvent
+from stemflex.daemon.results.plots_csv import COLUMNS
 
 # accepted header spellings -> override key (units mm; beams a count)
 GEOMETRY_COLUMNS = {
@@ -49,18 +59,43 @@ class PlanEntry:
         return ControlEvent.plot_start(self.plot_id, t_mono_ns, t_wall_ns, self.overrides, self.extra)
 
 
+MAX_PLAN_BYTES = 16 * 1024 * 1024  # a season's plan is far smaller
+MAX_PLAN_ROWS = 100_000
+
+
 def _number(text: str, key: str, where: str) -> float | int:
     try:
         value = float(text)
     except ValueError:
-        raise PlanError(f"{where}: {key} is not a number: {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise PlanError(f"{where}: {key} must be positive, got {text!r}")
-    if key == "beams":
-        if value != int(value):
-            raise PlanError(f"{where}: beams must be a whole number of stems, got {text!r}")
-        return int(value)
-    return value
+        raise PlanError(f"{where}: {key} is not a number: {text[:40]!r}") from None
+    if value <= 0:
+        raise PlanError(f"{where}: {key} must be positive, got {text[:40]!r}")
+    whole = math.isfinite(value) and value == int(value)
+    if key == "beams" and not whole:
+        raise PlanError(f"{where}: beams must be a whole number of stems, got {text[:40]!r}")
+    try:
+        return check_override(key, int(value) if key == "beams" else value, "plan")
+    except ValueError as exc:
+        raise PlanError(f"{where}: {exc}") from None
+
+
+def _checked(check: Callable[[], str], where: str) -> str:
+    try:
+        return check()
+    except ValueError as exc:
+        raise PlanError(f"{where}: {exc}") from None
+
+
+def _rows(reader: Any, source: str) -> Iterator[tuple[int, list[str]]]:
+    """The CSV rows with their line numbers; a CSV syntax error is a PlanError naming the line."""
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as exc:
+            raise PlanError(f"{source}:{reader.line_num}: not readable CSV: {exc}") from None
+        yield reader.line_num, row
 
 
 class PlotPlan:
@@ -82,14 +117,23 @@ class PlotPlan:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> PlotPlan:
         try:
+            if Path(path).is_dir():
+                raise PlanError(f"{path}: is a folder, not a plot plan")
+            if Path(path).stat().st_size > MAX_PLAN_BYTES:
+                raise PlanError(f"{path}: larger than {MAX_PLAN_BYTES // 2**20} MiB: not a plot plan")
             text = Path(path).read_text(encoding="utf-8-sig")
-        except (OSError, UnicodeDecodeError) as exc:
+        except UnicodeDecodeError as exc:
+            where = f"{path}: not UTF-8 text at byte {exc.start}"
+            raise PlanError(f"{where}: save the plan as UTF-8 CSV") from None
+        except OSError as exc:
             raise PlanError(f"{path}: cannot read the plot plan: {exc}") from exc
         return cls.parse(text, str(path))
 
     @classmethod
     def parse(cls, text: str, source: str = "<plan>") -> PlotPlan:
         """Parse a plan CSV (comma, or semicolon / tab when the header uses that)."""
+        if "\x00" in text:
+            raise PlanError(f"{source}: holds NUL characters: not a CSV text file")
         first = text.splitlines()[0] if text.strip() else ""
         delimiter = max((",", ";", "\t"), key=first.count)
         reader = csv.reader(io.StringIO(text), delimiter=delimiter)
@@ -97,6 +141,8 @@ class PlotPlan:
             header = [h.strip() for h in next(reader)]
         except StopIteration:
             raise PlanError(f"{source}: the plot plan is empty") from None
+        except csv.Error as exc:
+            raise PlanError(f"{source}:1: not a readable CSV header: {exc}") from None
         keys = [h.lower() for h in header]
         if "plot_id" not in keys:
             raise PlanError(f"{source}: the plot plan needs a plot_id column (header: {', '.join(header)})")
@@ -106,17 +152,25 @@ class PlotPlan:
         extra_columns = [
             h for h, k in zip(header, keys, strict=True) if k != "plot_id" and k not in GEOMETRY_COLUMNS
         ]
+        reserved = {c.lower() for c in COLUMNS}
+        for name in extra_columns:
+            _checked(lambda name=name: check_column_name(name, "plan column"), f"{source}:1")
+            if name.lower() in reserved:
+                raise PlanError(f"{source}:1: plan column {name!r} clashes with a column of plots.csv")
+        if len(extra_columns) > EXTRA_MAX_COLUMNS:
+            raise PlanError(f"{source}:1: {len(extra_columns)} extra columns; at most {EXTRA_MAX_COLUMNS}")
         entries = []
-        for line_no, row in enumerate(reader, start=2):
+        rows = _rows(reader, source)
+        for line_no, row in rows:
             if not any(cell.strip() for cell in row):
                 continue  # blank lines are allowed
             where = f"{source}:{line_no}"
             if len(row) > len(header):
                 raise PlanError(f"{where}: {len(row)} cells but the header has {len(header)} columns")
             row = row + [""] * (len(header) - len(row))
-            plot_id = row[id_col].strip()
-            if not plot_id:
+            if not row[id_col].strip():
                 raise PlanError(f"{where}: empty plot_id")
+            plot_id = _checked(lambda cell=row[id_col]: check_plot_id(cell.strip()), where)
             overrides: dict[str, float | int] = {}
             extra: dict[str, str] = {}
             for name, key, cell in zip(header, keys, row, strict=True):
@@ -129,8 +183,15 @@ class PlotPlan:
                             raise PlanError(f"{where}: {target} given twice ({name})")
                         overrides[target] = _number(cell.strip(), target, f"{where} column {name}")
                 else:
-                    extra[name] = cell
+                    extra[name] = _checked(
+                        lambda cell=cell, name=name: check_text(
+                            cell, f"column {name}", EXTRA_VALUE_MAX_CHARS
+                        ),
+                        where,
+                    )
             entries.append(PlanEntry(plot_id, overrides, extra))
+            if len(entries) > MAX_PLAN_ROWS:
+                raise PlanError(f"{source}: more than {MAX_PLAN_ROWS} plots")
         if not entries:
             raise PlanError(f"{source}: the plot plan has no plots")
         return cls(entries, source, extra_columns)
