@@ -140,7 +140,7 @@ def test_commands_refused_with_reasons_and_stop_interrupts_open_plot(
             request(path, "plot_next")
         with pytest.raises(ControlError, match="unknown plot override 'width_mm'"):
             request(path, "plot_start", plot_id="X", overrides={"width_mm": 3})
-        with pytest.raises(ControlError, match="plot_start needs a non-empty plot_id"):
+        with pytest.raises(ControlError, match="plot_id must not be empty"):
             request(path, "plot_start", plot_id="  ")
         with pytest.raises(ControlError, match="must be a positive finite length"):
             request(path, "plot_start", plot_id="X", overrides={"length_mm": -1})
