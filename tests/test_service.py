@@ -142,7 +142,7 @@ def test_commands_refused_with_reasons_and_stop_interrupts_open_plot(
             request(path, "plot_start", plot_id="X", overrides={"width_mm": 3})
         with pytest.raises(ControlError, match="plot_id must not be empty"):
             request(path, "plot_start", plot_id="  ")
-        with pytest.raises(ControlError, match="must be a positive finite length"):
+        with pytest.raises(ControlError, match=r"must be a finite length in \(0, 3000\] mm"):
             request(path, "plot_start", plot_id="X", overrides={"length_mm": -1})
         assert request(path, "tare") == {"tared": True}
         started = request(path, "plot_start", plot_id="A1", extra={"trial": "T7"})
