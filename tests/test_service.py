@@ -151,7 +151,7 @@ def test_commands_refused_with_reasons_and_stop_interrupts_open_plot(
         assert again == {"started": "A2", "ended": "A1", "plan": {}}
         assert request(path, "status")["pipeline"]["plot"]["plot_id"] == "A2"
         assert running.service.control is not None
-        assert running.service.control.counters.errors == {"refused": 5}
+        assert running.service.control.counters.errors == {"refused": 2, "invalid": 3}
     rows = read_rows(tmp_path / "data" / "plots.csv")
     assert [r["plot_id"] for r in rows] == ["A1", "A2"]
     assert [r["trial"] for r in rows] == ["T7", ""]  # a column given with the start is carried
