@@ -17,11 +17,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    status = ask(args, "status")
-    if args.json:
-        print(json.dumps(status, indent=2, sort_keys=True))
+    status = ask(args, "status", raw=args.json)
+    if args.json:  # ensure_ascii: any text the daemon holds prints as \u escapes
+        print(json.dumps(status, indent=2, sort_keys=True, ensure_ascii=True))
     else:
-        print(format_status(status))
+        try:
+            text = format_status(status)
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError):  # an unexpected shape
+            text = json.dumps(status, indent=2, sort_keys=True, ensure_ascii=True)
+        print(text)
     return 0
 
 
@@ -76,6 +80,9 @@ def format_status(s: dict[str, Any]) -> str:
     lines.append(f"plots      {s.get('plots_written', 0)} written to plots.csv")
     if s.get("plots_pending"):
         lines.append(f"           {s['plots_pending']} NOT YET WRITTEN: {s.get('csv_error')}")
+    if s.get("plots_rejected"):
+        why = s.get("rejected_error")
+        lines.append(f"           {s['plots_rejected']} LEFT OUT (cannot be written): {why}")
     rec = s.get("recording") or {}
     if rec.get("healthy"):
         lines.append(f"recording  {rec.get('file')} ({rec.get('messages', 0)} messages)")

@@ -8,6 +8,8 @@
   widens the file once, atomically (rewrite to a temporary file, fsync, rename, fsync the folder).
 - Numbers have a fixed format per column (floats with fixed decimals, NaN as empty), so live and
   replayed rows compare as text.
+- No cell runs as a formula in a spreadsheet (csv_cells: =, +, -, @, tab, CR get a leading quote);
+  ``read_rows`` gives the values back without that guard.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from pathlib import Path
 from typing import TextIO
 
 from stemflex.daemon.pipeline.plot_row import PlotRow
+from stemflex.daemon.results.csv_cells import csv_line, neutralize, original
 
 log = logging.getLogger(__name__)
 
@@ -111,22 +114,20 @@ def write_rows(rows: Sequence[Mapping[str, str]], out: TextIO) -> None:
     columns = list(COLUMNS)
     for row in rows:
         columns += [k for k in row if k not in columns]
-    writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(columns)
+    out.write(csv_line(columns))  # behind the formula guard, as plots.csv
     for row in rows:
-        writer.writerow([row.get(c, "") for c in columns])
+        out.write(csv_line([str(row.get(c, "")) for c in columns]))
 
 
 def plot_key(row: Mapping[str, str]) -> tuple[str, str]:
-    """The stable identity of a plot in the file: (plot_id, start_time)."""
-    return (row.get("plot_id", ""), row.get("start_time", ""))
+    """The stable identity of a plot in the file: (plot_id, start_time), as the file holds them."""
+    return (neutralize(row.get("plot_id", "")), neutralize(row.get("start_time", "")))
 
 
 def _encode(values: Iterable[str]) -> bytes:
-    """One CSV line (quoted where needed, so a plan value with a comma or newline stays one field)."""
-    buf = io.StringIO()
-    csv.writer(buf, lineterminator="\n").writerow(list(values))
-    return buf.getvalue().encode("utf-8")
+    """One CSV line: quoted where needed (a value with a comma or newline stays one field), every
+    cell behind the formula guard (csv_cells); UnicodeEncodeError for text UTF-8 cannot hold."""
+    return csv_line(values).encode("utf-8")
 
 
 class PlotsCsv:
@@ -226,11 +227,13 @@ class PlotsCsv:
         return True
 
     def keys(self) -> set[tuple[str, str]]:
-        return set(self._keys)
+        """(plot_id, start_time) of every row, as the plot ids are (without the formula guard)."""
+        return {(original(p), original(t)) for p, t in self._keys}
 
 
 def read_rows(path: str | os.PathLike[str]) -> list[dict[str, str]]:
     """All complete rows of a plots.csv as dicts (a torn last line is ignored)."""
     data = Path(path).read_bytes()
     data = data[: data.rfind(b"\n") + 1]
-    return list(csv.DictReader(io.StringIO(data.decode("utf-8"))))
+    rows = csv.DictReader(io.StringIO(data.decode("utf-8")))
+    return [{k: original(v) if isinstance(v, str) else v for k, v in r.items()} for r in rows]

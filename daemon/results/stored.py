@@ -8,7 +8,6 @@ gives time, bar travel and force of a plot (or of the whole log) for any spreads
 
 from __future__ import annotations
 
-import csv
 import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -20,6 +19,7 @@ from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.reader import McapScan, ReadReport, recorded_name
 from stemflex.daemon.pipeline.output_topics import PeaksMessage, PlotEvent, ResultMessage
 from stemflex.daemon.pipeline.plot_row import plot_row
+from stemflex.daemon.results.csv_cells import csv_line
 from stemflex.daemon.results.plots_csv import csv_row
 
 PLOT, PEAKS, RESULT = "/plot", "/peaks", "/result"
@@ -169,19 +169,18 @@ def write_samples_csv(samples: Samples, out: str | Path | TextIO) -> int:
     own = isinstance(out, str | Path)
     fh: TextIO = open(out, "w", newline="") if isinstance(out, str | Path) else out  # noqa: SIM115
     try:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(["time_s", "travel_mm", "force_n", "t_mono_s", "plot_id"])
+        fh.write(csv_line(["time_s", "travel_mm", "force_n", "t_mono_s", "plot_id"]))
         for i in range(samples.t_mono_s.size):
             travel = samples.travel_mm[i]
-            w.writerow(
+            fh.write(csv_line(
                 [
                     f"{samples.time_s[i]:.6f}",
                     "" if not np.isfinite(travel) else f"{travel:.3f}",
                     f"{samples.force_n[i]:.4f}",
                     f"{samples.t_mono_s[i]:.6f}",
-                    samples.plot_id[i],
+                    str(samples.plot_id[i]),
                 ]
-            )
+            ))
     finally:
         if own:
             fh.close()

@@ -20,9 +20,12 @@ log = logging.getLogger(__name__)
 class LiveSink:
     """The pipeline's sink in the live service: outputs to the MCAP writer, rows to plots.csv.
 
-    A row that cannot be written (disk full, I/O error) is kept and retried, never dropped; the
-    last finished row is remembered for `stemflex status`. ``live`` (a ``LiveHub``): what is logged is
-    also handed to the screens (web page, Foxglove), after the log has it, without ever waiting.
+    A row that cannot be written now (disk full, I/O error) is kept and retried, never dropped. A
+    row that can never be written (text UTF-8 cannot encode: the bounds keep such text out, this is
+    the last guard) is set aside, counted and logged with its values escaped, so it never holds up
+    the rows behind it; its plot stays in the MCAP log. The last finished row is remembered for
+    `stemflex status`. ``live`` (a ``LiveHub``): what is logged is also handed to the screens (web page,
+    Foxglove), after the log has it, without ever waiting.
     """
 
     def __init__(self, writer: LogWriter, plots: PlotsCsv, live: Any = None) -> None:
@@ -33,6 +36,8 @@ class LiveSink:
         self.rows_written = 0
         self.rows_pending: list[dict[str, str]] = []
         self.csv_error: str | None = None
+        self.rows_rejected = 0
+        self.rejected_error: str | None = None
 
     @property
     def mcap_file(self) -> str:
@@ -64,6 +69,19 @@ class LiveSink:
             row = self.rows_pending[0]
             try:
                 self.plots.append(row)
+            except UnicodeError as exc:  # this row can never be written: set it aside, go on
+                self.rows_pending.pop(0)
+                self.rows_rejected += 1
+                self.rejected_error = f"plot {row.get('plot_id')!a}: {exc}"
+                log.error(
+                    "plot %s cannot be written to %s and is left out (its data is in the MCAP log): %s; "
+                    "row %s",
+                    ascii(row.get("plot_id")),
+                    self.plots.path,
+                    exc,
+                    ascii(row),
+                )
+                continue
             except (OSError, ValueError) as exc:
                 if self.csv_error is None:
                     log.error(

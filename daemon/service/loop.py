@@ -425,6 +425,8 @@ class Service:
             "plots_written": sink.rows_written if sink else 0,
             "plots_pending": len(sink.rows_pending) if sink else 0,
             "csv_error": sink.csv_error if sink else None,
+            "plots_rejected": sink.rows_rejected if sink else 0,
+            "rejected_error": sink.rejected_error if sink else None,
             "recording": {
                 "file": str(writer.current_path) if writer is not None and writer.current_path else None,
                 "healthy": bool(writer.healthy) if writer is not None else False,

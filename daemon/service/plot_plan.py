@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from stemflex.config.errors import StemflexError
 from stemflex.config.bounds import (
     EXTRA_MAX_COLUMNS,
     EXTRA_VALUE_MAX_CHARS,
@@ -27,6 +26,7 @@ from stemflex.config.bounds import (
     check_plot_id,
     check_text,
 )
+from stemflex.config.errors import StemflexError
 from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.results.plots_csv import COLUMNS
 
