@@ -17,9 +17,7 @@ class RecordingSettings(StrictModel):
 
     file_prefix: str = Field("stemflex", min_length=1, description="file name prefix of each log")
     rotate_bytes: int = Field(256 * 1024 * 1024, ge=64 * 1024, description="start a new file past this size")
-    rotate_s: float = Field(
-        3600.0, gt=0, le=7 * 86400, description="start a new file after this many seconds"
-    )
+    rotate_s: float = Field(3600.0, gt=0, description="start a new file after this many seconds")
     flush_interval_s: float = Field(
         1.0, gt=0, le=1.0, description="close the open chunk and fsync at least this often (s)"
     )
