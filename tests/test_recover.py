@@ -151,7 +151,7 @@ def test_recover_and_info_commands(tmp_path: Path, capsys) -> None:
     path = _log(tmp_path, n=5000)
     torn = tmp_path / "torn.mcap"
     torn.write_bytes(path.read_bytes()[: path.stat().st_size * 2 // 3])
-    assert cli_main(["info", "--json", str(torn)]) == 0
+    assert cli_main(["info", "--json", str(torn)]) == 7  # printed, and the status says: damaged
     info = json.loads(capsys.readouterr().out)
     assert info["complete"] is False and info["damage"]
     n_before = info["topics"]["/raw/can0"]
@@ -164,7 +164,7 @@ def test_recover_and_info_commands(tmp_path: Path, capsys) -> None:
     assert info["complete"] is True and info["damage"] == [] and info["topics"] == {"/raw/can0": n_before}
     assert cli_main(["recover", str(torn)]) == 0
     assert "nothing to do" in capsys.readouterr().out
-    assert cli_main(["recover", str(tmp_path / "missing.mcap")]) == 2
+    assert cli_main(["recover", str(tmp_path / "missing.mcap")]) == 3
 
 
 def test_losing_the_chunk_that_defined_the_channels_loses_no_names(tmp_path: Path) -> None:

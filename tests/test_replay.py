@@ -182,13 +182,14 @@ def test_replay_source_paces_restamps_and_keeps_the_interleaving(session: Sessio
 
 
 def test_replay_of_a_missing_or_bad_file_is_a_clear_error(tmp_path: Path, capsys) -> None:
-    assert cli_main(["replay", str(tmp_path / "nope.mcap")]) == 2
+    assert cli_main(["replay", str(tmp_path / "nope.mcap")]) == 3
     assert "no such file" in capsys.readouterr().err
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")
-    assert cli_main(["replay", str(junk), "-o", str(tmp_path / "out.csv"), "--no-progress"]) == 0
+    assert cli_main(["replay", str(junk), "-o", str(tmp_path / "out.csv"), "--no-progress"]) == 6
     err = capsys.readouterr().err
-    assert "bad_magic" in err and "0 plots" in err
+    assert "is not an MCAP log" in err and "looks like text" in err
+    assert not (tmp_path / "out.csv").exists()
 
 
 def test_a_log_from_an_older_version_with_a_retired_setting_still_replays(caplog) -> None:

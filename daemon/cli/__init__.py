@@ -38,7 +38,8 @@ COMMANDS: dict[str, str] = {
 
 
 class CommandError(StemflexError):
-    """A user-facing error: printed as one line, exit status 2, no traceback."""
+    """A user-facing error: printed as one line, no traceback; exit status 2 (or the ``exit_code``
+    of a subclass: docs/bounds.md lists every command's exit statuses)."""
 
 
 def _command_module(name: str) -> types.ModuleType:
@@ -74,7 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(_command_module(args.command).run(args) or 0)
     except CommandError as exc:
         print(f"stemflex {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return int(getattr(exc, "exit_code", 2))
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:  # output piped into `head` and the like: not an error of ours

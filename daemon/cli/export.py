@@ -26,9 +26,9 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError("say what to export: --plots CSV and/or --samples CSV")
     if args.plot is not None and args.samples is None:
         raise CommandError("--plot goes with --samples")
-    for f in args.files:
-        if not f.is_file():
-            raise CommandError(f"no such file: {f}")
+    from stemflex.daemon.cli._files import EXIT_DAMAGED, check_all
+
+    check_all(args.files)
     reports: list[ReadReport] = []
     if args.plots is not None:
         rows = stored_rows(args.files, reports)
@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
         out = sys.stdout if str(args.samples) == "-" else args.samples
         n = write_samples_csv(samples, out)
         print(f"{n} samples exported" + (f" of plot {args.plot}" if args.plot else ""), file=sys.stderr)
-    for report in reports:
-        if not report.ok:
-            print(report.summary(), file=sys.stderr)
-    return 0
+    damaged = [report for report in reports if not report.ok]
+    for report in damaged:
+        print(report.summary(), file=sys.stderr)
+    return EXIT_DAMAGED if damaged else 0

@@ -19,9 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    for f in args.files:
-        if not f.is_file():
-            raise CommandError(f"no such file: {f}")
+    from stemflex.daemon.cli._files import check_all
+
+    check_all(args.files)
     try:
         from stemflex.daemon.results.plot_figure import plot_figure
     except ImportError as exc:

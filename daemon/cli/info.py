@@ -10,7 +10,6 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from stemflex.daemon.cli import CommandError
 from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.reader import McapScan
 
@@ -42,8 +41,9 @@ def _iso(wall_ns: int | None) -> str | None:
 
 def summarize(path: Path) -> dict[str, Any]:
     """The facts `stemflex info` prints, as a JSON-able dict."""
-    if not path.is_file():
-        raise CommandError(f"no such file: {path}")
+    from stemflex.daemon.cli._files import check_mcap
+
+    check_mcap(path)
     scan = McapScan(path)
     counts: Counter[str] = Counter()
     samples: Counter[str] = Counter({"force": 0, "position": 0})
@@ -146,4 +146,9 @@ def run(args: argparse.Namespace) -> int:
         import os
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    if not info["complete"] or info["damage"] or info["unknown_channel_messages"]:
+        from stemflex.daemon.cli._files import EXIT_DAMAGED
+
+        print(f"stemflex info: {args.file} is damaged or truncated (see above)", file=sys.stderr)
+        return EXIT_DAMAGED
     return 0

@@ -26,9 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from stemflex.daemon.cli._files import check_mcap
+
     src: Path = args.file
-    if not src.is_file():
-        raise CommandError(f"no such file: {src}")
+    check_mcap(src)  # a file that is not MCAP is refused and left as it is
     if args.output is not None and args.output.resolve() == src.resolve():
         args.output = None
     if is_complete(src) and not args.force and args.output is None:

@@ -139,6 +139,7 @@ def _print_summary(summary: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from stemflex.daemon.cli._files import EXIT_DAMAGED, check_all
     from stemflex.daemon.replay.reprocess import (
         ReplaySettingsError,
         SettingsChange,
@@ -148,9 +149,7 @@ def run(args: argparse.Namespace) -> int:
         write_rows_csv,
     )
 
-    for f in args.files:
-        if not f.is_file():
-            raise CommandError(f"no such file: {f}")
+    check_all(args.files)
     if args.config is not None and not args.config.is_file():
         raise CommandError(f"no such settings file: {args.config}")
     if args.jobs < 1:
@@ -176,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
         progress.close()
     seconds = time.perf_counter() - started
     rows = [row for r in results for row in r.rows]
+    _check_override_targets(change.overrides, rows)
     if args.output is not None:
         write_rows_csv(rows, args.output)
     else:
@@ -192,7 +192,23 @@ def run(args: argparse.Namespace) -> int:
     _print_summary(summary)
     if args.summary_json is not None:
         args.summary_json.write_text(json.dumps(summary, indent=2) + "\n")
-    return 1 if summary["failed"] else 0
+    if summary["failed"]:
+        return 1
+    return EXIT_DAMAGED if summary["damaged"] else 0
+
+
+def _check_override_targets(items: tuple[str, ...], rows: list[dict[str, str]]) -> None:
+    """An override naming a plot that is not in the replayed logs is an error, not a silent no-op."""
+    from stemflex.daemon.replay.reprocess import parse_overrides
+
+    plot_ids = {row.get("plot_id") for row in rows}
+    missing = sorted({t for t, _, _ in parse_overrides(items) if t is not None and t not in plot_ids})
+    if missing:
+        known = ", ".join(sorted(p for p in plot_ids if p)[:10]) or "none"
+        raise CommandError(
+            f"--override for plots not in the log: {', '.join(missing)} (plots replayed: {known}); "
+            "no CSV was written"
+        )
 
 
 def _realtime(args: argparse.Namespace, change: SettingsChange) -> int:
@@ -213,7 +229,11 @@ def _realtime(args: argparse.Namespace, change: SettingsChange) -> int:
     if args.socket is not None:
         sets.append(f'control.socket_path="{args.socket}"')
     try:
-        settings = replay_settings(read_settings_json(path), type(change)(change.config, tuple(sets)))
+        recorded = read_settings_json(path)
+    except (ValueError, OSError) as exc:
+        raise CommandError(f"{path}: cannot read the recorded settings: {exc}") from None
+    try:
+        settings = replay_settings(recorded, type(change)(change.config, tuple(sets)))
     except ReplaySettingsError as exc:
         raise CommandError(str(exc)) from None
     from stemflex.daemon.replay.realtime_source import ControlPlayer

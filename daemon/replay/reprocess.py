@@ -137,6 +137,7 @@ class SettingsChange:
 
 def parse_overrides(items: Iterable[str]) -> list[tuple[str | None, str, float | int]]:
     """``A12:length_mm=190`` -> ("A12", "length_mm", 190.0); no ``PLOT_ID:`` means every plot."""
+    from stemflex.config.bounds import check_override, check_plot_id
     from stemflex.daemon.log.control_events import OVERRIDE_KEYS
 
     out: list[tuple[str | None, str, float | int]] = []
@@ -150,7 +151,17 @@ def parse_overrides(items: Iterable[str]) -> list[tuple[str | None, str, float |
         value = parse_value(text.strip())
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ReplaySettingsError(f"--override {item!r}: {key} must be a number")
-        out.append((target.strip() or None, key, int(value) if key == "beams" else float(value)))
+        try:
+            value = check_override(key, value, "--override")
+        except ValueError as exc:
+            raise ReplaySettingsError(f"--override {item!r}: {exc}") from None
+        plot_id = target.strip() or None
+        if plot_id is not None:
+            try:
+                plot_id = check_plot_id(plot_id, "--override PLOT_ID")
+            except ValueError as exc:
+                raise ReplaySettingsError(f"--override {item!r}: {exc}") from None
+        out.append((plot_id, key, value))
     return out
 
 
