@@ -41,6 +41,7 @@ DEFAULT_DATA_DIR = Path("/var/lib/stemflex")
 ENV_PREFIX = "STEMFLEX_"
 DEFAULT_PROFILE = ("socem", "/dev/ttyACM0")
 TOKEN_MIN_CHARS = 16
+TOKEN_MAX_CHARS = 256
 
 
 def _loopback(host: str) -> bool:
@@ -61,11 +62,21 @@ class ControlSettings(StrictModel):
     tcp_host: str = Field("127.0.0.1", min_length=1, max_length=253)
     tcp_port: int = Field(7471, ge=1, le=65535)
     token: SecretStr | None = Field(
-        None,
-        min_length=TOKEN_MIN_CHARS,
-        max_length=256,
-        description="shared secret every TCP request (and the web page) carries; needed off loopback",
+        None, description="shared secret every TCP request (and the web page) carries; needed off loopback"
     )
+
+    @field_validator("token")
+    @classmethod
+    def _token_strength(cls, token: SecretStr | None) -> SecretStr | None:
+        if token is None:
+            return None
+        text = token.get_secret_value()
+        if not TOKEN_MIN_CHARS <= len(text) <= TOKEN_MAX_CHARS or not text.isascii() or not text.isprintable():
+            raise ValueError(
+                f"token must be {TOKEN_MIN_CHARS}..{TOKEN_MAX_CHARS} printable ASCII characters "
+                f"(got {len(text)} characters)"
+            )
+        return token
 
     @model_validator(mode="after")
     def _token_off_loopback(self) -> ControlSettings:
@@ -194,7 +205,9 @@ class Settings(BaseSettings):
 
     def to_json(self) -> str:
         """The effective settings as one JSON document (sorted keys: stable for diffs and metadata)."""
-        return json.dumps(self.model_dump(mode="json"), sort_keys=True)
+        tree = self.model_dump(mode="json")
+        tree["control"]["token"] = None  # a secret is never logged nor stored in a log's metadata
+        return json.dumps(tree, sort_keys=True)
 
 
 class SettingsError(StemflexError, ValueError):

@@ -134,7 +134,7 @@ class ControlEvent:
             kind=data["kind"],
             t_mono_ns=data["t_mono_ns"],
             t_wall_ns=data["t_wall_ns"],
-            plot_id=data.get("plot_id", "") or "",
+            plot_id=data.get("plot_id", "") if data["kind"] == "plot_start" else data.get("plot_id") or "",
             overrides=dict(overrides),
             extra=dict(extra),
             reason=data.get("reason", "") or "",

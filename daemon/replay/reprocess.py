@@ -192,6 +192,8 @@ def replay_settings(recorded: dict[str, Any] | None, change: SettingsChange = Se
             raise ReplaySettingsError(str(exc)) from exc
     for (parts, value), item in zip(parse_sets(change.sets), change.sets, strict=True):
         _set_path(tree, parts, value, item)
+    if isinstance(tree.get("control"), dict):  # a replay never listens on TCP (the token is not recorded)
+        tree["control"]["tcp_enabled"] = False
     try:
         return RecordedSettings(**tree)
     except ValidationError as exc:
