@@ -71,7 +71,8 @@ class ControlSettings(StrictModel):
         if token is None:
             return None
         text = token.get_secret_value()
-        if not TOKEN_MIN_CHARS <= len(text) <= TOKEN_MAX_CHARS or not text.isascii() or not text.isprintable():
+        plain = text.isascii() and text.isprintable()
+        if not TOKEN_MIN_CHARS <= len(text) <= TOKEN_MAX_CHARS or not plain:
             raise ValueError(
                 f"token must be {TOKEN_MIN_CHARS}..{TOKEN_MAX_CHARS} printable ASCII characters "
                 f"(got {len(text)} characters)"

@@ -118,7 +118,7 @@ def test_idle_and_slow_connections_are_closed(server: ControlServer, monkeypatch
 
 
 def test_tcp_off_loopback_needs_a_token_and_each_request_carries_it(tmp_path: Path, monkeypatch) -> None:
-    with pytest.raises(ControlError, match="reachable from other machines .* set control.token"):
+    with pytest.raises(ControlError, match=r"reachable from other machines .* set control.token"):
         ControlServer(_handler, tmp_path / "a.sock", tcp_address=("0.0.0.0", 0))
     with ControlServer(_handler, tmp_path / "b.sock", tcp_address=("127.0.0.1", 0), token=TOKEN) as srv:
         assert srv.tcp_address is not None
@@ -139,12 +139,14 @@ def test_settings_refuse_tcp_off_loopback_without_a_token(tmp_path: Path, monkey
         monkeypatch.delenv(name)
     cfg = tmp_path / "s.toml"
     cfg.write_text('[control]\ntcp_enabled = true\ntcp_host = "0.0.0.0"\n')
-    with pytest.raises(SettingsError, match="tcp_host '0.0.0.0' is not a loopback address: set control.token"):
+    open_host = r"tcp_host '0\.0\.0\.0' is not a loopback address: set control.token"
+    with pytest.raises(SettingsError, match=open_host):
         load_settings(cfg)
     monkeypatch.setenv("STEMFLEX_CONTROL__TOKEN", TOKEN)
     settings, _ = load_settings(cfg)
     assert settings.control.token is not None and settings.control.token.get_secret_value() == TOKEN
     assert TOKEN not in settings.to_json()  # the secret is not logged nor stored in the MCAP metadata
     monkeypatch.setenv("STEMFLEX_CONTROL__TOKEN", "short")
-    with pytest.raises(SettingsError, match=r"control.token: Value error, token must be 16..256 printable ASCII characters \(got 5"):
+    short = r"control.token: Value error, token must be 16..256 printable ASCII characters \(got 5"
+    with pytest.raises(SettingsError, match=short):
         load_settings(cfg)
