@@ -176,8 +176,9 @@ class Service:
         self._wait_for_devices(s.service.ready_wait_s)
         control = s.control
         tcp = (control.tcp_host, control.tcp_port) if control.tcp_enabled else None
+        token = control.token.get_secret_value() if control.token is not None else None
         self.control = ControlServer(
-            self._submit, control.socket_path, mode=control.socket_mode, tcp_address=tcp
+            self._submit, control.socket_path, mode=control.socket_mode, tcp_address=tcp, token=token
         )
         self.control.start()
         if self._start_screens is not None:
