@@ -63,6 +63,14 @@ def test_deep_nesting_under_the_size_limit_gets_a_clear_reply(server: ControlSer
     assert server.counters.errors["too_deep"] == 1
 
 
+def test_duplicate_keys_and_huge_numbers_are_refused(server: ControlServer) -> None:
+    reply = _raw(server.socket_path, b'{"cmd":"status","cmd":"plot_end"}\n')
+    assert reply == {"ok": False, "error": "request names the field 'cmd' twice"}
+    huge = b'{"cmd":"plot_start","plot_id":"A","overrides":{"beams":' + b"9" * 5000 + b"}}\n"
+    reply = _raw(server.socket_path, huge)
+    assert reply["error"] == "request is not JSON: a number has more digits than any field allows"
+
+
 def test_connections_beyond_the_limit_are_refused_without_a_thread(server: ControlServer) -> None:
     threads_before = threading.active_count()
     idle = []

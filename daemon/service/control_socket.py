@@ -321,10 +321,16 @@ class ControlServer:
             self.counters.reject("too_deep")
             return {"ok": False, "error": f"request nests arrays/objects deeper than {MAX_DEPTH} levels"}
         try:
-            request = json.loads(line)
+            request = json.loads(line, object_pairs_hook=_unique_keys)
+        except _DuplicateKey as exc:
+            self.counters.reject("duplicate_key")
+            return {"ok": False, "error": f"request names the field {exc} twice"}
         except (ValueError, UnicodeDecodeError, RecursionError) as exc:
             self.counters.reject("not_json")
-            return {"ok": False, "error": f"request is not JSON: {str(exc)[:200]}"}
+            text = str(exc)
+            if "integer string conversion" in text:  # a number of thousands of digits
+                text = "a number has more digits than any field allows"
+            return {"ok": False, "error": f"request is not JSON: {text[:200]}"}
         if not isinstance(request, dict):
             self.counters.reject("not_object")
             return {"ok": False, "error": "request must be a JSON object"}
@@ -348,6 +354,21 @@ class ControlServer:
             log.exception("control command %s failed", cmd)
             self.counters.reject("internal_error")
             return {"ok": False, "error": f"internal error: {type(exc).__name__}: {exc}"}
+
+
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object whose keys are unique: {"cmd": "status", "cmd": "plot_end"} means two things
+    to two parsers (a front end may check the first, the daemon act on the last), so it is refused."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(repr(key)[:40])
+        out[key] = value
+    return out
 
 
 def _prepare_path(path: Path) -> None:
