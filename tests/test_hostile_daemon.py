@@ -6,8 +6,9 @@ the socket protocol (raw bytes, any JSON, deep nesting, plot starts with any ids
 extra columns) run while the emulator keeps playing plots. Then the same plot is measured again.
 Checked: every request got a JSON reply (none went unanswered), the refusals name field and bound,
 the daemon still answers and still measures (the second measurement agrees with the first within
-the noise bound, same u and m), plots.csv holds exactly one row per accepted plot start, none is
-pending or set aside, no formula reached a cell, and threads and memory stayed bounded.
+the noise bound, same u and m, no flag of lost or disturbed data), plots.csv holds exactly one row
+per accepted plot start, none is pending or set aside, no formula reached a cell, and threads and
+memory stayed bounded.
 
 Tolerance between the two measurements: both see the same trace with independent noise (0.02 N);
 the EI is proportional to the mean of the m peaks, each off by at most 3 sigma of the noise plus
@@ -43,6 +44,13 @@ SETTINGS = "[plots]\nlength_mm = 180.0\nheight_mm = 160.0\nspacing_mm = 25.0\nid
 SPEED_MM_S, RATE_HZ, NOISE_N = 200.0, 1000.0, 0.02
 PLOTS = 60  # the emulator plays the row every 3.3 s (2 s standing still between two), for 200 s
 EI_AGREEMENT = 0.03
+# flags that say a plot's data was cut, lost or disturbed (the hostile client must cause none); the
+# shape flags (peak_pattern_mismatch, peak_spread_high) are not among them: the reference's row is not
+# the model's pattern, and with noise its last peaks sit near the pattern tolerance
+BROKEN = {
+    "too_few_peaks", "peak_count_mismatch", "dropout", "no_position", "no_samples", "rejected_records",
+    "tare_in_plot", "plot_interrupted", "geometry_invalid", "solver_error", "encoder_backwards",
+}  # fmt: skip
 
 
 def _reference_trace() -> Trace:
@@ -239,7 +247,9 @@ def test_hostile_client_never_costs_a_measurement(live) -> None:
     counts = Counter(r["plot_id"] for r in rows)
     assert counts == Counter({"BASE": 1, "AFTER": 1, **started}), "one row per accepted plot start"
     base, after = (next(r for r in rows if r["plot_id"] == p) for p in ("BASE", "AFTER"))
-    assert (base["u"], base["m"], base["flags"]) == (after["u"], after["m"], after["flags"]) == ("4", "3", "")
+    assert (base["u"], base["m"]) == (after["u"], after["m"]) == ("4", "3"), (base, after)
+    for row in (base, after):  # shape flags may come and go on the reference's row (see the docstring)
+        assert not set(filter(None, row["flags"].split(";"))) & BROKEN, row
     assert abs(float(after["ei_n_mm2"]) / float(base["ei_n_mm2"]) - 1) < EI_AGREEMENT
     for cells in list(csv.reader(io.StringIO(path.read_bytes().decode("utf-8"))))[1:]:
         for cell in cells:  # no cell a spreadsheet would run
