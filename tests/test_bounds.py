@@ -165,3 +165,13 @@ def test_bounds_are_stated_once() -> None:
     with pytest.raises(ValidationError, match="finite number"):
         PlotSettings(idle_end_s=float("inf"))
     assert bounds.OVERRIDE_KEYS == ("length_mm", "height_mm", "spacing_mm", "beams")
+
+
+def test_field_bounds_sit_inside_the_solvers_bounds() -> None:
+    """What an operator, a plan or a replay can send is always something the solver accepts."""
+    from stemflex.solver.bounds import MAX_STEMS, SOLVER_BOUNDS
+
+    assert bounds.BEAMS_MAX <= MAX_STEMS and SOLVER_BOUNDS["beams"].low <= bounds.BEAMS_MIN
+    for key, top in (("length_mm", bounds.LENGTH_MAX_MM), ("height_mm", bounds.HEIGHT_MAX_MM),
+                     ("spacing_mm", bounds.SPACING_MAX_MM)):  # fmt: skip
+        assert SOLVER_BOUNDS[key].check(top) is None and SOLVER_BOUNDS[key].low == 0.0

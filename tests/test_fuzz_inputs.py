@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -219,3 +220,74 @@ def test_file_tools_on_mutated_logs_exit_with_a_documented_status(tmp_path: Path
     else:
         assert status in {5, 6} and not fixed.exists()
     fixed.unlink(missing_ok=True)
+
+
+# -- solve --batch, fuzzed ----------------------------------------------------------------------------
+_VALID_HEADER = st.tuples(
+    st.sampled_from(["ei", "force", "fx"]),
+    st.lists(st.sampled_from(["beams", "height_factor", "=cmd", "plot", "@x"]), unique=True, max_size=3),
+).flatmap(lambda t: st.permutations(["length", "height", "spacing", t[0], *t[1]]))
+BATCH_HEADER = _VALID_HEADER | st.lists(
+    st.sampled_from(["length", "height", "spacing", "beams", "ei", "force", "height_factor", "=cmd", ""]),
+    min_size=1, max_size=7,
+)  # fmt: skip
+BATCH_CELL = st.one_of(
+    st.sampled_from(["180", "160", "25", "6", "200000", "1e308", "99999999999999999999", "nan", "-1", "0", "",
+                     "=1+1", "@SUM(1)", "+1", "-2+3", '"a,b"', "\u202e", " 7 "]),
+    st.floats(allow_nan=True, allow_infinity=True).map(repr), st.text(max_size=6),
+)  # fmt: skip
+
+
+def test_any_batch_is_solved_row_by_row_or_refused_with_a_message(tmp_path: Path, capsys) -> None:
+    """`solve --batch` (its own bounds: stemflex.solver.bounds): exit 0 with one output row per
+    input row, each solved or carrying its error, no cell a spreadsheet would run; or exit 2 and a
+    one-line message for a file that cannot be read as a batch. Most examples reach the solver."""
+    import csv
+    import io
+
+    from stemflex.daemon.results.csv_cells import FORMULA_TRIGGERS, guarded
+
+    statuses: Counter[int] = Counter()
+
+    @FUZZ
+    @given(
+        header=BATCH_HEADER,
+        rows=st.lists(st.lists(BATCH_CELL, max_size=8), max_size=6),
+        junk=st.sampled_from([b"", b"\xff", b"\x00", b"\r"]),
+    )
+    def one(header: list[str], rows: list[list[str]], junk: bytes) -> None:
+        text = "\n".join(",".join(r) for r in [header, *rows]) + "\n"
+        src = tmp_path / "batch.csv"
+        src.write_bytes(text.encode("utf-8", "surrogatepass") + junk)
+        out = tmp_path / "out.csv"
+        out.unlink(missing_ok=True)
+        status = cli_main(["solve", "--batch", str(src), "-o", str(out)])
+        err = capsys.readouterr().err
+        statuses[status] += 1
+        assert status in (0, 2), err
+        if status == 2:
+            assert err.startswith("stemflex solve: error: ") and err.count("\n") == 1
+            return
+        table = list(csv.reader(io.StringIO(out.read_bytes().decode("utf-8", "surrogateescape"), newline="")))
+        body = [r for r in table[1:] if r]
+        written = src.read_bytes().decode("utf-8", "surrogateescape")
+        assert len(body) == len([r for r in list(csv.reader(io.StringIO(written, newline="")))[1:] if r])
+        names = table[0]
+        for row in body:
+            assert len(row) == len(names)
+            cell = dict(zip(names, row, strict=True))
+            assert cell.get("error") or cell.get("u")  # solved, or says why not
+            for value in row:
+                safe = not value or value[0] not in FORMULA_TRIGGERS or guarded(value) or _number(value)
+                assert safe, value
+
+    one()
+    assert statuses[0] >= 10, statuses  # the fuzz reached the solver, not only the refusals
+
+
+def _number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

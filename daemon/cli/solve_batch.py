@@ -3,7 +3,8 @@
 Why its own module: at 10^5..10^6 rows the csv module and per-value formatting cost ten times the
 solver. Here a file is split with str.split (the csv module is used only when it holds quotes), the
 number columns are parsed by numpy in one cast, every input row is copied to the output as it was
-read, and the result columns are formatted one column (or one stem count) at a time with a single
+read (a row with a cell a spreadsheet would run as a formula gets the guard of csv_cells), and the
+result columns are formatted one column (or one stem count) at a time with a single
 %-format of all its values. A row that cannot be solved keeps its place and gets the `error` column:
 a cell that is not a number, a row whose field count differs from the header's, bytes that are not
 UTF-8, inputs outside the solver's bounds (`stemflex.solver.bounds`). Units: mm, N, N*mm^2.
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 from stemflex.daemon.cli import CommandError
+from stemflex.daemon.results.csv_cells import csv_field, csv_line
 from stemflex.solver.flags import flags_text
 from stemflex.solver.result import SolveResult
 
@@ -198,10 +200,12 @@ def result_columns(result: SolveResult, errors: list[str]) -> dict[str, list[str
     return columns
 
 
-def _quoted(texts: list[str]) -> list[str]:
-    """CSV quoting of the cells that need it (an error message holds commas); numbers never do."""
-    special = re.compile('[,"\r\n]')
-    return [f'"{t.replace(chr(34), chr(34) * 2)}"' if t and special.search(t) else t for t in texts]
+_TRIGGER_CELL = re.compile(r"(?:^|,)[=+\-@\t\r]")
+
+
+def _may_trigger(line: str) -> bool:
+    """True when a cell of ``line`` starts with a spreadsheet formula trigger (csv_cells decides)."""
+    return _TRIGGER_CELL.search(line) is not None
 
 
 def write_table(table: Table, extra: list[str], columns: dict[str, list[str]], output: Path | None) -> None:
@@ -209,21 +213,19 @@ def write_table(table: Table, extra: list[str], columns: dict[str, list[str]], o
     added = [columns[c] for c in extra]
     buf = io.StringIO(newline="")
     if table.lines is not None and not any(ch in ",\n\r\"" for ch in "".join(table.header)):
-        added = [_quoted(columns[c]) if c in ("error", "flags") else columns[c] for c in extra]
-        buf.write(",".join([*table.header, *extra]) + "\n")
+        added = [[csv_field(t) for t in columns[c]] if c in ("error", "flags") else columns[c] for c in extra]
+        buf.write(csv_line([*table.header, *extra]))
         lines = table.lines
-        for i in [i for i, line in enumerate(lines) if line is None]:  # rows re-padded to the header
-            sub = io.StringIO(newline="")
-            csv.writer(sub, lineterminator="").writerow(table.fields[i])
-            lines[i] = sub.getvalue()
+        for i, line in enumerate(lines):  # rows re-padded to the header, or with a formula trigger
+            if line is None or _may_trigger(line):
+                lines[i] = csv_line(table.fields[i])[:-1]
         out_lines = [",".join(parts) for parts in zip(lines, *added, strict=True)]
         if out_lines:
             buf.write("\n".join(out_lines) + "\n")
     else:
-        writer = csv.writer(buf, lineterminator="\n")
-        writer.writerow([*table.header, *extra])
+        buf.write(csv_line([*table.header, *extra]))
         for i, row in enumerate(table.fields):
-            writer.writerow([*row, *(col[i] for col in added)])
+            buf.write(csv_line([*row, *(col[i] for col in added)]))
     data = buf.getvalue().encode("utf-8", "surrogateescape")
     if output is None or str(output) == "-":
         sys.stdout.flush()
