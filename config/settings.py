@@ -41,6 +41,7 @@ DEFAULT_DATA_DIR = Path("/var/lib/stemflex")
 ENV_PREFIX = "STEMFLEX_"
 DEFAULT_PROFILE = ("socem", "/dev/ttyACM0")
 TOKEN_MIN_CHARS = 16
+MAX_SETTINGS_BYTES = 1024 * 1024
 TOKEN_MAX_CHARS = 256
 
 
@@ -223,7 +224,11 @@ def read_toml(path: Path) -> dict[str, Any]:
     """Parse a settings file; SettingsError (naming the file) when missing, unreadable or not TOML."""
     try:
         with path.open("rb") as f:
-            return tomllib.load(f)
+            data = f.read(MAX_SETTINGS_BYTES + 1)  # bounded: /dev/zero is not a settings file
+        if len(data) > MAX_SETTINGS_BYTES:
+            limit = f"{MAX_SETTINGS_BYTES // 1024} KiB"
+            raise SettingsError([f"{path}: larger than {limit}: not a settings file"])
+        return tomllib.loads(data.decode("utf-8"))
     except FileNotFoundError:
         raise SettingsError([f"{path}: settings file not found"]) from None
     except (OSError, UnicodeDecodeError) as exc:

@@ -136,6 +136,8 @@ def test_plan_file_that_is_not_text_is_a_message(tmp_path) -> None:
         PlotPlan.load(plan)
     with pytest.raises(PlanError, match="is a folder"):
         PlotPlan.load(tmp_path)
+    with pytest.raises(PlanError, match="larger than 16 MiB: not a plot plan"):
+        PlotPlan.load("/dev/zero")  # read with a bound, not until memory runs out
 
 
 @pytest.mark.parametrize(

@@ -52,6 +52,7 @@ def _clean_env(monkeypatch: pytest.MonkeyPatch) -> None:
         ({}, '[[sources]]\nkind = "serial"\nport = "/dev/x"\n[sources.protocol]\nregex = "(unclosed"\n',
          "sources[0].protocol: Value error, regex '(unclosed' is not a valid regular expression"),
         ({"STEMFLEX_SERVICE__STOP_TIMEOUT_S": "nan"}, "", "service.stop_timeout_s: Input should be a finite"),
+        ({}, "x = 1\n" + "# " + "y" * 1024 * 1024 + "\n", "larger than 1024 KiB: not a settings file"),
     ],
 )  # fmt: skip
 def test_bad_settings_are_messages_naming_the_variable_or_key(tmp_path, capsys, env, toml, message) -> None:

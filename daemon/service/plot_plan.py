@@ -119,9 +119,11 @@ class PlotPlan:
         try:
             if Path(path).is_dir():
                 raise PlanError(f"{path}: is a folder, not a plot plan")
-            if Path(path).stat().st_size > MAX_PLAN_BYTES:
+            with open(path, "rb") as fh:
+                data = fh.read(MAX_PLAN_BYTES + 1)  # bounded: /dev/zero is not a plan
+            if len(data) > MAX_PLAN_BYTES:
                 raise PlanError(f"{path}: larger than {MAX_PLAN_BYTES // 2**20} MiB: not a plot plan")
-            text = Path(path).read_text(encoding="utf-8-sig")
+            text = data.decode("utf-8-sig")
         except UnicodeDecodeError as exc:
             where = f"{path}: not UTF-8 text at byte {exc.start}"
             raise PlanError(f"{where}: save the plan as UTF-8 CSV") from None
