@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 from stemflex.config import bounds
-from stemflex.daemon.pipeline.control_events import ControlEvent, ControlEventError
+from stemflex.daemon.log.control_events import ControlEvent, ControlEventError
 from stemflex.daemon.replay.reprocess import ReplaySettingsError, parse_overrides
 from stemflex.daemon.service.commands import CommandRefused, PlotStart, parse_command
 from stemflex.daemon.service.plot_plan import PlanError, PlotPlan

@@ -9,6 +9,7 @@ import logging
 from pathlib import Path
 
 import pytest
+from stemflex.daemon.pipeline.plot_row import PlotRow
 from stemflex.daemon.results.csv_cells import csv_line, neutralize, original
 from stemflex.daemon.results.plots_csv import COLUMNS, PlotsCsv, read_rows
 from stemflex.daemon.service.live_sink import LiveSink
@@ -58,6 +59,15 @@ def test_plots_csv_stores_hostile_ids_as_text_and_keeps_one_row_per_plot(tmp_pat
     assert "''" not in path.read_text()
 
 
+def _plot_row(plot_id: str, start_s: int) -> PlotRow:
+    wall = 1_780_000_000_000_000_000 + start_s * 1_000_000_000
+    return PlotRow(
+        plot_id=plot_id, start_wall_ns=wall, end_wall_ns=wall + 10**9, length_mm=180.0, height_mm=160.0,
+        spacing_mm=25.0, spacing_estimated_mm=None, beams=6, u=4, m=3, fx_peaks_n=[15.0, 14.0],
+        fx_peak_n=15.0, f_peak_n=19.0, ei_n_mm2=2e5, model="prbm", flags=[], mcap_file="x.mcap", extra={},
+    )  # fmt: skip
+
+
 class _Writer:
     current_path = Path("stemflex-x.mcap")
 
@@ -66,11 +76,11 @@ def test_a_row_that_cannot_be_written_is_set_aside_and_never_blocks_the_next(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     plots = PlotsCsv(tmp_path / "plots.csv")
-    sink = LiveSink(_Writer(), plots)
+    sink = LiveSink(_Writer(), plots)  # type: ignore[arg-type]
     with caplog.at_level(logging.ERROR):
-        sink.plot_finished(_row("bad\ud800", "2026-06-01T09:00:00.000Z"))  # UTF-8 cannot hold it
-        sink.plot_finished(_row("P2", "2026-06-01T09:01:00.000Z"))
-        sink.plot_finished(_row("P3", "2026-06-01T09:02:00.000Z"))
+        sink.plot_finished(_plot_row("bad\ud800", 0))  # UTF-8 cannot hold it
+        sink.plot_finished(_plot_row("P2", 60))
+        sink.plot_finished(_plot_row("P3", 120))
     assert [r["plot_id"] for r in read_rows(tmp_path / "plots.csv")] == ["P2", "P3"]
     assert sink.rows_pending == [] and sink.rows_written == 2 and sink.rows_rejected == 1
     assert "bad\\ud800" in (sink.rejected_error or "")

@@ -235,7 +235,8 @@ BATCH_HEADER = _VALID_HEADER | st.lists(
 BATCH_CELL = st.one_of(
     st.sampled_from(["180", "160", "25", "6", "200000", "1e308", "99999999999999999999", "nan", "-1", "0", "",
                      "=1+1", "@SUM(1)", "+1", "-2+3", '"a,b"', "\u202e", " 7 "]),
-    st.floats(allow_nan=True, allow_infinity=True).map(repr), st.text(max_size=6),
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.text(st.characters(exclude_characters="\r\n"), max_size=6),  # RFC 4180: CR/LF only quoted
 )  # fmt: skip
 
 

@@ -168,6 +168,7 @@ class _Limited(socketserver.ThreadingMixIn):
     daemon_threads = True
     block_on_close = False
     owner: ControlServer
+    shutdown_request: Callable[[Any], None]  # of the socketserver server it is mixed into
 
     def process_request(self, request: Any, client_address: Any) -> None:
         owner = self.owner

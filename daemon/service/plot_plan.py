@@ -79,9 +79,10 @@ def _number(text: str, key: str, where: str) -> float | int:
         raise PlanError(f"{where}: {exc}") from None
 
 
-def _checked(check: Callable[[], str], where: str) -> str:
+def _checked(where: str, check: Callable[..., str], *args: Any) -> str:
+    """``check(*args)``; its ValueError as a PlanError that names the file and line."""
     try:
-        return check()
+        return check(*args)
     except ValueError as exc:
         raise PlanError(f"{where}: {exc}") from None
 
@@ -156,7 +157,7 @@ class PlotPlan:
         ]
         reserved = {c.lower() for c in COLUMNS}
         for name in extra_columns:
-            _checked(lambda name=name: check_column_name(name, "plan column"), f"{source}:1")
+            _checked(f"{source}:1", check_column_name, name, "plan column")
             if name.lower() in reserved:
                 raise PlanError(f"{source}:1: plan column {name!r} clashes with a column of plots.csv")
         if len(extra_columns) > EXTRA_MAX_COLUMNS:
@@ -172,7 +173,7 @@ class PlotPlan:
             row = row + [""] * (len(header) - len(row))
             if not row[id_col].strip():
                 raise PlanError(f"{where}: empty plot_id")
-            plot_id = _checked(lambda cell=row[id_col]: check_plot_id(cell.strip()), where)
+            plot_id = _checked(where, check_plot_id, row[id_col].strip())
             overrides: dict[str, float | int] = {}
             extra: dict[str, str] = {}
             for name, key, cell in zip(header, keys, row, strict=True):
@@ -185,12 +186,7 @@ class PlotPlan:
                             raise PlanError(f"{where}: {target} given twice ({name})")
                         overrides[target] = _number(cell.strip(), target, f"{where} column {name}")
                 else:
-                    extra[name] = _checked(
-                        lambda cell=cell, name=name: check_text(
-                            cell, f"column {name}", EXTRA_VALUE_MAX_CHARS
-                        ),
-                        where,
-                    )
+                    extra[name] = _checked(where, check_text, cell, f"column {name}", EXTRA_VALUE_MAX_CHARS)
             entries.append(PlanEntry(plot_id, overrides, extra))
             if len(entries) > MAX_PLAN_ROWS:
                 raise PlanError(f"{source}: more than {MAX_PLAN_ROWS} plots")
