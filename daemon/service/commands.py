@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from stemflex.config.bounds import check_extra, check_overrides, check_plot_id
+from stemflex.config.errors import StemflexError
 from stemflex.daemon.results.plots_csv import COLUMNS
 
 COMMANDS = ("status", "plot_start", "plot_end", "plot_next", "tare")
@@ -26,7 +27,7 @@ COMMAND_KEYS: dict[str, frozenset[str]] = {
 }
 
 
-class CommandRefused(ValueError):
+class CommandRefused(StemflexError, ValueError):
     """A request that is not a valid command; the message says which field and which bound."""
 
 

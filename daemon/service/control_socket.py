@@ -357,8 +357,8 @@ class ControlServer:
             return {"ok": False, "error": f"internal error: {type(exc).__name__}: {exc}"}
 
 
-class _DuplicateKey(ValueError):
-    pass
+class _DuplicateKey(StemflexError, ValueError):
+    """A JSON object of a request that names a key twice."""
 
 
 def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
