@@ -30,6 +30,9 @@ class PlotSettings(StrictModel):
     max_plot_s: float = Field(
         600.0, ge=0, description="a plot still open this long ends (flag plot_too_long), s; 0 disables"
     )
+    bar_radius_mm: float = Field(
+        0.0, ge=0, description="radius of the force bar (a tube), mm; 0: the paper's point bar"
+    )
 
     @model_validator(mode="after")
     def _height_below_length(self) -> PlotSettings:
@@ -59,12 +62,33 @@ class PeakSettings(StrictModel):
     refine: Literal["flank_fit", "max"] = Field(
         "flank_fit", description="flank_fit: fitted flank at the drop (no noise bias); max: largest sample"
     )
+    reader: Literal["cycles", "drops"] = Field(
+        "cycles",
+        description="cycles: every slip (drop or jump up), maximum and release per stem; "
+        "drops: the closed-form saw-tooth reader (a 15 % fall after each peak)",
+    )
+    slip_noise_factor: float = Field(
+        4.0, gt=0, description="a slip's jump is at least this many standard deviations of the step (cycles)"
+    )
+    slip_fraction: float = Field(
+        0.005, ge=0, lt=1, description="and at least this fraction of the plot's largest force (cycles)"
+    )
 
 
 class SolverSettings(StrictModel):
-    """Which model turns the mean peak into EI (stemflex.solver.models)."""
+    """Which model turns the trace into EI (stemflex.solver.models), and how (the estimator)."""
 
-    model: str = Field("prbm", description="solver model: prbm or hifi")
+    model: str = Field(
+        "auto", description="solver model: auto (hifi inside its table, else prbm), prbm or hifi"
+    )
+    estimator: Literal["peaks", "trace"] = Field(
+        "peaks",
+        description="peaks: the mean of the first m stem values (Eq. 19); trace: EI fitted to every sample",
+    )
+    peak_value: Literal["model", "max", "release"] = Field(
+        "model",
+        description="stem value fed to the model: model (hifi the maximum, prbm the release), max, release",
+    )
     force_direction: Literal["beam_i", "beam_next", "mean"] = Field(
         "beam_i", description="direction of the stem-to-stem contact force (paper Table 3)"
     )
@@ -94,6 +118,11 @@ class QualitySettings(StrictModel):
     )
     backward_tolerance_mm: float = Field(
         2.0, ge=0, description="bar travel going back more than this: encoder_backwards (mm)"
+    )
+    trace_residual_max: float = Field(
+        0.05,
+        ge=0,
+        description="whole-trace fit: RMS residual above this fraction of the peak: trace_unexplained",
     )
     saturation_n: float | None = Field(
         None, gt=0, description="|force| at or above this: sensor_saturation (N); None: chain checks only"

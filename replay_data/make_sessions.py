@@ -26,11 +26,15 @@ sys.path.insert(0, str(HERE.parent / "tests"))  # the daemon harness
 
 from daemon_harness import Daemon  # noqa: E402
 from stemflex.drivers.emulators.player import PlayerConfig  # noqa: E402
-from stemflex.drivers.emulators.trace import PlotRun, Trace  # noqa: E402
+from stemflex.drivers.emulators.trace import Motion, PlotRun, Trace  # noqa: E402
 from stemflex.solver.curve import force_curve  # noqa: E402
 
-SETTINGS = "[plots]\nlength_mm = 180.0\nheight_mm = 160.0\nspacing_mm = 25.0\nidle_end_s = 0\n"
+SETTINGS = (
+    "[plots]\nlength_mm = 180.0\nheight_mm = 160.0\nspacing_mm = 25.0\nidle_end_s = 0\n"
+    "[solver]\nmodel = \"prbm\"\n"  # the traces are the closed form's own: the model that drew them
+)
 SPEED_MM_S, RATE_HZ, NOISE_N = 200.0, 500.0, 0.02
+LEAD_S = 0.5  # a plot's bar travel begins this long after the plot was opened
 
 
 @dataclass(frozen=True)
@@ -68,9 +72,13 @@ def _wait_until(t_mono: float) -> None:
         time.sleep(delay)
 
 
-def _drive(daemon: Daemon, emulator, motion, plots: list[Plot], plan: bool) -> None:
-    for plot, start_s, run in zip(plots, motion.start_s, motion.plots, strict=True):
-        _wait_until(emulator.t0 + start_s - 0.6)
+def _drive(daemon: Daemon, emulator, player, plots: list[Plot], plan: bool) -> None:
+    """Each plot is opened first, then its bar travel is scheduled LEAD_S later (the bar stands still
+    until then: the samples already played are the same under the new schedule), so a slow start of
+    the daemon or a slow control command on a loaded machine cannot cut a plot's start."""
+    runs = list(player.motion.plots)
+    motion = player.motion
+    for i, plot in enumerate(plots):
         if plan:
             daemon.cli("plot", "next")
         else:
@@ -78,7 +86,11 @@ def _drive(daemon: Daemon, emulator, motion, plots: list[Plot], plan: bool) -> N
             args += ["--height", str(plot.height_mm), "--spacing", str(plot.spacing_mm)]
             args += ["--beams", str(plot.declared_beams or plot.stems)]
             daemon.cli(*args)
-        travel_s = run.trace.length_mm / SPEED_MM_S
+        ended = float(motion.start_s[i - 1]) + runs[i - 1].trace.length_mm / SPEED_MM_S if i else 0.0
+        runs[i] = PlotRun(runs[i].trace, max(time.monotonic() - emulator.t0 + LEAD_S - ended, 0.5))
+        player.motion = motion = Motion(runs, SPEED_MM_S)
+        start_s = float(motion.start_s[i])
+        travel_s = runs[i].trace.length_mm / SPEED_MM_S
         if plot.dropout:
             _wait_until(emulator.t0 + start_s + travel_s * 0.4)
             emulator.unplug()
@@ -123,7 +135,7 @@ def _record(name: str, emulator, motion_of, profile: str, plots: list[Plot], pla
 
 
 def _runs(plots: list[Plot]) -> list[PlotRun]:
-    return [PlotRun(p.trace(), pause_before_s=3.0 if i == 0 else 1.5) for i, p in enumerate(plots)]
+    return [PlotRun(p.trace(), pause_before_s=3600.0) for p in plots]  # scheduled as each plot opens
 
 
 def main() -> None:
@@ -131,10 +143,10 @@ def main() -> None:
     from stemflex.drivers.emulators.socem import SocemEmulator
 
     def socem_motion(e: SocemEmulator) -> object:
-        return e.player.motion
+        return e.player
 
     def can_motion(e: SlcanEmulator) -> object:
-        return e.frames.player.motion
+        return e.frames.player
 
     base = {"rate_hz": RATE_HZ, "speed_mm_s": SPEED_MM_S, "noise_n": NOISE_N}
     socem = SocemEmulator(_runs(SOCEM), PlayerConfig(**base, seed=7))

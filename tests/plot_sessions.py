@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from stemflex.config.processing import ProcessingSettings
+from stemflex.config.processing import ProcessingSettings, SolverSettings
 from stemflex.config.sources import CalibrationSettings, socem_settings
 from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.pipeline.core import Pipeline
@@ -144,7 +144,9 @@ class Session:
         """Feed everything through the real SignalChain (socem profile) into a Pipeline."""
         sink = sink if sink is not None else MemorySink(keep_samples=False)
         chain = SignalChain([socem_settings("/dev/null")], CalibrationSettings())
-        pipeline = Pipeline(processing or ProcessingSettings(), sink, chain=chain)
+        # the traces are the closed form's own: solved by the model that drew them, unless told
+        closed_form = ProcessingSettings(solver=SolverSettings(model="prbm"))
+        pipeline = Pipeline(processing or closed_form, sink, chain=chain)
         for kind, item in self.items:
             if kind == "raw":
                 pipeline.on_raw("socem", item)

@@ -46,7 +46,11 @@ def record_session(
 ) -> Session:
     """``plots``: (plot_id, stems, peak force N) each; spacing is the default 24.9 mm."""
     settings = Settings.model_validate(
-        {"data_dir": str(data_dir), "recording": (recording or RecordingSettings()).model_dump()}
+        {  # the traces are the closed form's kind: solved by the closed form
+            "data_dir": str(data_dir),
+            "recording": (recording or RecordingSettings()).model_dump(),
+            "solver": {"model": "prbm"},
+        }
     )
     metadata = {
         topics.METADATA_SETTINGS: {"json": settings.to_json()},

@@ -52,7 +52,10 @@ GOOD = [
 ]
 TOO_FEW = PlotCase("BAD-FEW", 180.0, 160.0, 25.0, 2, 2.0e5, declared_beams=8)
 DROPOUT = PlotCase("BAD-DROP", 180.0, 160.0, 25.0, 8, 2.0e5, dropout=True)
-SETTINGS = "[plots]\nlength_mm = 180.0\nheight_mm = 160.0\nspacing_mm = 25.0\nidle_end_s = 0\n"
+SETTINGS = (  # the traces are the closed form's own: solved by the model that drew them
+    "[plots]\nlength_mm = 180.0\nheight_mm = 160.0\nspacing_mm = 25.0\nidle_end_s = 0\n"
+    '[solver]\nmodel = "prbm"\n'
+)
 
 
 def _trace(case: PlotCase) -> Trace:

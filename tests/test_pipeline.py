@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from plot_sessions import Session
-from stemflex.config.processing import PeakSettings, PlotSettings, ProcessingSettings
+from stemflex.config.processing import PeakSettings, PlotSettings, ProcessingSettings, SolverSettings
 from stemflex.config.settings import Settings
 from stemflex.config.sources import CalibrationSettings, can_settings, socem_settings
 from stemflex.daemon.log.control_events import ControlEvent
@@ -25,6 +25,7 @@ from stemflex.drivers.records import RawRecord, RecordKind
 from stemflex.solver.curve import ForceCurve, force_curve
 
 SIGMA = 0.02  # load-cell noise, N
+PRBM = SolverSettings(model="prbm")  # the traces are the closed form's own: the model that drew them
 TARE_SAMPLES = 50  # CalibrationSettings default: the tare's own noise is SIGMA / sqrt(50)
 # (l, h, s, t, EI): the paper's Fig. 9 row, a lower bar, a wider spacing with a softer stem
 CONFIGS = [
@@ -156,7 +157,9 @@ def test_noise_level_high_is_flagged() -> None:
 
 def test_plot_ends_by_itself_once_the_bar_stands_still() -> None:
     idle = 2.0
-    processing = ProcessingSettings(plots=PlotSettings(idle_end_s=idle, height_mm=160.0, spacing_mm=30.0))
+    processing = ProcessingSettings(
+        plots=PlotSettings(idle_end_s=idle, height_mm=160.0, spacing_mm=30.0), solver=PRBM
+    )
     curve = force_curve(180.0, 160.0, 30.0, 6, 40000.0)
     session = Session(sigma_n=SIGMA, seed=3)
     session.still(0.5)
@@ -244,7 +247,7 @@ def test_control_oddities_are_counted_not_fatal() -> None:
 
 
 def test_built_from_the_daemon_settings() -> None:
-    settings = Settings(sources=[socem_settings("/dev/null")])
+    settings = Settings(sources=[socem_settings("/dev/null")], solver=PRBM)
     sink = MemorySink()
     pipeline = Pipeline(settings, sink)
     session = _session()
@@ -287,7 +290,7 @@ def test_deflection_over_50_deg_carries_the_solver_flag() -> None:
 
 
 def test_a_forgotten_plot_ends_after_max_plot_s() -> None:
-    processing = ProcessingSettings(plots=PlotSettings(max_plot_s=2.0, idle_end_s=0.0))
+    processing = ProcessingSettings(plots=PlotSettings(max_plot_s=2.0, idle_end_s=0.0), solver=PRBM)
     session = Session(sigma_n=SIGMA, seed=10)
     session.still(0.5)
     session.plot("forgotten", force_curve(180.0, 160.0, 30.0, 8, 40000.0), end=False)  # 2.7 s of travel
@@ -325,7 +328,7 @@ def test_can_frames_with_separate_force_and_encoder_timelines() -> None:
     items.sort()
     sink = MemorySink(keep_samples=False)
     chain = SignalChain([can_settings("vcan-test", interface="virtual")], CalibrationSettings())
-    pipeline = Pipeline(ProcessingSettings(), sink, chain=chain)
+    pipeline = Pipeline(ProcessingSettings(solver=PRBM), sink, chain=chain)
     mono0, wall0 = 7_000_000_000, 1_780_000_000_000_000_000
     started = False
     for t_ns, can_id, data in items:

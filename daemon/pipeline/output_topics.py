@@ -72,6 +72,11 @@ class PeaksMessage(Message):
     x_mm: list[float | None]
     fx_n: list[float | None]
     t_s: list[float | None]
+    quantity: str = Field("release", description="what x_mm, fx_n, t_s are: each stem's max or release")
+    max_x_mm: list[float | None] = Field(default_factory=list, description="each stem's maximum: travel")
+    max_fx_n: list[float | None] = Field(default_factory=list, description="each stem's maximum, N")
+    release_x_mm: list[float | None] = Field(default_factory=list, description="travel at each slip")
+    release_fx_n: list[float | None] = Field(default_factory=list, description="Fx at each slip, N")
     used: int = Field(description="the first m peaks are averaged")
     noise_n: float | None
     prominence_n: float | None
@@ -95,6 +100,8 @@ class ResultMessage(Message):
     noise_n: float | None
     spread: float | None = Field(description="relative std of the m peaks")
     model: str
+    estimator: str = Field("peaks", description="peaks (first m stems) or trace (whole-trace fit)")
+    fit_residual: float | None = Field(None, description="trace: the fit's RMS residual / peak force")
     flags: list[str]
     error: str
     end_reason: str

@@ -1,8 +1,13 @@
-"""A finished plot becomes a result: peaks -> m = t + 1 - u -> mean of the first m -> F (Eq. A1) -> EI.
+"""A finished plot becomes a result: stems -> m = t + 1 - u -> mean of the first m -> F (Eq. A1) -> EI.
 
-Also the spacing estimated from the peaks' travel, and the quality flags (stable snake_case names,
-the solver's flag names included). Flags qualify a result, they never hide it: EI is computed
-whenever there is at least one peak and the geometry solves. Units: mm, N, N*mm^2, s.
+Each model is fed the stem value it models: exact mode (hifi) each stem's maximum (its table holds
+the reference's maxima), the PRBM the force at the release (its F_peak is the slip state); both are
+kept. With ``solver.estimator = "trace"`` EI is fitted to every sample of the trace instead
+(`stemflex.solver.trace_fit`), its residual reported. ``solver.model = "auto"``: exact mode inside its
+table, the PRBM outside it. Also the spacing estimated from the stems' travel, and the quality flags
+(stable snake_case names, the solver's flag names included). Flags qualify a result, they never hide
+it: EI is computed whenever there is at least one stem and the geometry solves. Units: mm, N,
+N*mm^2, s.
 """
 
 from __future__ import annotations
@@ -14,8 +19,9 @@ from typing import Any, Literal
 import numpy as np
 from stemflex.config.processing import ProcessingSettings
 from stemflex.daemon.pipeline.output_topics import PeaksMessage, PlotEvent, ResultMessage
-from stemflex.daemon.pipeline.peaks import StemPeaks, find_stem_peaks
+from stemflex.daemon.pipeline.peaks import find_stem_peaks
 from stemflex.daemon.pipeline.plot_row import PlotRow, plot_row
+from stemflex.daemon.pipeline.stem_cycles import StemCycles, find_stem_cycles
 from stemflex.daemon.pipeline.tracker import FinishedPlot, PlotGeometry
 from stemflex.solver import models
 from stemflex.solver.flags import flag_names
@@ -38,6 +44,9 @@ PLOT_INTERRUPTED = "plot_interrupted"  # ended by shutdown or by the source goin
 PLOT_TOO_LONG = "plot_too_long"  # still open after plots.max_plot_s: ended by the pipeline
 GEOMETRY_INVALID = "geometry_invalid"
 SOLVER_ERROR = "solver_error"
+TRACE_UNEXPLAINED = "trace_unexplained"  # the whole-trace fit's residual above quality.trace_residual_max
+
+AUTO_MODELS = ("hifi", "prbm")  # solver.model = "auto": the first that solves the plot
 
 # the device's own status lines are expected, not a data problem
 BENIGN_REJECTIONS = frozenset({"status_line", "empty_line"})
@@ -60,6 +69,7 @@ PLOT_FLAGS = (
     PLOT_TOO_LONG,
     GEOMETRY_INVALID,
     SOLVER_ERROR,
+    TRACE_UNEXPLAINED,
 )
 
 
@@ -68,7 +78,7 @@ class PlotResult:
     """Everything the CSV row and the /peaks and /result messages hold (NaN / None when unknown)."""
 
     plot: FinishedPlot
-    peaks: StemPeaks | None
+    peaks: StemCycles | None
     u: int | None = None
     m: int | None = None
     used: int = 0  # peaks averaged (m, or fewer when fewer were found)
@@ -78,6 +88,9 @@ class PlotResult:
     spacing_estimated_mm: float = math.nan
     spread: float = math.nan  # relative standard deviation of the averaged peaks
     model: str = "prbm"
+    estimator: str = "peaks"
+    quantity: str = "release"  # the stem value fed to the model: "max" or "release"
+    fit_residual: float = math.nan  # whole-trace fit: RMS residual / peak force
     error: str = ""
     flags: list[str] = field(default_factory=list)
 
@@ -107,6 +120,8 @@ class PlotResult:
             noise_n=None if self.peaks is None else _num(self.peaks.noise_n),
             spread=_num(self.spread),
             model=self.model,
+            estimator=self.estimator,
+            fit_residual=_num(self.fit_residual),
             flags=list(self.flags),
             error=self.error,
             end_reason=self.plot.end_reason,
@@ -131,14 +146,24 @@ class PlotResult:
 
     def peaks_message(self) -> PeaksMessage:
         p = self.peaks
+        q = self.quantity
+
+        def nums(values: np.ndarray | None) -> list[float | None]:
+            return [] if values is None else [_num(v) for v in values]
+
         return PeaksMessage(
             plot_id=self.plot.plot_id,
-            x_mm=[] if p is None else [_num(v) for v in p.x_mm],
-            fx_n=[] if p is None else [_num(v) for v in p.fx_n],
-            t_s=[] if p is None else [_num(v) for v in p.t_s],
+            x_mm=nums(None if p is None else p.positions(q)),
+            fx_n=nums(None if p is None else p.values(q)),
+            t_s=nums(None if p is None else p.times(q)),
+            quantity=q,
+            max_x_mm=nums(None if p is None else p.max_x_mm),
+            max_fx_n=nums(None if p is None else p.max_fx_n),
+            release_x_mm=nums(None if p is None else p.release_x_mm),
+            release_fx_n=nums(None if p is None else p.release_fx_n),
             used=self.used,
             noise_n=None if p is None else _num(p.noise_n),
-            prominence_n=None if p is None else _num(p.prominence_n),
+            prominence_n=None if p is None else _num(p.threshold_n),
         )
 
 
@@ -167,12 +192,17 @@ def _num(v: float) -> float | None:
 
 
 def _solve(
-    settings: ProcessingSettings, plot: FinishedPlot, beams: int | np.ndarray | None, **load: float
+    settings: ProcessingSettings,
+    plot: FinishedPlot,
+    beams: int | np.ndarray | None,
+    model: str | None = None,
+    **load: float,
 ) -> Any:
     g = plot.geometry
     s = settings.solver
+    radius = settings.plots.bar_radius_mm
     return models.solve(
-        s.model,
+        model or s.model,
         length_mm=g.length_mm,
         height_mm=g.height_mm,
         spacing_mm=g.spacing_mm,
@@ -180,28 +210,81 @@ def _solve(
         force_direction=s.force_direction,
         height_factor=s.height_factor,
         errors="mark",
+        **({"bar_radius_mm": radius} if radius else {}),
         **load,
     )
 
 
-def expected_pattern(settings: ProcessingSettings, plot: FinishedPlot, beams: int) -> np.ndarray:
+def expected_pattern(
+    settings: ProcessingSettings, plot: FinishedPlot, beams: int, model: str | None = None
+) -> np.ndarray:
     """The model's peaks of a row of ``beams`` stems relative to the first (EI cancels): stem k is
     frontmost with beams - k + 1 stems ahead of the bar, so m ones, then the decreasing end of the row."""
     ahead = np.arange(beams, 0, -1)
-    solved = _solve(settings, plot, ahead, ei_nmm2=1.0)
+    solved = _solve(settings, plot, ahead, model, ei_nmm2=1.0)
     return solved.fx_peak_n / solved.fx_peak_n[0]
 
 
 def _fits_pattern(
-    settings: ProcessingSettings, plot: FinishedPlot, peaks_n: np.ndarray, mean: float, beams: int
+    settings: ProcessingSettings,
+    plot: FinishedPlot,
+    peaks_n: np.ndarray,
+    mean: float,
+    beams: int,
+    model: str | None = None,
 ) -> bool:
     """Each found peak within pattern_tolerance (relative to the mean) of the model's pattern."""
     if peaks_n.size < 2 or not mean > 0:
         return True
-    expected = expected_pattern(settings, plot, beams)[: peaks_n.size]
+    expected = expected_pattern(settings, plot, beams, model)[: peaks_n.size]
     if not np.all(np.isfinite(expected)):
         return True  # the solver flags what it cannot solve
     return bool(np.all(np.abs(peaks_n / mean - expected) <= settings.quality.pattern_tolerance))
+
+
+def read_stems(x_mm: np.ndarray, plot: FinishedPlot, settings: ProcessingSettings) -> StemCycles:
+    """The stems of the plot's trace with the configured reader (``peaks.reader``)."""
+    g = plot.geometry
+    if settings.peaks.reader == "cycles":
+        return find_stem_cycles(x_mm, plot.force_n, plot.force_t_s, g.spacing_mm, settings.peaks)
+    p = find_stem_peaks(x_mm, plot.force_n, plot.force_t_s, g.spacing_mm, settings.peaks)
+    # the saw-tooth reader knows one value per stem: its maximum is its release
+    return StemCycles(
+        release_index=p.index,
+        release_x_mm=p.x_mm,
+        release_t_s=p.t_s,
+        release_fx_n=p.fx_n,
+        max_index=p.index,
+        max_x_mm=p.x_mm,
+        max_t_s=p.t_s,
+        max_fx_n=p.fx_n,
+        step_n=np.full(len(p), np.nan),
+        noise_n=p.noise_n,
+        threshold_n=p.prominence_n,
+        min_distance_mm=p.min_distance_mm,
+    )
+
+
+def _quantity(settings: ProcessingSettings, model: str) -> str:
+    """The stem value the model is fed: exact mode's table holds maxima, the PRBM models the release."""
+    chosen = settings.solver.peak_value
+    if chosen != "model":
+        return chosen
+    return "max" if model == "hifi" else "release"
+
+
+def _pick_model(settings: ProcessingSettings, plot: FinishedPlot) -> tuple[str, Any]:
+    """(model, its geometry-only solve): the configured one, or for ``auto`` the first of AUTO_MODELS
+    that solves this geometry. u comes from the row taken long enough (beams None), except for exact
+    mode, whose table answers only rows it covers (the configured t)."""
+    configured = settings.solver.model
+    candidates = AUTO_MODELS if configured == "auto" else (configured,)
+    for model in candidates:
+        beams = plot.geometry.beams if model == "hifi" else None
+        solved = _solve(settings, plot, beams, model, ei_nmm2=1.0)
+        if not solved.error[0] or model == candidates[-1]:
+            return model, solved
+    raise AssertionError("unreachable")
 
 
 def _quality_of_samples(result: PlotResult, plot: FinishedPlot, settings: ProcessingSettings) -> None:
@@ -234,7 +317,8 @@ def _quality_of_samples(result: PlotResult, plot: FinishedPlot, settings: Proces
 def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> PlotResult:
     """The result of one plot (pure: same plot and settings, same result, bit for bit)."""
     q = settings.quality
-    result = PlotResult(plot=plot, peaks=None, model=settings.solver.model)
+    solver = settings.solver
+    result = PlotResult(plot=plot, peaks=None, model=solver.model, estimator=solver.estimator)
     _quality_of_samples(result, plot, settings)
     g = plot.geometry
     problem = g.problem()
@@ -252,12 +336,14 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
         result.error = "no bar travel samples in the plot"
         return result
     x = plot.position_at_force()
-    peaks = find_stem_peaks(x, plot.force_n, plot.force_t_s, g.spacing_mm, settings.peaks)
+    peaks = read_stems(x, plot, settings)
     result.peaks = peaks
     found = len(peaks)
 
     # u from the geometry alone (the row taken long enough), then capped by t
-    geometry_only = _solve(settings, plot, None, ei_nmm2=1.0)
+    model, geometry_only = _pick_model(settings, plot)
+    result.model = model
+    result.quantity = _quantity(settings, model)
     if geometry_only.error[0]:
         return _solver_failed(result, geometry_only)
     u_row = int(geometry_only.u[0])
@@ -266,39 +352,84 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
         result.flag(TOO_FEW_PEAKS)
     if g.beams is not None and found != g.beams:
         result.flag(PEAK_COUNT_MISMATCH)
-    if found == 0:
+    if found == 0 and solver.estimator == "peaks":
         result.u = min(u_row, g.beams) if g.beams is not None else u_row
         result.m = g.beams + 1 - result.u if g.beams is not None else None
         return result
 
-    u = min(u_row, beams)
-    m = beams + 1 - u
+    u = min(u_row, max(beams, 1))
+    m = max(beams, 1) + 1 - u
     result.u, result.m = u, m
+    values = peaks.values(result.quantity)
     used = min(m, found)
     result.used = used
-    first = peaks.fx_n[:used]
-    mean = float(np.mean(first))
-    result.fx_peak_n = mean
+    mean = float(np.mean(values[:used])) if used else math.nan
+    if used:
+        result.fx_peak_n = mean
     if used >= 2:
-        result.spread = float(np.std(first, ddof=1) / mean) if mean > 0 else math.inf
+        result.spread = float(np.std(values[:used], ddof=1) / mean) if mean > 0 else math.inf
         if result.spread > q.peak_spread_max:
             result.flag(PEAK_SPREAD_HIGH)
-    if not _fits_pattern(settings, plot, peaks.fx_n[:beams], mean, beams):
+    if used and not _fits_pattern(settings, plot, values[:beams], mean, beams, model):
         result.flag(PEAK_PATTERN_MISMATCH)
     if found >= 2:
-        result.spacing_estimated_mm = float(np.median(np.diff(peaks.x_mm)))
-        if abs(result.spacing_estimated_mm / g.spacing_mm - 1.0) > q.spacing_tolerance:
+        steps = np.diff(peaks.positions(result.quantity))
+        steps = steps[steps > 0]  # not across an encoder reset (a device replugged mid-plot)
+        result.spacing_estimated_mm = float(np.median(steps)) if steps.size else math.nan
+        if not abs(result.spacing_estimated_mm / g.spacing_mm - 1.0) <= q.spacing_tolerance:
             result.flag(SPACING_MISMATCH)
     if math.isfinite(peaks.noise_n) and mean > 0 and peaks.noise_n > q.noise_max_fraction * mean:
         result.flag(NOISE_HIGH)
 
-    solved = _solve(settings, plot, beams, fx_peak_n=mean)
+    if solver.estimator == "trace":
+        return _trace_result(result, x, settings, model, beams if beams > 0 else g.beams)
+    solved = _solve(settings, plot, beams, model, fx_peak_n=mean)
     if solved.error[0]:
         return _solver_failed(result, solved)
     result.f_peak_n = float(solved.f_peak_n[0])
     result.ei_n_mm2 = float(solved.ei_nmm2[0])
     for name in flag_names(int(solved.flags[0])):
         result.flag(name)
+    return result
+
+
+def _trace_result(
+    result: PlotResult, x_mm: np.ndarray, settings: ProcessingSettings, model: str, beams: int | None
+) -> PlotResult:
+    """EI fitted to every sample of the trace (`stemflex.solver.trace_fit`); the model's own peak at
+    that EI fills fx_peak_n / f_peak_n, the fit's RMS residual (relative to the peak) is the quality
+    figure, and a residual above ``quality.trace_residual_max`` is flagged ``trace_unexplained``."""
+    try:
+        from stemflex.solver.trace_fit import fit_trace
+    except ImportError:
+        result.flag(SOLVER_ERROR)
+        result.error = "the whole-trace estimator (stemflex.solver.trace_fit) is not installed"
+        return result
+    plot, g = result.plot, result.plot.geometry
+    fit = fit_trace(
+        x_mm,
+        plot.force_n,
+        length_mm=g.length_mm,
+        height_mm=g.height_mm,
+        spacing_mm=g.spacing_mm,
+        beams=beams,
+        model=model,
+        bar_radius_mm=settings.plots.bar_radius_mm,
+    )
+    for name in flag_names(int(fit.flags)):
+        result.flag(name)
+    result.fit_residual = float(fit.residual_fraction)
+    if fit.error:
+        result.flag(SOLVER_ERROR)
+        result.error = str(fit.error)
+        return result
+    result.ei_n_mm2 = float(fit.ei_nmm2)
+    if not fit.residual_fraction <= settings.quality.trace_residual_max:
+        result.flag(TRACE_UNEXPLAINED)
+    solved = _solve(settings, plot, beams, model, ei_nmm2=result.ei_n_mm2)
+    if not solved.error[0]:
+        result.fx_peak_n = float(solved.fx_peak_n[0])
+        result.f_peak_n = float(solved.f_peak_n[0])
     return result
 
 

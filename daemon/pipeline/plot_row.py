@@ -33,6 +33,12 @@ class PlotRow(Message):
     model: str
     flags: list[str]
     mcap_file: str = Field(description="the MCAP file (name) current when the plot ended")
+    fx_max_peaks_n: list[float | None] = Field(default_factory=list, description="each stem's maximum, N")
+    fx_release_peaks_n: list[float | None] = Field(
+        default_factory=list, description="each stem's release force, N"
+    )
+    estimator: str = Field("peaks", description="peaks or trace")
+    fit_residual: float | None = Field(None, description="trace: RMS residual / peak force")
     extra: dict[str, str] = Field(description="the plot plan's other columns, unchanged")
 
 
@@ -63,5 +69,9 @@ def plot_row(
         model=result.model,
         flags=list(result.flags),
         mcap_file=mcap_file,
+        fx_max_peaks_n=[] if peaks is None else list(peaks.max_fx_n),
+        fx_release_peaks_n=[] if peaks is None else list(peaks.release_fx_n),
+        estimator=result.estimator,
+        fit_residual=result.fit_residual,
         extra=dict(extra),
     )

@@ -45,6 +45,10 @@ COLUMNS = (
     "flags",
     "mcap_file",
 )
+# added later, after the first columns: a file written before them is widened once when opened
+COLUMNS_ADDED = ("fx_max_peaks_n", "fx_release_peaks_n", "estimator", "fit_residual")
+FIRST_COLUMNS = COLUMNS
+COLUMNS = (*FIRST_COLUMNS, *COLUMNS_ADDED)
 # decimals per float column: lengths 0.01 mm, forces 0.1 mN, EI 0.1 N*mm^2 (far below the noise)
 DECIMALS = {
     "length_mm": 2,
@@ -55,6 +59,7 @@ DECIMALS = {
     "fx_peak_n": 4,
     "f_peak_n": 4,
     "ei_n_mm2": 1,
+    "fit_residual": 5,
 }
 
 
@@ -99,6 +104,12 @@ def csv_row(row: PlotRow) -> dict[str, str]:
         "model": row.model,
         "flags": ";".join(row.flags),
         "mcap_file": row.mcap_file,
+        "fx_max_peaks_n": ";".join(format_float(v, DECIMALS["fx_peaks_n"]) for v in row.fx_max_peaks_n),
+        "fx_release_peaks_n": ";".join(
+            format_float(v, DECIMALS["fx_peaks_n"]) for v in row.fx_release_peaks_n
+        ),
+        "estimator": row.estimator,
+        "fit_residual": format_float(row.fit_residual, DECIMALS["fit_residual"]),
     }
     for key, value in row.extra.items():
         text[f"plan_{key}" if key in text else key] = value
@@ -139,7 +150,7 @@ class PlotsCsv:
         self._keys: set[tuple[str, str]] = set()
         self.columns: list[str] = list(COLUMNS)
         self._open_existing()
-        missing = [c for c in extra_columns if c not in self.columns]
+        missing = [c for c in (*COLUMNS_ADDED, *extra_columns) if c not in self.columns]
         if missing:
             self._widen(missing)
 
@@ -163,7 +174,7 @@ class PlotsCsv:
             self._write_whole(self.columns, [])
             return
         header = rows[0]
-        if header[: len(COLUMNS)] != list(COLUMNS):
+        if header[: len(FIRST_COLUMNS)] != list(FIRST_COLUMNS):
             raise ValueError(f"{self.path} is not a stemflex plots.csv (header {header[:3]}...)")
         self.columns = header
         for r in rows[1:]:

@@ -1,0 +1,400 @@
+"""Stem cycles in a plot's force trace: where each stem slips, its maximum and its release force.
+
+Pure numpy on arrays in sample (time) order. Units: forces N, travel mm.
+
+Why not peaks: the bar pushes one front stem at a time, and the trace is continuous while it does;
+it jumps when that stem slips under the bar and the next one takes over. What the jump looks like
+depends on the physics: a large drop (the closed form's saw-tooth, shallow bars), a drop of a few
+percent (dense rows, deep bars), a jump *up* (the next stem, already bent by the chain, pushes harder
+than the one that slipped), or a stem that snaps at a fold of its path before its tip reaches the bar.
+The maximum of a cycle can be anywhere in it: at its end (saw-tooth), well before the slip (rounded
+maxima of deep bars), or at its start (a dense row whose next stem is already past its maximum).
+So the reader finds the slips as the discontinuities of the trace, in either direction, and reads
+each cycle between two slips on its own:
+
+- **Slip**: at every pair of consecutive samples, the step between a straight line fitted to the
+  ``w`` samples before (0.2 s of travel, 4 ... 24 samples) and one fitted to the ``w`` samples
+  after, both read half a sample from the pair. A smooth flank of any slope gives a step of the
+  noise only; a slip gives its jump. Candidates are the local maxima of |step| (one within
+  ``min_distance_fraction * s`` of travel) above ``max(slip_noise_factor * its sigma,
+  slip_fraction * largest force)``. The release sample is the largest single-sample fall (or rise)
+  next to it, and it must jump from that sample to the next by ``max(4.5 sqrt(2) noise,
+  slip_fraction * largest force)`` beyond the local slope: a kink (the chain closing, the bar
+  starting, stopping or changing speed) makes the long lines step near it, not the samples.
+- **Stems that take over at the same force**: in dense rows the next stem can take over at the
+  force the slipped one let go of, so the trace only bends there. Between two slips found about k
+  spacings apart, k - 1 more are placed by the row's spacing: each at the largest step-or-kink
+  score within 0.3 s of its place on the even subdivision (the stems' bases are s apart).
+- **Release force**: the quadratic fit of the flank over ``flank_fraction * s`` of travel before the
+  slip (not before the cycle's start), read half a sample past the last sample before it (what
+  the closed form models: Fx when the stem goes under the bar; the closed-form reader's value).
+  Where the flank falls into the slip (a maximum well before it: deep bars), ever faster as the
+  tip slides to the bar, over a fifth of that.
+- **Maximum**: a quadratic least-squares fit to the cap of the cycle's largest (5-sample mean)
+  sample: the samples next to it within 2 % of the largest force (or 4 noise levels) of it, at most
+  ``flank_fraction * s`` each side, never across a slip; at a cycle's end it is read up to half a
+  sample beyond (a maximum at the slip, as in the saw-tooth, then equals the release force). The
+  fit removes the upward bias of the largest noisy sample.
+- **Large falls spread over several samples** (a load cell's filter smears a drop into a steep
+  flank): the closed-form reader's stems (a fall of 15 % within half a spacing) that no slip found
+  here is near are added.
+- The samples after the last slip are the end of the row (no stem: none slipped there).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from stemflex.config.processing import PeakSettings
+from stemflex.daemon.pipeline.peaks import estimate_noise, find_stem_peaks
+
+STEP_SAMPLES = (4, 24)  # bounds of w, the samples of each one-sided line in the step statistic
+SMOOTH_HALF = 2  # the largest sample of a cycle is located on a moving mean of 5 samples
+CAP_FRACTION = 0.02  # the maximum is fitted to the samples within this fraction of the largest force
+CAP_NOISE = 4.0  # or this many noise levels, whichever is more
+CAP_SAMPLES = 7  # and to at least this many samples
+FALLING_FLANK = 0.2  # a flank falling into the slip is fitted over this part of flank_fraction * s
+FALLING_SAMPLES = 10  # and over at least this many samples
+SLIP_GAIN = 25.0  # a slip explains its samples better than any kink by this many noise^2 (5 sigma)
+GAP_REACH = 0.3  # a missed slip is looked for within this many spacings of its even place
+STEP_FRACTION = 0.2  # w spans this fraction of the spacing s of travel (within STEP_SAMPLES)
+
+
+def step_samples(x_mm: np.ndarray, spacing_mm: float) -> int:
+    """w: the samples in STEP_FRACTION * s of forward travel (longer lines average more noise, but
+    must stay short against the cycle so its curvature does not count as a step)."""
+    if x_mm.size < 2:
+        return STEP_SAMPLES[0]
+    top = np.maximum.accumulate(x_mm)
+    travel = float(top[-1] - top[0])
+    per_sample = travel / (x_mm.size - 1) if travel > 0 else np.inf
+    w = round(STEP_FRACTION * spacing_mm / per_sample) if np.isfinite(per_sample) else 0
+    return int(np.clip(w, *STEP_SAMPLES))
+
+
+@dataclass(frozen=True)
+class StemCycles:
+    """The stems found in one trace, one entry per stem in travel order (each ends with its slip)."""
+
+    release_index: np.ndarray  # last sample before each slip
+    release_x_mm: np.ndarray
+    release_t_s: np.ndarray
+    release_fx_n: np.ndarray  # Fx at the slip (flank fit)
+    max_index: np.ndarray  # the cycle's largest sample (after light smoothing)
+    max_x_mm: np.ndarray
+    max_t_s: np.ndarray
+    max_fx_n: np.ndarray  # the cycle's maximum (local quadratic fit)
+    step_n: np.ndarray  # the slip's jump: + a drop, - a jump up
+    noise_n: float  # noise level of the trace (sigma estimate)
+    threshold_n: float  # the |step| a slip had to reach
+    min_distance_mm: float
+
+    def __len__(self) -> int:
+        return int(self.release_index.size)
+
+    def values(self, quantity: str) -> np.ndarray:
+        """Per stem: ``"max"`` (what exact mode's table holds) or ``"release"`` (what the PRBM models)."""
+        return self.max_fx_n if quantity == "max" else self.release_fx_n
+
+    def positions(self, quantity: str) -> np.ndarray:
+        return self.max_x_mm if quantity == "max" else self.release_x_mm
+
+    def times(self, quantity: str) -> np.ndarray:
+        return self.max_t_s if quantity == "max" else self.release_t_s
+
+
+def _one_sided_lines(fx: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """For each pair (i, i + 1): the line through fx[i - w + 1 .. i] read at i + 0.5 and the line
+    through fx[i + 1 .. i + w] read at i + 0.5 (least squares; NaN where a side has fewer than w)."""
+    n = fx.size
+    left = np.full(n - 1, np.nan)
+    right = np.full(n - 1, np.nan)
+    if n < w + 1:
+        return left, right
+    # least-squares line through w equally spaced samples, read at offset e from the window's centre:
+    # mean + slope * e, slope = sum(k - c) f / sum((k - c)^2); both sums are moving dot products
+    k = np.arange(w, dtype=float) - (w - 1) / 2.0
+    weights_mean = np.full(w, 1.0 / w)
+    weights_slope = k / float(np.sum(k * k))
+    e = (w - 1) / 2.0 + 0.5  # from the window's centre to half a sample past its edge
+    mean = np.convolve(fx, weights_mean[::-1], mode="valid")  # window starting at j: fx[j .. j + w - 1]
+    slope = np.convolve(fx, weights_slope[::-1], mode="valid")
+    # left line for pair i: window ending at i (start j = i - w + 1), read forward
+    lo = w - 1
+    left[lo:] = (mean + slope * e)[: n - 1 - lo]
+    # right line for pair i: window starting at i + 1, read backward
+    right[: n - w] = (mean - slope * e)[1:]
+    return left, right
+
+
+@dataclass(frozen=True)
+class _PairStats:
+    """Per pair of samples (i, i + 1), from the two one-sided w-sample lines."""
+
+    step: np.ndarray  # the jump of the trace between them (+ a fall)
+    kink: np.ndarray  # the change of its slope (right minus left, per sample)
+    slope: np.ndarray  # the mean of the two slopes (per sample)
+
+
+def _pair_stats(fx: np.ndarray, w: int) -> _PairStats:
+    """0 within w samples of the trace's ends (no slip is that close to an end: the bar meets the
+    first stem after the plot starts, and travels on after the last one)."""
+    left, right = _one_sided_lines(fx, w)
+    step = left - right
+    k = np.arange(w, dtype=float) - (w - 1) / 2.0
+    slope = np.convolve(fx, (k / float(np.sum(k * k)))[::-1], mode="valid")
+    kink = np.full(fx.size - 1, np.nan)
+    mean_slope = np.full(fx.size - 1, np.nan)
+    if fx.size >= 2 * w:
+        kink[w - 1 : fx.size - w] = slope[w:] - slope[: fx.size - 2 * w + 1]
+        mean_slope[w - 1 : fx.size - w] = 0.5 * (slope[w:] + slope[: fx.size - 2 * w + 1])
+    for a in (step, kink, mean_slope):
+        a[~np.isfinite(a)] = 0.0
+    return _PairStats(step, kink, mean_slope)
+
+
+def _local_peaks(score: np.ndarray, x_pair: np.ndarray, threshold: float, min_mm: float) -> np.ndarray:
+    """Pairs whose score reaches the threshold and is the largest within min_mm of travel."""
+    cand = np.nonzero(score >= threshold)[0]
+    order = cand[np.argsort(-score[cand], kind="stable")]
+    kept: list[int] = []
+    taken = np.zeros(0)
+    for i in order:
+        if taken.size and np.min(np.abs(taken - x_pair[i])) < min_mm:
+            continue
+        kept.append(int(i))
+        taken = np.append(taken, x_pair[i])
+    return np.array(sorted(kept), dtype=np.intp)
+
+
+def _kink_gain(w: int) -> float:
+    """Standard deviation of the slope change of two disjoint w-sample lines, per unit noise."""
+    k = np.arange(w, dtype=float) - (w - 1) / 2.0
+    return float(np.sqrt(2.0 / np.sum(k * k)))
+
+
+def _fill_gaps(pairs: np.ndarray, x_pair: np.ndarray, score: np.ndarray, spacing_mm: float) -> np.ndarray:
+    """Slips the step missed, placed by the row's spacing: between two slips found about k spacings
+    apart (k >= 2) lie k - 1 more (a stem that takes over at the force the last one let go of: the
+    trace only bends there). Each is the pair of the largest step-or-kink score within GAP_REACH
+    spacings of its place on the even subdivision. Not before the first slip (the first stem bends
+    farther than one spacing before it slips) nor after the last."""
+    if pairs.size < 2 or not spacing_mm > 0:
+        return pairs
+    out: list[int] = [int(pairs[0])]
+    for a, b in itertools.pairwise(pairs):
+        gap = float(x_pair[b] - x_pair[a])
+        k = round(gap / spacing_mm)
+        for j in range(1, k):
+            centre = x_pair[a] + gap * j / k
+            lo = int(np.searchsorted(x_pair, centre - GAP_REACH * spacing_mm, side="left"))
+            hi = int(np.searchsorted(x_pair, centre + GAP_REACH * spacing_mm, side="right"))
+            lo, hi = max(lo, int(a) + 1), min(hi, int(b))
+            if hi > lo:
+                out.append(lo + int(np.argmax(score[lo:hi])))
+        out.append(int(b))
+    return np.array(sorted(set(out)), dtype=np.intp)
+
+
+def _step_over_hinge(fx: np.ndarray, release: np.ndarray, w: int) -> np.ndarray:
+    """For each release sample j: how much better (in residual sum of squares) two lines with a jump
+    between j and j + 1 explain the 2w samples around it than the best continuous broken line
+    (a kink anywhere in them). A slip gains its jump^2 * w / 2 or so; a kink gains only noise
+    (chi^2 of one degree of freedom, in noise^2 units)."""
+    n = 2 * w
+    k = np.arange(n, dtype=float)
+    starts = np.clip(release - w + 1, 0, fx.size - n)
+    windows = fx[starts[:, None] + np.arange(n)]  # (c, n)
+    cut = np.clip(release - starts + 1, 2, n - 2)[:, None]  # first sample after the jump, per window
+    right = (k[None, :] >= cut).astype(float)
+    # two lines with a jump: [1, k, right, right * k]
+    a_step = np.stack([np.ones_like(right), np.broadcast_to(k, right.shape), right, right * k], axis=-1)
+    rss_step = _batched_rss(a_step, windows)
+    # the broken line with its kink at sample p (every p): [1, k, max(k - p, 0)]
+    p = k[1:-2]  # kinks with at least two samples after them (else the column is not independent)
+    hinge = np.maximum(k[None, :] - p[:, None], 0.0)  # (p, n)
+    a_hinge = np.stack([np.ones(hinge.shape), np.broadcast_to(k, hinge.shape), hinge], axis=-1)
+    rss_hinge = np.min(_batched_rss(a_hinge[None, :, :, :], windows[:, None, :]), axis=1)
+    return rss_hinge - rss_step
+
+
+def _batched_rss(a: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Residual sum of squares of the least-squares fits of y (..., n) by the columns of a (..., n, q)."""
+    ata = np.einsum("...nq,...nr->...qr", a, a)
+    aty = np.einsum("...nq,...n->...q", a, y)
+    coef = np.linalg.solve(ata + 1e-12 * np.eye(ata.shape[-1]), aty[..., None])[..., 0]
+    resid = y - np.einsum("...nq,...q->...n", a, coef)
+    return np.einsum("...n,...n->...", resid, resid)
+
+
+def _with_large_falls(
+    release: np.ndarray,
+    x: np.ndarray,
+    fx: np.ndarray,
+    t: np.ndarray,
+    spacing_mm: float,
+    settings: PeakSettings,
+) -> np.ndarray:
+    """Add the closed-form reader's stems (a fall of 15 % within half a spacing) that no slip found
+    here is near: a load cell's filter spreads a large drop over several samples, which is a
+    steep flank, not a jump, to the step test."""
+    falls = find_stem_peaks(x, fx, t, spacing_mm, settings).index
+    if not falls.size:
+        return release
+    min_mm = settings.min_distance_fraction * spacing_mm
+    if release.size:
+        near = np.min(np.abs(x[falls][:, None] - x[release][None, :]), axis=1) < min_mm
+        falls = falls[~near]
+    return np.sort(np.concatenate([release, falls])).astype(np.intp)
+
+
+def _place_release(fx: np.ndarray, pair: int, sign: float, reach: int) -> int:
+    """The largest single-sample fall (sign +) or rise (sign -) within `reach` samples of the pair."""
+    lo, hi = max(pair - reach, 0), min(pair + reach, fx.size - 2)
+    jumps = sign * (fx[lo : hi + 1] - fx[lo + 1 : hi + 2])
+    return lo + int(np.argmax(jumps))
+
+
+def _quadratic_window(fx: np.ndarray, lo: int, hi: int, ext_lo: float, ext_hi: float) -> float:
+    """The largest value of the least-squares quadratic through fx[lo .. hi] over [lo - ext_lo,
+    hi + ext_hi] (sample index as abscissa: equally spaced in time, like the closed-form reader)."""
+    n = hi - lo + 1
+    if n < 3:
+        return float(np.max(fx[lo : hi + 1]))
+    k = np.arange(n, dtype=float)
+    degree = 2 if n >= 6 else 1
+    coef = np.polyfit(k, fx[lo : hi + 1], degree)
+    a, b = -ext_lo, n - 1 + ext_hi
+    points = [a, b]
+    if degree == 2 and coef[0] < 0:
+        vertex = -coef[1] / (2.0 * coef[0])
+        if a < vertex < b:
+            points.append(vertex)
+    return float(np.max(np.polyval(coef, np.array(points))))
+
+
+def _flank_value(
+    fx: np.ndarray, top_mm: np.ndarray, j: int, start: int, window_mm: float, min_samples: int = 0
+) -> float:
+    """Quadratic fit of the flank samples ending at j (travel within window_mm, not before the cycle's
+    start), read at j + 0.5: Fx when the stem slips (the closed-form reader's peak value)."""
+    first = max(
+        min(int(np.searchsorted(top_mm, top_mm[j] - window_mm, side="left")), j, j - min_samples + 1), start
+    )
+    n = j - first + 1
+    if n < 3:
+        return float(fx[j])
+    k = np.arange(-n + 1, 1, dtype=float)
+    degree = 2 if n >= 6 else 1
+    coef = np.polyfit(k, fx[first : j + 1], degree)
+    return float(np.polyval(coef, 0.5))
+
+
+def _cycle_max(
+    fx: np.ndarray, top_mm: np.ndarray, a: int, b: int, window_mm: float, drop_n: float
+) -> tuple[int, float]:
+    """(index of the largest smoothed sample, fitted maximum) of the cycle fx[a .. b].
+
+    The quadratic is fitted to the cap of the maximum: the samples next to it whose smoothed force is
+    within ``drop_n`` of it, at most ``window_mm`` of travel each side, never beyond the cycle. Near a
+    fold the force falls ever faster toward the slip, so a wider window would bend the fit."""
+    smooth = np.full(fx.size, -np.inf)
+    smooth[a : b + 1] = _smoothed(fx[a : b + 1], SMOOTH_HALF)  # not across the slips
+    i = a + int(np.argmax(smooth[a : b + 1]))
+    lo = max(int(np.searchsorted(top_mm, top_mm[i] - window_mm, side="left")), a)
+    hi = min(int(np.searchsorted(top_mm, top_mm[i] + window_mm, side="right")) - 1, b)
+    low = smooth < smooth[i] - drop_n
+    before = np.nonzero(low[lo:i])[0]
+    after = np.nonzero(low[i + 1 : hi + 1])[0]
+    lo = lo + int(before[-1]) + 1 if before.size else lo
+    hi = i + int(after[0]) if after.size else hi
+    lo, hi = min(lo, i), max(hi, i)
+    while hi - lo + 1 < CAP_SAMPLES and (lo > a or hi < b):  # enough samples to fit
+        lo, hi = max(lo - 1, a), min(hi + 1, b)
+    value = _quadratic_window(fx, lo, hi, 0.5 if lo == a and a > 0 else 0.0, 0.5 if hi == b else 0.0)
+    return i, value
+
+
+def _smoothed(fx: np.ndarray, half: int) -> np.ndarray:
+    """Moving mean over 2 * half + 1 samples (shorter at the ends): only to locate a maximum."""
+    if half <= 0 or fx.size < 3:
+        return fx
+    c = np.concatenate(([0.0], np.cumsum(fx)))
+    idx = np.arange(fx.size)
+    lo = np.maximum(idx - half, 0)
+    hi = np.minimum(idx + half + 1, fx.size)
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
+def find_stem_cycles(
+    x_mm: np.ndarray, fx_n: np.ndarray, t_s: np.ndarray, spacing_mm: float, settings: PeakSettings
+) -> StemCycles:
+    """Every stem of one plot's trace (samples in time order, x interpolated at force times)."""
+    x = np.asarray(x_mm, dtype=float)
+    fx = np.asarray(fx_n, dtype=float)
+    t = np.asarray(t_s, dtype=float)
+    noise = estimate_noise(fx)
+    min_mm = settings.min_distance_fraction * spacing_mm
+    e_i, e_f = np.empty(0, np.intp), np.empty(0)
+    w = step_samples(x, spacing_mm)
+    if fx.size < 2 * w + 2 or not np.isfinite(noise):
+        return StemCycles(e_i, e_f, e_f, e_f, e_i, e_f, e_f, e_f, e_f, noise, float("nan"), min_mm)
+    top_mm = np.maximum.accumulate(x)
+    stats = _pair_stats(fx, w)
+    step = stats.step
+    # the step of two w-sample lines read half a sample out: sigma * sqrt(2 (4w + 2) / (w (w + 1)))
+    step_sigma = noise * np.sqrt(2.0 * (4 * w + 2) / (w * (w + 1)))
+    largest = float(np.max(fx))
+    threshold = max(settings.slip_noise_factor * step_sigma, settings.slip_fraction * largest)
+    if threshold <= 0:
+        threshold = np.finfo(float).tiny
+    x_pair = 0.5 * (x[:-1] + x[1:])  # the travel itself: after an encoder reset stems are still apart
+    pairs = _local_peaks(np.abs(step), x_pair, threshold, min_mm)
+    signs = np.sign(step[pairs])
+    release = np.array(
+        [_place_release(fx, int(p), float(sg), w // 2) for p, sg in zip(pairs, signs, strict=True)],
+        dtype=np.intp,
+    )
+    # a slip is a jump from one sample to the next: a kink (the chain closing, the bar starting or
+    # stopping) makes the long lines step near it, but not the samples themselves
+    if release.size:
+        jump = signs * (fx[release] - fx[release + 1] + stats.slope[release])
+        gain = _step_over_hinge(fx, release, w)
+        release = release[(jump >= settings.slip_fraction * largest) & (gain >= SLIP_GAIN * noise**2)]
+    with np.errstate(divide="ignore", invalid="ignore"):  # a noiseless trace: any step is a slip
+        score = np.nan_to_num(np.abs(step) / step_sigma + np.abs(stats.kink) / (noise * _kink_gain(w)))
+    release = _with_large_falls(release, x, fx, t, spacing_mm, settings)
+    release = _fill_gaps(release, x_pair, score, spacing_mm)
+    release = np.unique(release)  # two slips on one pair cannot be
+    window_mm = settings.flank_fraction * spacing_mm
+    drop_n = max(CAP_FRACTION * largest, CAP_NOISE * noise)
+    rel_fx, max_i, max_fx, steps = [], [], [], []
+    start = 0
+    for j in release:
+        j = int(j)
+        release_n = _flank_value(fx, top_mm, j, start, window_mm)
+        i, value = _cycle_max(fx, top_mm, start, j, window_mm, drop_n)
+        if release_n < value - drop_n:  # falling into the slip, ever faster: a shorter flank
+            release_n = _flank_value(fx, top_mm, j, start, FALLING_FLANK * window_mm, FALLING_SAMPLES)
+        rel_fx.append(release_n)
+        max_i.append(i)
+        max_fx.append(max(value, rel_fx[-1]))
+        steps.append(float(step[j]))
+        start = j + 1
+    mi = np.array(max_i, dtype=np.intp)
+    return StemCycles(
+        release_index=release,
+        release_x_mm=x[release],
+        release_t_s=t[release],
+        release_fx_n=np.array(rel_fx, dtype=float),
+        max_index=mi,
+        max_x_mm=x[mi],
+        max_t_s=t[mi],
+        max_fx_n=np.array(max_fx, dtype=float),
+        step_n=np.array(steps, dtype=float),
+        noise_n=noise,
+        threshold_n=threshold,
+        min_distance_mm=min_mm,
+    )

@@ -1,0 +1,90 @@
+"""The reference model's traces shipped in tests/data/reference_traces.npz (see make_reference_traces.py
+there for their provenance), scaled to any l and EI, with the reference's per-stem truth.
+
+Used by the tests of the stem reader and by benchmarks/bench_trace_reader.py.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from stemflex.drivers.emulators.trace import Trace
+
+DATA = Path(__file__).resolve().parent / "data" / "reference_traces.npz"
+
+
+@dataclass(frozen=True)
+class ReferenceTrace:
+    """One reference run (8 stems) in mm and N: the trace and, per stem, the reference's truth."""
+
+    name: str
+    length_mm: float
+    height_mm: float
+    spacing_mm: float
+    stems: int
+    ei_nmm2: float
+    x_mm: np.ndarray
+    fx_n: np.ndarray
+    peak_fx_n: np.ndarray  # each stem's Fx maximum
+    peak_x_mm: np.ndarray
+    slip_x_mm: np.ndarray  # where it went under the bar
+    slip_fx_n: np.ndarray  # Fx at that slip
+    fold: np.ndarray  # it snapped at a fold of its path
+
+    def trace(self) -> Trace:
+        """The trace for the emulators: x made strictly increasing (a slip is two states at one x:
+        the one before it and the one after; the second is moved 1e-6 mm on)."""
+        x = self.x_mm.copy()
+        for i in range(1, x.size):
+            if x[i] <= x[i - 1]:
+                x[i] = x[i - 1] + 1e-6
+        return Trace(x, self.fx_n)
+
+    def sampled(self, step_mm: float, noise_n: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """(x, Fx) every step_mm of travel with Gaussian noise of noise_n (N), on to 10 % of l past
+        the trace's end (the bar travels on after the last stem: Fx 0, as the emulators play it)."""
+        tr = self.trace()
+        x = np.arange(0.0, tr.length_mm + 0.1 * self.length_mm, step_mm)
+        rng = np.random.default_rng(seed)
+        return x, tr.force_at(x) + rng.normal(0.0, noise_n, x.size)
+
+
+@functools.cache
+def _archive() -> dict[str, np.ndarray]:
+    with np.load(DATA) as d:
+        return {k: d[k] for k in d.files}
+
+
+def names() -> list[str]:
+    """Every geometry in the file, e.g. 'h0.600_s10.4' (h/l and s in mm at l = 180 mm)."""
+    return sorted({k.split("/")[0] for k in _archive() if "/" in k})
+
+
+def load(name: str, length_mm: float = 180.0, ei_nmm2: float = 63_000.0) -> ReferenceTrace:
+    d = _archive()
+    h_ratio = float(name[1:6])
+    s_mm = float(name.split("_s")[1])
+    l_ref = float(d["length_mm"])
+    f = ei_nmm2 / length_mm**2
+
+    def get(key: str) -> np.ndarray:
+        return d[f"{name}/{key}"]
+
+    return ReferenceTrace(
+        name=name,
+        length_mm=length_mm,
+        height_mm=h_ratio * length_mm,
+        spacing_mm=s_mm / l_ref * length_mm,
+        stems=int(d["stems"]),
+        ei_nmm2=ei_nmm2,
+        x_mm=get("x_hat") * length_mm,
+        fx_n=get("fx_hat") * f,
+        peak_fx_n=get("peak_fx_hat") * f,
+        peak_x_mm=get("peak_x_hat") * length_mm,
+        slip_x_mm=get("slip_x_hat") * length_mm,
+        slip_fx_n=get("slip_fx_hat") * f,
+        fold=get("fold").astype(bool),
+    )

@@ -1,0 +1,64 @@
+"""The live path on the reference model's traces: the SOCEM emulator on a pty plays 12 reference traces
+(tests/data/reference_traces.npz: 8 stems, l = 180 mm, EI = 63,000 N*mm^2) with 0.02 N of noise into
+`stemflex run` in exact mode, plots started with their geometry and t = 8 on the control socket.
+
+Geometries: every bar height of the reference table (h/l 0.60 ... 0.878, deep to shallow) in a dense
+(s = 10.4 mm: folds at h/l 0.6 and 0.7, jumps up at the slip, stems taking over at the same force)
+and a sparse row (s = 40 mm: rounded maxima well before the slip at deep bars, saw-tooth at shallow).
+The bar travels at 200 mm/s and the device prints 1000 lines/s: a sample every 0.2 mm.
+
+Tolerance: exact-mode EI within 1 % of the reference's EI (the target; the table's own interpolation
+error is at most 0.2 % off its nodes, docs/hifi.md, and the reader's error on these traces offline
+at most 0.6 %: tests/test_stem_cycles.py).
+"""
+
+from __future__ import annotations
+
+import pytest
+import reference_traces
+from reference_session import play
+from stemflex.daemon.replay.reprocess import SettingsChange, replay_recording
+
+NAMES = [f"h{h:.3f}_s{s:.1f}" for s in (10.4, 40.0) for h in (0.60, 0.70, 0.75, 0.80, 0.85, 0.878)]
+SETTINGS = '[plots]\nidle_end_s = 0\n[solver]\nmodel = "hifi"\n'
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory: pytest.TempPathFactory):
+    plots = [reference_traces.load(n) for n in NAMES]
+    return plots, play(
+        tmp_path_factory.mktemp("reference"),
+        plots,
+        SETTINGS,
+        noise_n=0.02,
+        seed=3,
+        speed_mm_s=400.0,
+        rate_hz=2000.0,
+    )
+
+
+def test_every_stem_and_exact_mode_ei_within_one_percent(session) -> None:
+    plots, live = session
+    assert list(live.rows) == NAMES
+    for p in plots:
+        row = live.rows[p.name]
+        assert (row["model"], row["estimator"], row["beams"]) == ("hifi", "peaks", "8"), row
+        maxima = [float(v) for v in row["fx_max_peaks_n"].split(";")]
+        releases = row["fx_release_peaks_n"].split(";")
+        assert len(maxima) == len(releases) == p.stems, (p.name, row["fx_max_peaks_n"])
+        assert row["fx_peaks_n"] == row["fx_max_peaks_n"]  # exact mode is fed the maxima
+        assert abs(float(row["ei_n_mm2"]) / p.ei_nmm2 - 1) <= 0.01, (p.name, row["ei_n_mm2"])
+        assert row["fit_residual"] == ""  # no whole-trace fit with the peaks estimator
+
+
+def test_the_log_replays_to_the_live_rows_and_feeds_the_prbm_the_release(session) -> None:
+    _, live = session
+    same = replay_recording([live.mcap])
+    assert {r["plot_id"]: r for r in same.rows} == live.rows
+    prbm = {
+        r["plot_id"]: r
+        for r in replay_recording([live.mcap], SettingsChange(sets=("solver.model=prbm",))).rows
+    }
+    for name, row in prbm.items():
+        assert row["model"] == "prbm"
+        assert row["fx_peaks_n"] == row["fx_release_peaks_n"] == live.rows[name]["fx_release_peaks_n"]
