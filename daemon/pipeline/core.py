@@ -302,7 +302,8 @@ class Pipeline:
             result = compute_plot_result(plot, self.processing)
         except Exception as exc:  # never lose a plot: a row with the error flagged
             log.exception("computing plot %s failed", plot.plot_id)
-            result = PlotResult(plot=plot, peaks=None, model=self.processing.solver.model)
+            solver = self.processing.solver
+            result = PlotResult(plot=plot, peaks=None, model=solver.model, estimator=solver.estimator)
             result.flag("processing_error")
             result.error = f"{type(exc).__name__}: {exc}"
         self.last_processing_s = time.process_time() - started
