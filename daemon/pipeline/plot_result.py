@@ -400,7 +400,7 @@ def _trace_result(
     that EI fills fx_peak_n / f_peak_n, the fit's RMS residual (relative to the peak) is the quality
     figure, and a residual above ``quality.trace_residual_max`` is flagged ``trace_unexplained``."""
     try:
-        from stemflex.solver.trace_fit import fit_trace
+        from stemflex.solver.trace_fit import fit_trace  # type: ignore[import-not-found,unused-ignore]
     except ImportError:
         result.flag(SOLVER_ERROR)
         result.error = "the whole-trace estimator (stemflex.solver.trace_fit) is not installed"

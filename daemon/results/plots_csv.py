@@ -26,7 +26,7 @@ from stemflex.daemon.pipeline.plot_row import PlotRow
 
 log = logging.getLogger(__name__)
 
-COLUMNS = (
+FIRST_COLUMNS: tuple[str, ...] = (
     "plot_id",
     "start_time",
     "end_time",
@@ -47,8 +47,7 @@ COLUMNS = (
 )
 # added later, after the first columns: a file written before them is widened once when opened
 COLUMNS_ADDED = ("fx_max_peaks_n", "fx_release_peaks_n", "estimator", "fit_residual")
-FIRST_COLUMNS = COLUMNS
-COLUMNS = (*FIRST_COLUMNS, *COLUMNS_ADDED)
+COLUMNS: tuple[str, ...] = (*FIRST_COLUMNS, *COLUMNS_ADDED)
 # decimals per float column: lengths 0.01 mm, forces 0.1 mN, EI 0.1 N*mm^2 (far below the noise)
 DECIMALS = {
     "length_mm": 2,
