@@ -160,12 +160,12 @@ def _local_peaks(score: np.ndarray, x_pair: np.ndarray, threshold: float, min_mm
     cand = np.nonzero(score >= threshold)[0]
     order = cand[np.argsort(-score[cand], kind="stable")]
     kept: list[int] = []
-    taken = np.zeros(0)
-    for i in order:
-        if taken.size and np.min(np.abs(taken - x_pair[i])) < min_mm:
+    taken: list[float] = []  # a few per plot: plain floats beat numpy calls per candidate
+    for i, xi in zip(order.tolist(), x_pair[order].tolist(), strict=True):
+        if any(abs(t - xi) < min_mm for t in taken):
             continue
-        kept.append(int(i))
-        taken = np.append(taken, x_pair[i])
+        kept.append(i)
+        taken.append(xi)
     return np.array(sorted(kept), dtype=np.intp)
 
 
