@@ -100,6 +100,7 @@ const FLAG_TEXT = {
   no_contact: "the first stem does not reach the second (no interaction)",
   not_converged: "the model's solution did not converge",
   outside_hifi_table: "outside the exact model's table",
+  trace_unexplained: "the model does not explain the trace (whole-trace fit)",
 };
 function flagText(f) { return FLAG_TEXT[f] || f.replace(/_/g, " "); }
 const VERDICT_TEXT = { good: "good", doubtful: "doubtful", failed: "failed" };
