@@ -174,10 +174,17 @@ def test_replay_source_paces_restamps_and_keeps_the_interleaving(session: Sessio
     # 200 records 2 ms apart at 20x: 20 ms of replay (the first one is due at once)
     assert 199 * 0.002 / 20 * 0.9 <= elapsed_s < 0.5
     assert all(b.host_mono_ns >= a.host_mono_ns for a, b in itertools.pairwise(got))
-    assert got[0].host_mono_ns >= started  # stamped when handed on, like a live source
     original = ReplaySource(session.files[0], source.name, ReplayClock(0, 1e9), restamp=False)
     original.open()
-    assert [original.recv(0.1).data for _ in range(200)] == [r.data for r in got]  # type: ignore[union-attr]
+    recorded = [original.recv(0.1) for _ in range(200)]
+    assert [r.data for r in recorded] == [r.data for r in got]  # type: ignore[union-attr]
+    # stamped with the time each was due: the recorded host times scaled by 1/20, however late the
+    # replaying thread handed them on (to the ns: each is rounded once from the recorded time)
+    first = recorded[0].host_mono_ns  # type: ignore[union-attr]
+    assert [r.host_mono_ns - got[0].host_mono_ns for r in got] == [
+        round((r.host_mono_ns - first) / 20.0) for r in recorded  # type: ignore[union-attr]
+    ]
+    assert started - 1e9 < got[0].host_mono_ns <= started + 1e9
     source.close()
 
 

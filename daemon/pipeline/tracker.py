@@ -64,14 +64,32 @@ class FinishedPlot:
     tares: int = 0
 
     def position_at_force(self) -> np.ndarray:
-        """Bar travel (mm) at each force sample, linear between position samples (held at the ends)."""
+        """Bar travel (mm) at each force sample, linear between position samples (held at the ends).
+
+        Samples that share one time (the clock alignment holds its times monotonic, so a run of
+        records can be given the same one) are paired in order, the last force of such a time with
+        the last position of it: a record that carries both keeps its own position, as it does when
+        the times rise (``np.interp`` alone would give them all the run's last position)."""
         if self.position_t_s.size == 0:
             return np.full(self.force_t_s.size, np.nan)
         t, x = self.position_t_s, self.position_mm
         if t.size > 1 and np.any(np.diff(t) < 0):  # interp needs rising times (a device clock reset)
             order = np.argsort(t, kind="stable")
             t, x = t[order], x[order]
-        return np.interp(self.force_t_s, t, x)
+        ft = self.force_t_s
+        out = np.interp(ft, t, x)
+        if t.size < 2 or not np.any(np.diff(t) == 0):
+            return out
+        lo, hi = np.searchsorted(t, ft, "left"), np.searchsorted(t, ft, "right")
+        tied = np.flatnonzero(hi - lo > 1)  # forces at a time that several positions share
+        if tied.size:
+            # how many forces of the same time come after each one (forces are in time order)
+            after = np.zeros(tied.size, np.intp)
+            if np.all(np.diff(ft) >= 0):
+                after = np.searchsorted(ft, ft[tied], "right") - 1 - tied
+            idx = np.maximum(hi[tied] - 1 - after, lo[tied])
+            out[tied] = x[idx]
+        return out
 
 
 class OpenPlot:

@@ -1,13 +1,21 @@
 """A recorded session played back as if its devices were there: one ``Source`` per recorded source.
 
 Records come out at their recorded pace (``rate`` > 1 plays faster), re-stamped with the host's
-clocks at the moment they are handed on, exactly as a live source stamps what it reads, so a
-running service records and processes them like live data. All sources of one file share a
-:class:`ReplayClock`, so their records keep their recorded interleaving. The recorded control
-events (plot start/end, tare) can be played to the service's control socket at their recorded
-times by :class:`ControlPlayer`, so a demo gets the same plots: a record is not handed on before
-the control events recorded before it have reached the service, and a control event is not sent
-before the records recorded before it are in the service's queue, whatever the rate.
+clocks as the time they are *due*: the replay's start plus their recorded host time since the
+first record, divided by ``rate``. So the host times the service logs and the pipeline computes
+with (clock alignment, dropouts, idle ends, the batches' windows) are the recorded ones scaled,
+exactly, whether the replaying process was on time or held up by a busy machine: a record handed
+on late keeps the time it was due (see docs/realtime-replay.md for the bound). All sources of one
+file share a :class:`ReplayClock`, so their records keep their recorded interleaving.
+
+The recorded control events (plot start/end, tare) can be played to the service's control socket
+by :class:`ControlPlayer`, each at the same place in the record stream as it was recorded: the log
+holds every input in the order the live pipeline saw it, so an event goes after exactly the
+records of each source that the file holds before it (not the records stamped before it: a live
+command runs a few ms after it is stamped, and records read meanwhile come after it in the log
+with earlier times). A record is not handed on before the control events logged before it have
+reached the service, and a control event is not sent before the records logged before it are in
+the service's queue, whatever the rate.
 """
 
 from __future__ import annotations
@@ -43,14 +51,17 @@ class ReplayClock:
         self.first_mono_ns = first_mono_ns
         self.rate = rate
         self._start: float | None = None
+        self._start_ns = 0  # the replay's start, host monotonic ns (the first record's due time)
+        self._start_wall_ns = 0  # and host wall-clock ns at that moment
         self._lock = threading.Lock()
         self._released = threading.Event()
         if not held:
             self._released.set()
-        self._control_due: list[int] = []  # recorded times of control events not delivered yet
+        # per control event not delivered yet, in file order: records of each source logged before it
+        self._control_due: list[dict[str, int]] = []
         self._control = threading.Condition()
-        # per source: recorded time of its next record not yet in the service's queue (+inf: ended)
-        self._pending: dict[str, float] = {}
+        # per source: how many of its records are in the service's queue (+inf: all of them)
+        self._queued: dict[str, float] = {}
 
     def release(self) -> None:
         """Start the playback of a clock made ``held`` (e.g. once the service's socket listens)."""
@@ -62,13 +73,15 @@ class ReplayClock:
     def start(self) -> None:
         with self._lock:
             if self._start is None and self._released.is_set():
-                self._start = time.monotonic()
+                self._start_ns, self._start_wall_ns = time.monotonic_ns(), time.time_ns()
+                self._start = self._start_ns / 1e9
 
-    def expect_control(self, recorded_mono_ns: list[int]) -> None:
-        """Control events that will be delivered (``control_delivered``) in this order: no record
-        recorded after one of them is handed on before it has been delivered."""
+    def expect_control(self, positions: list[dict[str, int]]) -> None:
+        """Control events that will be delivered (``control_delivered``) in this order, each with the
+        number of records of each source logged before it: no record logged after one of them is
+        handed on before it has been delivered."""
         with self._control:
-            self._control_due = sorted(recorded_mono_ns)
+            self._control_due = [dict(p) for p in positions]
             self._control.notify_all()
 
     def control_delivered(self) -> None:
@@ -77,30 +90,33 @@ class ReplayClock:
                 self._control_due.pop(0)
             self._control.notify_all()
 
-    def wait_control(self, recorded_mono_ns: int, timeout_s: float) -> bool:
-        """Wait until every control event recorded at or before ``recorded_mono_ns`` has been
-        delivered; False on timeout."""
+    def wait_control(self, source_name: str, index: int, timeout_s: float) -> bool:
+        """Wait until every control event logged before record ``index`` (0-based) of the source
+        has been delivered; False on timeout."""
+
+        def ready() -> bool:
+            due = self._control_due
+            return not due or due[0].get(source_name, 0) > index
+
         with self._control:
-            return self._control.wait_for(
-                lambda: not self._control_due or self._control_due[0] > recorded_mono_ns, timeout_s
-            )
+            return self._control.wait_for(ready, timeout_s)
 
     def register(self, source_name: str) -> None:
         """A source that plays on this clock: control events wait for it (``wait_sources``)."""
         with self._control:
-            self._pending[source_name] = float("-inf")
+            self._queued[source_name] = 0
 
-    def publish(self, source_name: str, next_recorded_ns: float) -> None:
-        """Every record of the source before ``next_recorded_ns`` is in the service's queue."""
+    def publish(self, source_name: str, queued: float) -> None:
+        """``queued`` records of the source are in the service's queue (+inf: all it will play)."""
         with self._control:
-            self._pending[source_name] = next_recorded_ns
+            self._queued[source_name] = queued
             self._control.notify_all()
 
-    def wait_sources(self, recorded_mono_ns: int, timeout_s: float) -> bool:
-        """Wait until every source has queued its records recorded before ``recorded_mono_ns``."""
+    def wait_sources(self, position: dict[str, int], timeout_s: float) -> bool:
+        """Wait until every source has queued the records logged before an event at ``position``."""
         with self._control:
             return self._control.wait_for(
-                lambda: all(t >= recorded_mono_ns for t in self._pending.values()), timeout_s
+                lambda: all(n >= position.get(name, 0) for name, n in self._queued.items()), timeout_s
             )
 
     def due_s(self, recorded_mono_ns: int) -> float:
@@ -109,6 +125,13 @@ class ReplayClock:
         if self._start is None:
             return float("inf")
         return self._start + (recorded_mono_ns - self.first_mono_ns) / 1e9 / self.rate
+
+    def due_stamp(self, recorded_mono_ns: int) -> tuple[int, int]:
+        """(host monotonic ns, host wall ns) at which a record recorded at ``recorded_mono_ns`` is due:
+        the recorded host times scaled by ``1 / rate``, whatever the moment it is handed on."""
+        self.start()
+        since = round((recorded_mono_ns - self.first_mono_ns) / self.rate)
+        return self._start_ns + since, self._start_wall_ns + since
 
 
 class ReplaySource(Source):
@@ -135,8 +158,9 @@ class ReplaySource(Source):
         self.sent: list[bytes] = []
         self.played = 0
         self.ended = False
-        self._records: Iterator[RawRecord] | None = None
+        self._records: Iterator[tuple[int, RawRecord]] | None = None
         self._next: RawRecord | None = None
+        self._next_index = 0  # the next record's place among the source's records in the file
         clock.register(source_name)
 
     def open(self) -> None:
@@ -146,10 +170,11 @@ class ReplaySource(Source):
         self._next = None
         self.clock.start()
 
-    def _iter(self) -> Iterator[RawRecord]:
-        for msg in McapScan(self.path).messages([topics.raw_topic(self.name)]):
+    def _iter(self) -> Iterator[tuple[int, RawRecord]]:
+        """(place among the source's messages in the file, record): an undecodable one keeps its place."""
+        for index, msg in enumerate(McapScan(self.path).messages([topics.raw_topic(self.name)])):
             try:
-                yield RawRecord.decode(msg.data)
+                yield index, RawRecord.decode(msg.data)
             except ValueError as exc:
                 log.warning("%s: skipping an undecodable raw record of %s: %s", self.path, self.name, exc)
 
@@ -160,9 +185,9 @@ class ReplaySource(Source):
         if self._records is None:
             raise SourceLost(f"replay source {self.name} is not open")
         if self._next is None:
-            self._next = next(self._records, None)
+            self._next_index, self._next = next(self._records, (0, None))
             # the record returned before is queued by now (the reader queues it before asking again)
-            self.clock.publish(self.name, float("inf") if self._next is None else self._next.host_mono_ns)
+            self.clock.publish(self.name, float("inf") if self._next is None else self._next_index)
             if self._next is None:
                 if not self.ended:
                     self.ended = True
@@ -179,12 +204,13 @@ class ReplaySource(Source):
             return None
         if wait > 0:
             time.sleep(wait)
-        if not self.clock.wait_control(self._next.host_mono_ns, timeout_s):
-            return None  # a plot command recorded before this record is still on its way
+        if not self.clock.wait_control(self.name, self._next_index, timeout_s):
+            return None  # a plot command logged before this record is still on its way
         record, self._next = self._next, None
         self.played += 1
         if self.restamp:
-            record = replace(record, host_mono_ns=time.monotonic_ns(), host_wall_ns=time.time_ns())
+            mono_ns, wall_ns = self.clock.due_stamp(record.host_mono_ns)
+            record = replace(record, host_mono_ns=mono_ns, host_wall_ns=wall_ns)
         return record
 
     def send(self, data: bytes) -> None:
@@ -235,27 +261,22 @@ class ControlPlayer(threading.Thread):
     def run(self) -> None:
         from stemflex.daemon.service.control_socket import ControlError, request
 
-        events: list[ControlEvent] = []
-        for msg in McapScan(self.path).messages([topics.CONTROL.name]):
-            try:
-                events.append(ControlEvent.from_json(msg.data))
-            except ControlEventError as exc:
-                self.errors.append(str(exc))
+        events, positions = self._events()
         deadline = time.monotonic() + 30.0
         while not Path(self.socket_path).exists():  # the service is still starting
             if self._stop.wait(0.05) or time.monotonic() > deadline:
                 self.errors.append(f"no control socket at {self.socket_path}")
                 self.clock.release()
                 return
-        self.clock.expect_control([e.t_mono_ns for e in events])
+        self.clock.expect_control(positions)
         self.clock.release()
         try:
-            for event in events:
+            for event, position in zip(events, positions, strict=True):
                 wait = self.clock.due_s(event.t_mono_ns) - time.monotonic()
                 if wait > 0 and self._stop.wait(wait):
                     return
-                # the records recorded before the event reach the service first, even if a source lags
-                if not self.clock.wait_sources(event.t_mono_ns, SOURCE_WAIT_S):
+                # the records logged before the event reach the service first, even if a source lags
+                if not self.clock.wait_sources(position, SOURCE_WAIT_S):
                     log.warning("control event %s sent before a lagging source caught up", event.kind)
                 fields: dict[str, Any] = {}
                 if event.kind == "plot_start":
@@ -269,3 +290,23 @@ class ControlPlayer(threading.Thread):
                 self.clock.control_delivered()
         finally:
             self.clock.expect_control([])  # stopped or done: nothing holds the records back
+
+    def _events(self) -> tuple[list[ControlEvent], list[dict[str, int]]]:
+        """The file's control events and, for each, how many records of each source it holds
+        before the event (file order: the order in which the live pipeline saw them)."""
+        events: list[ControlEvent] = []
+        positions: list[dict[str, int]] = []
+        counts: dict[str, int] = {}
+        for msg in McapScan(self.path).messages(["/raw/*", topics.CONTROL.name]):
+            source = topics.source_of(msg.channel.topic)
+            if msg.channel.topic != topics.CONTROL.name:
+                if source is not None:
+                    counts[source] = counts.get(source, 0) + 1
+                continue
+            try:
+                events.append(ControlEvent.from_json(msg.data))
+            except ControlEventError as exc:
+                self.errors.append(str(exc))
+                continue
+            positions.append(dict(counts))
+        return events, positions
