@@ -59,3 +59,18 @@ def test_travel_at_force_times_and_standstill_cut() -> None:
         cut.add_position(t, t)
     short = cut.finish(0, 0, "idle", until_t_s=1.5)
     assert short.force_t_s.tolist() == [0.5, 1.5] and short.position_t_s.tolist() == [0.5, 1.5]
+
+
+def test_records_that_share_one_time_keep_their_own_travel() -> None:
+    """A run of records given one aligned time (the alignment's monotonic hold): each force gets the
+    position of its own record, and a position carried over from before the plot does not shift
+    the pairing (np.interp alone gives the whole run the run's last position)."""
+    plot = OpenPlot("A", PlotGeometry.resolve(SETTINGS, {}), {}, 0, 0, SETTINGS, last_position=(1.0, 0.5))
+    records = [(1.0, 1.0, 10.0), (1.0, 2.0, 20.0), (1.0, 3.0, 30.0), (2.0, 4.0, 40.0), (3.0, 6.0, 60.0)]
+    for t, x, f in records:  # one record: its position, then its force, at one time
+        if t == 3.0:
+            plot.add_force(2.5, 50.0)  # a force between records: linear between the positions
+        plot.add_position(t, x)
+        plot.add_force(t, f)
+    finished = plot.finish(0, 0, "command")
+    assert finished.position_at_force().tolist() == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
