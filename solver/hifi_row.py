@@ -26,13 +26,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import LinAlgError
 from scipy.optimize import minimize_scalar
 from stemflex.solver.errors import SolverError
 from stemflex.solver.hifi_beam import (
     DEFAULT_CURVE,
     Crossings,
+    LevelCrossing,
     bending_matrix,
     crossings,
     level_crossing,
@@ -93,6 +94,39 @@ def _newton(
     return None
 
 
+@dataclass(frozen=True)
+class UnevenRow:
+    """Stems that differ, dimensionless in the reference stem (stem 0): bases x_i / l_0 (stem 0 at 0,
+    increasing; a missing stem is a wider gap), lengths l_i / l_0, stiffness EI_i / EI_0."""
+
+    base_x: Array
+    lengths: Array
+    stiffness: Array
+
+    def __post_init__(self) -> None:
+        arrays = [np.asarray(a, dtype=float).ravel() for a in (self.base_x, self.lengths, self.stiffness)]
+        if len({a.size for a in arrays}) != 1 or arrays[0].size < 1:
+            raise ValueError("base_x, lengths and stiffness need one value per stem (at least one stem)")
+        if not all(np.all(np.isfinite(a)) for a in arrays):
+            raise ValueError("stem positions, lengths and stiffness must be finite")
+        if np.any(np.diff(arrays[0]) <= 0):
+            raise ValueError("stem bases must be strictly increasing along the row")
+        if np.any(arrays[1] <= 0) or np.any(arrays[2] <= 0):
+            raise ValueError("stem lengths and stiffness must be > 0")
+        for name, a in zip(("base_x", "lengths", "stiffness"), arrays, strict=True):
+            object.__setattr__(self, name, a)
+
+    @property
+    def stems(self) -> int:
+        return int(self.base_x.size)
+
+    @property
+    def mean_spacing(self) -> float:
+        if self.stems < 2:
+            return float("nan")
+        return float((self.base_x[-1] - self.base_x[0]) / (self.stems - 1))
+
+
 class RowSolveError(SolverError, RuntimeError):
     """The equilibrium could not be followed (no converged state even at the smallest step)."""
 
@@ -130,6 +164,7 @@ class RowTrace:
     slip_xb: Array = field(default_factory=lambda: np.zeros(0))
     slip_fx: Array = field(default_factory=lambda: np.zeros(0))
     fold_slips: list[int] = field(default_factory=list)
+    row: UnevenRow | None = None  # the stems, when they differ (None: identical stems at i * spacing)
 
 
 @dataclass
@@ -172,9 +207,13 @@ class RowModel:
         penalty: float = DEFAULT_PENALTY,
         curve: str = DEFAULT_CURVE,
         bar_radius: float = 0.0,
+        row: UnevenRow | None = None,
     ) -> None:
-        if not 0.0 < height < 1.0:
-            raise ValueError("bar height must be between 0 and the stem length")
+        if row is not None:
+            stems = row.stems
+            spacing = row.mean_spacing if row.stems > 1 else 1.0
+        if not 0.0 < height < (1.0 if row is None else float(np.min(row.lengths))):
+            raise ValueError("bar height must be between 0 and the (shortest) stem length")
         if spacing <= 0 or stems < 1 or segments < 2:
             raise ValueError("spacing > 0, stems >= 1 and segments >= 2 required")
         if not 0.0 <= bar_radius <= MAX_BAR_RADIUS:
@@ -187,18 +226,57 @@ class RowModel:
         self.n = int(segments)
         self.ds = 1.0 / self.n
         self.k = bending_matrix(self.n)
-        self.kappa = float(penalty)
+        if row is None:
+            self.xs = self.s * np.arange(self.t)  # stem bases
+            self.lam = np.ones(self.t)  # stem lengths / l of the reference stem
+            self.bend = np.ones(self.t)  # bending stiffness factor EI_i / EI_ref / lam_i
+        else:
+            self.xs, self.lam = row.base_x.copy(), row.lengths.copy()
+            self.bend = row.stiffness / row.lengths
+        self.uniform_length = bool(np.all(self.lam == 1.0))
+        self.dsv = self.lam / self.n  # segment length of each stem
+        # the penalty per node scales with the stiffest stem's EI/l^3, so it stays as stiff relative to it
+        self.kappa = float(penalty) * (1.0 if row is None else float(np.max(row.stiffness / row.lengths**3)))
         self.eps = 1e-6
         self.curve = curve
         self.r_bar = float(bar_radius)
 
     # ----- geometry of one state -----
     def base_x(self, i: int) -> float:
-        return i * self.s
+        return float(self.xs[i])
 
     def contact_x(self, i: int) -> float:
         """Bar position at which the bar (its centre) meets upright stem i."""
-        return i * self.s - self.r_bar
+        return float(self.xs[i]) - self.r_bar
+
+    def nodes(self, th: Array, front: int) -> tuple[Array, Array]:
+        """Node coordinates (nb, n + 1) of the stems front..front + nb - 1 with angles th (nb, n)."""
+        nb = th.shape[0]
+        if self.uniform_length:
+            return node_positions(th, self.xs[front : front + nb])
+        xu, yu = node_positions(th, 0.0)
+        lam = self.lam[front : front + nb, None]
+        return self.xs[front : front + nb, None] + lam * xu, lam * yu
+
+    def bar_crossing(self, theta: Array, i: int, segment: int | None = None) -> LevelCrossing:
+        """The crossing of the bar height by stem i's contact surface (or its offset by R), in units of l.
+
+        A stem of length lam is the unit stem scaled by lam: X = x_i + lam G(theta, Y / lam), so the
+        gradient and Hessian in theta scale by lam and the slope dX/dY is unchanged.
+        """
+        lam = float(self.lam[i])
+        if lam == 1.0:
+            return level_crossing(theta, self.base_x(i), self.h, segment, curve=self.curve, radius=self.r_bar)
+        lc = level_crossing(theta, 0.0, self.h / lam, segment, curve=self.curve, radius=self.r_bar / lam)
+        return LevelCrossing(
+            x=self.base_x(i) + lam * lc.x,
+            segment=lc.segment,
+            grad=lam * lc.grad,
+            hess=lam * lc.hess,
+            dx_dy=lc.dx_dy,
+            d2x_dtheta_dy=lc.d2x_dtheta_dy,
+            d2x_dy2=lc.d2x_dy2 / lam,
+        )
 
     def node_gaps(self, theta: Array, i: int) -> Array:
         """Horizontal gaps (n,) between nodes 1..n of stem i and the body of stem i + 1 (inf above it)."""
@@ -206,7 +284,7 @@ class RowModel:
 
     def block_gaps(self, th: Array, front: int) -> Array:
         """Gaps (nb - 1, n) of the nodes 1..n of each stem of a block to the next stem's contact surface."""
-        x, y = node_positions(th, self.s * (front + np.arange(th.shape[0])))
+        x, y = self.nodes(th, front)
         gaps, pb, node, cr = self._candidates(th, x, y, front)
         if cr is not None:  # the nodes near the next stem (pb not empty)
             gaps[pb, node - 1] = cr.x - x[pb, node]
@@ -228,12 +306,26 @@ class RowModel:
         if not pb.size:
             return gaps, pb, k, None
         node = k + 1
-        cr = crossings(th[pb + 1], 0.0, y[pb, node], curve=self.curve, nodes=(x[pb + 1], y[pb + 1]))
+        if self.uniform_length:
+            cr = crossings(th[pb + 1], 0.0, y[pb, node], curve=self.curve, nodes=(x[pb + 1], y[pb + 1]))
+            return gaps, pb, node, cr
+        # stem B = the unit stem scaled by lam: G_true(a, b, w) = lam G(a, b, w / lam)
+        stem_b = front + pb + 1
+        lam = self.lam[stem_b]
+        base = self.xs[stem_b]
+        xu, yu = (x[pb + 1] - base[:, None]) / lam[:, None], y[pb + 1] / lam[:, None]
+        cu = crossings(th[pb + 1], 0.0, y[pb, node] / lam, curve=self.curve, nodes=(xu, yu))
+        power = np.array([1.0, 1.0, 0.0])
+        hscale = lam[:, None, None] ** (power[None, :, None] + power[None, None, :] - 1.0)
+        cr = Crossings(
+            base + lam * cu.x, cu.slope, cu.ref, cu.ia, cu.ib, cu.g * lam[:, None] ** power, cu.hg * hscale,
+            cu.segment,
+        )
         return gaps, pb, node, cr
 
     def shapes(self, theta: Array) -> Array:
         out = np.empty((self.t, self.n + 1, 2))
-        out[..., 0], out[..., 1] = node_positions(theta, self.s * np.arange(self.t))
+        out[..., 0], out[..., 1] = self.nodes(theta, 0)
         return out
 
     # ----- the equations of one block -----
@@ -252,16 +344,20 @@ class RowModel:
         size = z.size
         r = np.zeros(size)
         jac = np.zeros((size, size))
-        r[:nt] = (th @ self.k).ravel()  # K is symmetric
+        bend = self.bend[front : last + 1]
+        r[:nt] = (bend[:, None] * (th @ self.k)).ravel()  # K is symmetric
         for b in range(nb):
-            jac[b * n : (b + 1) * n, b * n : (b + 1) * n] = self.k
+            jac[b * n : (b + 1) * n, b * n : (b + 1) * n] = bend[b] * self.k
         xbar = z[-1] if pinned else xb
+        lam_f = float(self.lam[front])
         if pinned and self.r_bar > 0.0:
             # round bar, slip state: the tip right under the bar's circle, a vertical force mu_bar on it
-            tip_x, tip_y = node_positions(th[0], self.base_x(front))
+            tip_x, tip_y = self.nodes(th[:1], front)
+            tip_x, tip_y = tip_x[0], tip_y[0]
             dx_tip, dy_tip = tip_jacobian(th[0])
+            dx_tip, dy_tip = lam_f * dx_tip, lam_f * dy_tip
             r[:n] += mu_bar * dy_tip
-            jac[np.arange(n), np.arange(n)] -= mu_bar * ds * np.cos(th[0])
+            jac[np.arange(n), np.arange(n)] -= mu_bar * self.dsv[front] * np.cos(th[0])
             jac[:n, nt] = dy_tip
             jac[nt, :n] = dx_tip
             jac[nt, -1] = -1.0
@@ -269,26 +365,19 @@ class RowModel:
             r[-1] = tip_y[-1] - (self.h - self.r_bar)
             jac[-1, :n] = dy_tip
         else:
-            lc = level_crossing(
-                th[0],
-                self.base_x(front),
-                self.h,
-                segment=n - 1 if pinned else None,
-                curve=self.curve,
-                radius=self.r_bar,
-            )
+            lc = self.bar_crossing(th[0], front, segment=n - 1 if pinned else None)
             r[:n] -= mu_bar * lc.grad
             jac[:n, :n] -= mu_bar * lc.hess
             jac[:n, nt] = -lc.grad
             jac[nt, :n] = lc.grad
             r[nt] = lc.x - xbar
             if pinned:
-                r[-1] = node_positions(th[0], 0.0)[1][-1] - self.h
-                jac[-1, :n] = tip_jacobian(th[0])[1]
+                r[-1] = lam_f * node_positions(th[0], 0.0)[1][-1] - self.h
+                jac[-1, :n] = lam_f * tip_jacobian(th[0])[1]
                 jac[nt, -1] = -1.0
         if nb < 2:
             return r, jac
-        x, y = node_positions(th, self.s * (front + np.arange(nb)))
+        x, y = self.nodes(th, front)
         _, pb, node, cr = self._candidates(th, x, y, front)
         if cr is None:
             return r, jac
@@ -301,20 +390,24 @@ class RowModel:
         below_a = ar < node[:, None]  # angles that move node k of stem A
         below_b = ar < cr.ref[:, None]  # angles that move the reference node of stem B's piece
         sig = cr.slope[:, None]
+        if self.uniform_length:
+            ds_a = ds_b = ds
+        else:
+            ds_a, ds_b = self.dsv[front + pb][:, None], self.dsv[front + pb + 1][:, None]
         # local coordinates of a pair: stem A's n angles, then stem B's
         grad = np.zeros((m, 2 * n))
-        grad[:, :n] = np.where(below_a, -ds * (sig * s_a + c_a), 0.0)
-        grad[:, n:] = np.where(below_b, ds * (c_b + sig * s_b), 0.0)
+        grad[:, :n] = np.where(below_a, -ds_a * (sig * s_a + c_a), 0.0)
+        grad[:, n:] = np.where(below_b, ds_b * (c_b + sig * s_b), 0.0)
         grad[rows, n + cr.ia] += cr.g[:, 0]
         grad[rows, n + cr.ib] += cr.g[:, 1]
         diag = np.zeros((m, 2 * n))
-        diag[:, :n] = np.where(below_a, ds * (s_a - sig * c_a), 0.0)
-        diag[:, n:] = np.where(below_b, ds * (sig * c_b - s_b), 0.0)
+        diag[:, :n] = np.where(below_a, ds_a * (s_a - sig * c_a), 0.0)
+        diag[:, n:] = np.where(below_b, ds_b * (sig * c_b - s_b), 0.0)
         q = np.zeros((m, 3, 2 * n))  # d(a, b, w)/d(theta_A, theta_B)
         q[rows, 0, n + cr.ia] = 1.0
         q[rows, 1, n + cr.ib] = 1.0
-        q[:, 2, :n] = np.where(below_a, -ds * s_a, 0.0)
-        q[:, 2, n:] = np.where(below_b, ds * s_b, 0.0)
+        q[:, 2, :n] = np.where(below_a, -ds_a * s_a, 0.0)
+        q[:, 2, n:] = np.where(below_b, ds_b * s_b, 0.0)
         fq = np.einsum("cpq,cqj->cpj", f[:, None, None] * cr.hg, q)
         bounds = np.searchsorted(pb, np.arange(nb))
         for b in np.unique(pb):
@@ -417,16 +510,15 @@ class RowModel:
             return 0.0, 0.0
         if st.fy_tip:
             return 0.0, st.fy_tip
-        lc = level_crossing(
-            st.theta[st.front], self.base_x(st.front), self.h, curve=self.curve, radius=self.r_bar
-        )
+        lc = self.bar_crossing(st.theta[st.front], st.front)
         return st.mu_bar, st.mu_bar * lc.dx_dy
 
     def slipped(self, st: _State) -> bool:
         """True when the front stem's tip is below the bar (below its circle: it can no longer hold it)."""
         if not st.bar_active or st.front >= self.t:
             return False
-        return node_positions(st.theta[st.front], 0.0)[1][-1] + self.r_bar < self.h
+        tip_y = self.lam[st.front] * node_positions(st.theta[st.front], 0.0)[1][-1]
+        return tip_y + self.r_bar < self.h
 
     def chain_length(self, st: _State) -> int:
         """Stems in the contact chain that starts at the front stem (0 when the bar touches nothing)."""
@@ -518,15 +610,17 @@ def run_row(
     curve: str = DEFAULT_CURVE,
     bar_radius: float = 0.0,
     penalty: float = DEFAULT_PENALTY,
+    row: UnevenRow | None = None,
 ) -> RowTrace:
     """Follow the bar from x = 0 until the last stem (or, first_only, the first stem) has slipped.
 
     Dimensionless inputs (h/l, s/l); max_step is the largest bar increment (in l). Each stem's Fx
     peak is located to 1e-10 l in bar position (bounded Brent search around the largest sample), so
-    the peaks do not depend on max_step.
+    the peaks do not depend on max_step. row: stems that differ (then spacing and stems are taken
+    from it; lengths and forces are in units of its stem 0: l_0 and EI_0 / l_0^2).
     """
-    model = RowModel(height, spacing, stems, segments, penalty, curve=curve, bar_radius=bar_radius)
-    tr = RowTrace(height=model.h, spacing=model.s, stems=model.t, segments=model.n)
+    model = RowModel(height, spacing, stems, segments, penalty, curve=curve, bar_radius=bar_radius, row=row)
+    tr = RowTrace(height=model.h, spacing=model.s, stems=model.t, segments=model.n, row=row)
     peak_fx = np.zeros(model.t)
     peak_f = np.zeros(model.t)
     peak_xb = np.full(model.t, np.nan)
@@ -681,18 +775,76 @@ def simulate_row(
         keep_shapes=keep_shapes,
         bar_radius=bar_radius_mm / length_mm,
     )
-    f_scale = ei_nmm2 / length_mm**2
+    return _to_mm(tr, length_mm, ei_nmm2 / length_mm**2, 0.0, keep_shapes)
+
+
+def _to_mm(tr: RowTrace, length_mm: float, f_scale: float, x0_mm: float, keep_shapes: bool) -> RowSimulation:
+    """A dimensionless trace in mm and N (lengths times length_mm, forces times f_scale, x shifted)."""
+    shift = np.array([x0_mm, 0.0])
     return RowSimulation(
-        x_mm=np.asarray(tr.xb) * length_mm,
+        x_mm=np.asarray(tr.xb) * length_mm + x0_mm,
         fx_n=np.asarray(tr.fx) * f_scale,
         fy_n=np.asarray(tr.fy) * f_scale,
         front=np.asarray(tr.front, dtype=np.int64),
         slip=np.asarray(tr.slip, dtype=bool),
         fx_peaks_n=tr.peak_fx * f_scale,
         f_peaks_n=tr.peak_f * f_scale,
-        fx_peak_x_mm=tr.peak_xb * length_mm,
+        fx_peak_x_mm=tr.peak_xb * length_mm + x0_mm,
         in_contact_at_peak=tr.peak_in_contact,
-        slip_x_mm=tr.slip_xb * length_mm,
+        slip_x_mm=tr.slip_xb * length_mm + x0_mm,
         fold_slips=list(tr.fold_slips),
-        shapes_mm=np.asarray(tr.shapes) * length_mm if keep_shapes else None,
+        shapes_mm=np.asarray(tr.shapes) * length_mm + shift if keep_shapes else None,
     )
+
+
+def uneven_row_mm(
+    x_mm: ArrayLike, length_mm: ArrayLike, ei_nmm2: ArrayLike
+) -> tuple[UnevenRow, float, float]:
+    """The dimensionless row of stems at x_mm (bases), length_mm, ei_nmm2, with its scales (l_0, EI_0).
+
+    Stem 0 (the first the bar meets) is the reference: lengths / l_0, EI / EI_0, bases (x - x_0) / l_0.
+    """
+    x = np.asarray(x_mm, dtype=float).ravel()
+    length = np.asarray(length_mm, dtype=float).ravel()
+    ei = np.asarray(ei_nmm2, dtype=float).ravel()
+    if not (x.size == length.size == ei.size) or x.size < 1:
+        raise ValueError("x_mm, length_mm and ei_nmm2 need one value per stem (at least one stem)")
+    both = np.concatenate([length, ei])
+    if not (np.all(np.isfinite(both)) and np.all(both > 0)):
+        raise ValueError("stem lengths and EI must be finite and > 0")
+    l0, ei0 = float(length[0]), float(ei[0])
+    return UnevenRow((x - x[0]) / l0, length / l0, ei / ei0), l0, ei0
+
+
+def simulate_uneven_row(
+    x_mm: ArrayLike,
+    length_mm: ArrayLike,
+    ei_nmm2: ArrayLike,
+    height_mm: float,
+    *,
+    segments: int = DEFAULT_SEGMENTS,
+    max_step_mm: float | None = None,
+    keep_shapes: bool = False,
+    bar_radius_mm: float = 0.0,
+) -> RowSimulation:
+    """The bar's pass through a row of stems that differ: stem i based at x_mm[i], length_mm[i],
+    ei_nmm2[i] (N*mm^2); forces in N, bar positions in mm in the frame of x_mm (the bar meets stem 0
+    at x_mm[0]). The bar height must be below the shortest stem's tip."""
+    row, l0, ei0 = uneven_row_mm(x_mm, length_mm, ei_nmm2)
+    if not 0 < height_mm < l0 * float(np.min(row.lengths)):
+        raise ValueError(
+            f"bar height {height_mm:g} mm must be between 0 and the shortest stem "
+            f"({l0 * float(np.min(row.lengths)):g} mm)"
+        )
+    step = 0.005 if max_step_mm is None else max_step_mm / l0
+    tr = run_row(
+        height_mm / l0,
+        row.mean_spacing if row.stems > 1 else 1.0,
+        row.stems,
+        segments=segments,
+        max_step=step,
+        keep_shapes=keep_shapes,
+        bar_radius=bar_radius_mm / l0,
+        row=row,
+    )
+    return _to_mm(tr, l0, ei0 / l0**2, float(np.asarray(x_mm, dtype=float).ravel()[0]), keep_shapes)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -14,12 +15,22 @@ from stemflex.daemon.cli import CommandError
 HELP = "simulate the bar's pass through a row with the large-deflection reference model (Fx, Fy trace)"
 
 
+ROW_COLUMNS = ("x_mm", "length_mm", "ei_nmm2")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--length", type=float, required=True, metavar="L", help="stem length l, mm")
+    parser.add_argument("--length", type=float, metavar="L", help="stem length l, mm")
     parser.add_argument("--height", type=float, required=True, metavar="H", help="bar height h, mm (< l)")
-    parser.add_argument("--spacing", type=float, required=True, metavar="S", help="stem spacing s, mm")
-    parser.add_argument("--beams", type=int, required=True, metavar="T", help="stems in the row t")
-    parser.add_argument("--ei", type=float, required=True, metavar="X", help="flexural rigidity EI, N*mm^2")
+    parser.add_argument("--spacing", type=float, metavar="S", help="stem spacing s, mm")
+    parser.add_argument("--beams", type=int, metavar="T", help="stems in the row t")
+    parser.add_argument("--ei", type=float, metavar="X", help="flexural rigidity EI, N*mm^2")
+    parser.add_argument(
+        "--row",
+        type=Path,
+        metavar="ROW.csv",
+        help="stems that differ: a CSV with columns x_mm,length_mm,ei_nmm2, one stem per line, in the "
+        "order the bar meets them (instead of --length --spacing --beams --ei)",
+    )
     parser.add_argument(
         "--bar-radius",
         type=float,
@@ -35,12 +46,74 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the peaks as one JSON object")
 
 
-def run(args: argparse.Namespace) -> int:
-    from stemflex.solver.hifi_row import DEFAULT_SEGMENTS, MAX_BAR_RADIUS, RowSolveError, simulate_row
+def read_row_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x_mm, length_mm, ei_nmm2) of a row file; a CommandError names the line and column of a bad value."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CommandError(f"{path}: cannot read the row file ({exc})") from None
+    reader = csv.reader(text.splitlines())
+    header = [h.strip() for h in next(reader, [])]
+    missing = [c for c in ROW_COLUMNS if c not in header]
+    if missing:
+        need = ",".join(ROW_COLUMNS)
+        raise CommandError(f"{path}: line 1: the header needs columns {need}, missing {missing}")
+    where = {c: header.index(c) for c in ROW_COLUMNS}
+    values: list[list[float]] = []
+    for line_no, fields in enumerate(reader, start=2):
+        if not any(f.strip() for f in fields):
+            continue
+        row = []
+        for col in ROW_COLUMNS:
+            raw = fields[where[col]].strip() if where[col] < len(fields) else ""
+            try:
+                v = float(raw)
+            except ValueError:
+                raise CommandError(f"{path}: line {line_no}, column {col}: not a number: {raw!r}") from None
+            if not np.isfinite(v) or (col != "x_mm" and v <= 0):
+                bound = "finite" if col == "x_mm" else "finite and > 0"
+                raise CommandError(f"{path}: line {line_no}, column {col}: must be {bound}, got {raw}")
+            row.append(v)
+        if values and row[0] <= values[-1][0]:
+            raise CommandError(
+                f"{path}: line {line_no}, column x_mm: stems must be in increasing x_mm "
+                f"(one stem per line, in the order the bar meets them), "
+                f"got {row[0]:g} after {values[-1][0]:g}"
+            )
+        values.append(row)
+    if not values:
+        raise CommandError(f"{path}: no stems (one stem per line after the header)")
+    arr = np.asarray(values)
+    return arr[:, 0], arr[:, 1], arr[:, 2]
 
+
+def run(args: argparse.Namespace) -> int:
+    from stemflex.solver.hifi_row import (
+        DEFAULT_SEGMENTS,
+        MAX_BAR_RADIUS,
+        RowSolveError,
+        simulate_row,
+        simulate_uneven_row,
+    )
+
+    if args.row is not None:
+        given = [f"--{n}" for n in ("length", "spacing", "beams", "ei") if getattr(args, n) is not None]
+        if given:
+            raise CommandError(f"--row replaces {' '.join(given)}: give one or the other")
+        x_row, length_row, ei_row = read_row_csv(args.row)
+        shortest = float(np.min(length_row))
+        if not 0 < args.height < shortest:
+            raise CommandError(f"the bar height must be between 0 and the shortest stem ({shortest:g} mm)")
+        args.length, args.beams = float(length_row[0]), int(x_row.size)
+        args.spacing = float((x_row[-1] - x_row[0]) / (x_row.size - 1)) if x_row.size > 1 else math.nan
+        args.ei = float(ei_row[0])
+    else:
+        need = [f"--{n}" for n in ("length", "spacing", "beams", "ei") if getattr(args, n) is None]
+        if need:
+            raise CommandError(f"give {' '.join(need)} (or --row ROW.csv)")
     if not 0 < args.height < args.length:
         raise CommandError("the bar height must be between 0 and the stem length")
-    if args.spacing <= 0 or args.beams < 1 or args.ei <= 0:
+    if args.row is None and (args.spacing <= 0 or args.beams < 1 or args.ei <= 0):
         raise CommandError("spacing and EI must be > 0 and beams >= 1")
     if not 0.0 <= args.bar_radius <= MAX_BAR_RADIUS * args.length:
         raise CommandError(
@@ -53,16 +126,27 @@ def run(args: argparse.Namespace) -> int:
     if args.step is not None and args.step <= 0:
         raise CommandError("--step must be > 0")
     try:
-        sim = simulate_row(
-            args.length,
-            args.height,
-            args.spacing,
-            args.beams,
-            args.ei,
-            segments=segments,
-            max_step_mm=args.step,
-            bar_radius_mm=args.bar_radius,
-        )
+        if args.row is not None:
+            sim = simulate_uneven_row(
+                x_row,
+                length_row,
+                ei_row,
+                args.height,
+                segments=segments,
+                max_step_mm=args.step,
+                bar_radius_mm=args.bar_radius,
+            )
+        else:
+            sim = simulate_row(
+                args.length,
+                args.height,
+                args.spacing,
+                args.beams,
+                args.ei,
+                segments=segments,
+                max_step_mm=args.step,
+                bar_radius_mm=args.bar_radius,
+            )
     except (ValueError, RowSolveError) as exc:
         raise CommandError(str(exc)) from None
     if args.output is not None:
@@ -75,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
         "model": "hifi",
         "length_mm": args.length,
         "height_mm": args.height,
-        "spacing_mm": args.spacing,
+        "spacing_mm": args.spacing if math.isfinite(args.spacing) else None,
         "beams": args.beams,
         "ei_nmm2": args.ei,
         "bar_radius_mm": args.bar_radius,
@@ -87,6 +171,11 @@ def run(args: argparse.Namespace) -> int:
         "slip_x_mm": [round(float(v), 9) for v in sim.slip_x_mm],
         "fold_slips": list(sim.fold_slips),
     }
+    if args.row is not None:
+        # the row's own stems; length_mm, spacing_mm (mean) and ei_nmm2 above are its stem 0's / mean
+        summary["row"] = {
+            "x_mm": x_row.tolist(), "length_mm": length_row.tolist(), "ei_nmm2": ei_row.tolist()
+        }
     if args.json:
         json.dump(summary, sys.stdout)
         sys.stdout.write("\n")
