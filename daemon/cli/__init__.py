@@ -34,6 +34,7 @@ COMMANDS: dict[str, str] = {
     "export": "export",
     "figure": "figure",
     "recover": "recover",
+    "field": "field",
 }
 
 

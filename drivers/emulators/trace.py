@@ -71,10 +71,12 @@ class Trace:
 
 @dataclass(frozen=True)
 class PlotRun:
-    """One plot of a sequence: its trace, after the bar stood still for ``pause_before_s``."""
+    """One plot of a sequence: its trace, after the bar stood still for ``pause_before_s``; the bar
+    travels it at ``speed_mm_s`` (None: the player's speed)."""
 
     trace: Trace
     pause_before_s: float = 1.0
+    speed_mm_s: float | None = None
 
 
 class Motion:
@@ -85,12 +87,15 @@ class Motion:
             raise ValueError("bar speed must be > 0 mm/s")
         self.plots = [p if isinstance(p, PlotRun) else PlotRun(p, pause_s) for p in plots]
         self.speed_mm_s = speed_mm_s
+        self.speeds = np.array([p.speed_mm_s or speed_mm_s for p in self.plots])  # per plot, mm/s
+        if np.any(self.speeds <= 0):
+            raise ValueError("bar speed must be > 0 mm/s")
         starts, begin_x, t, x = [], [], 0.0, 0.0
-        for p in self.plots:
+        for p, v in zip(self.plots, self.speeds, strict=True):
             t += p.pause_before_s
             starts.append(t)
             begin_x.append(x)
-            t += p.trace.length_mm / speed_mm_s
+            t += p.trace.length_mm / v
             x += p.trace.length_mm
         self.start_s = np.array(starts)  # time each plot's travel begins
         self.begin_mm = np.array(begin_x)  # bar position at each plot's start
@@ -109,7 +114,7 @@ class Motion:
             sel = k == i
             if not np.any(sel):
                 continue
-            travel = np.minimum((t[sel] - self.start_s[i]) * self.speed_mm_s, p.trace.length_mm)
+            travel = np.minimum((t[sel] - self.start_s[i]) * self.speeds[i], p.trace.length_mm)
             pos[sel] = self.begin_mm[i] + travel
             moving = travel < p.trace.length_mm
             force[sel] = np.where(moving, p.trace.force_at(travel), 0.0)
@@ -120,5 +125,5 @@ class Motion:
         k = int(np.searchsorted(self.start_s, t_s, side="right")) - 1
         if k < 0:
             return -1
-        end = self.start_s[k] + self.plots[k].trace.length_mm / self.speed_mm_s
+        end = self.start_s[k] + self.plots[k].trace.length_mm / self.speeds[k]
         return k if t_s < end else -1

@@ -1,0 +1,215 @@
+"""Plots with a known truth: each stem its own base position, length and EI, drawn from a stand.
+
+Why: a plot's EI is what a breeder ranks lines by; its truth here is the mean EI of its stems, and
+the traces come from the reference (`stemflex.solver.hifi_row`), so every estimator can be scored
+against the physics rather than against its own model. Units: mm, N, N*mm^2, s, mm/s.
+
+Distributions (per plot, seeded; docs/field.md says why they are realistic):
+- stems per plot: uniform integers in `stems`;
+- EI: the plot's median from a lognormal across plots (median `ei_median_nmm2`, log-sd
+  `ei_between_sigma`), the stems lognormal around it with a CV drawn from `ei_cv`;
+- spacing: a nominal stand spacing from `spacing_mm`, gaps between emerged stems gamma distributed
+  with a CV from `spacing_cv` (no two bases closer than `min_gap_mm`), and missing plants: each stem
+  after the first is lost with a probability from `loss_rate` (its gap joins the next);
+- lengths: the plot's mean from `length_mm`, the stems normal around it with a CV from `length_cv`
+  (clipped at 2.5 sd);
+- bar height: h / (mean length) from `height_ratio`, lowered where needed so that h stays below
+  `max_height_of_shortest` of the shortest stem (a bar above a stem's tip would miss it);
+- bar speed per plot from `speed_mm_s`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """The ranges the plots are drawn from (uniform within each pair unless said otherwise)."""
+
+    stems: tuple[int, int] = (10, 40)
+    ei_median_nmm2: float = 60_000.0
+    ei_between_sigma: float = 0.35  # log-sd of the plots' median EI (lines that differ)
+    ei_cv: tuple[float, float] = (0.10, 0.35)
+    spacing_mm: tuple[float, float] = (15.0, 35.0)
+    spacing_cv: tuple[float, float] = (0.20, 0.50)
+    min_gap_mm: float = 3.0  # two stems' bases are never closer (stem diameter)
+    loss_rate: tuple[float, float] = (0.0, 0.12)  # plants that did not emerge: gaps
+    length_mm: tuple[float, float] = (160.0, 210.0)
+    length_cv: tuple[float, float] = (0.03, 0.08)
+    height_ratio: tuple[float, float] = (0.72, 0.88)
+    max_height_of_shortest: float = 0.95
+    speed_mm_s: tuple[float, float] = (150.0, 400.0)
+
+
+@dataclass(frozen=True)
+class SessionSpec:
+    """The sensor of one recording session (one pass of the cart): noise, zero offset and drift."""
+
+    noise_n: tuple[float, float] = (0.01, 0.04)  # sd of the load cell's noise, N
+    zero_n: tuple[float, float] = (-0.5, 0.5)  # load-cell zero at the start (the operator tares), N
+    drift_n_per_s: tuple[float, float] = (-0.004, 0.004)  # zero drift, N/s (taring before each plot)
+
+
+@dataclass(frozen=True)
+class FieldPlot:
+    """One plot: its stems (bases in the order the bar meets them, lengths, EI), bar height and speed."""
+
+    plot_id: str
+    x_mm: tuple[float, ...]
+    length_mm: tuple[float, ...]
+    ei_nmm2: tuple[float, ...]
+    height_mm: float
+    speed_mm_s: float
+
+    @property
+    def stems(self) -> int:
+        return len(self.x_mm)
+
+    @property
+    def truth_ei_nmm2(self) -> float:
+        """The plot's truth: the mean EI of its stems."""
+        return float(np.mean(self.ei_nmm2))
+
+    @property
+    def mean_length_mm(self) -> float:
+        return float(np.mean(self.length_mm))
+
+    @property
+    def mean_spacing_mm(self) -> float:
+        """Row length over the gaps between stems (what stems per length gives: 1 / density)."""
+        return float((self.x_mm[-1] - self.x_mm[0]) / max(self.stems - 1, 1))
+
+    @property
+    def spacing_cv(self) -> float:
+        gaps = np.diff(self.x_mm)
+        return float(np.std(gaps) / np.mean(gaps)) if gaps.size > 1 else 0.0
+
+    def key(self, segments: int, step_mm: float) -> str:
+        """A digest of what the reference trace depends on (the cache's file name)."""
+        text = json.dumps([self.x_mm, self.length_mm, self.ei_nmm2, self.height_mm, segments, step_mm])
+        return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+    def to_dict(self) -> dict[str, object]:
+        out = asdict(self)
+        out["truth_ei_nmm2"] = self.truth_ei_nmm2
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict[str, object]) -> FieldPlot:
+        return cls(
+            plot_id=str(d["plot_id"]),
+            x_mm=tuple(float(v) for v in d["x_mm"]),  # type: ignore[union-attr]
+            length_mm=tuple(float(v) for v in d["length_mm"]),  # type: ignore[union-attr]
+            ei_nmm2=tuple(float(v) for v in d["ei_nmm2"]),  # type: ignore[union-attr]
+            height_mm=float(d["height_mm"]),  # type: ignore[arg-type]
+            speed_mm_s=float(d["speed_mm_s"]),  # type: ignore[arg-type]
+        )
+
+
+@dataclass(frozen=True)
+class Session:
+    """Plots recorded in one run of the daemon, with that run's sensor behaviour and emulator seed."""
+
+    name: str
+    plots: list[FieldPlot] = field(default_factory=list)
+    noise_n: float = 0.02
+    zero_n: float = 0.0
+    drift_n_per_s: float = 0.0
+    seed: int = 1
+
+
+def _uniform(rng: np.random.Generator, pair: tuple[float, float]) -> float:
+    return float(rng.uniform(pair[0], pair[1]))
+
+
+def _bases(rng: np.random.Generator, spec: FieldSpec, stems: int) -> np.ndarray:
+    nominal = _uniform(rng, spec.spacing_mm)
+    cv = _uniform(rng, spec.spacing_cv)
+    loss = _uniform(rng, spec.loss_rate)
+    x = [0.0]
+    while len(x) < stems:
+        gap = max(float(rng.gamma(1.0 / cv**2, nominal * cv**2)), spec.min_gap_mm)
+        while rng.random() < loss:  # this plant did not emerge: the gap runs on to the next one
+            gap += max(float(rng.gamma(1.0 / cv**2, nominal * cv**2)), spec.min_gap_mm)
+        x.append(x[-1] + gap)
+    return np.round(np.array(x), 3)
+
+
+def make_plot(rng: np.random.Generator, plot_id: str, spec: FieldSpec = FieldSpec()) -> FieldPlot:
+    """One plot drawn from ``spec``."""
+    stems = int(rng.integers(spec.stems[0], spec.stems[1] + 1))
+    median = spec.ei_median_nmm2 * float(np.exp(spec.ei_between_sigma * rng.standard_normal()))
+    cv = _uniform(rng, spec.ei_cv)
+    sigma = float(np.sqrt(np.log1p(cv * cv)))
+    ei = median * np.exp(sigma * rng.standard_normal(stems))
+    mean_l = _uniform(rng, spec.length_mm)
+    lcv = _uniform(rng, spec.length_cv)
+    lengths = mean_l * (1.0 + lcv * np.clip(rng.standard_normal(stems), -2.5, 2.5))
+    ceiling = spec.max_height_of_shortest * float(lengths.min())
+    height = min(_uniform(rng, spec.height_ratio) * mean_l, ceiling)
+    return FieldPlot(
+        plot_id=plot_id,
+        x_mm=tuple(float(v) for v in _bases(rng, spec, stems)),
+        length_mm=tuple(float(v) for v in np.round(lengths, 3)),
+        ei_nmm2=tuple(float(v) for v in np.round(ei, 1)),
+        height_mm=round(height, 2),
+        speed_mm_s=round(_uniform(rng, spec.speed_mm_s), 1),
+    )
+
+
+def make_field(
+    plots: int,
+    seed: int,
+    *,
+    per_session: int = 25,
+    spec: FieldSpec = FieldSpec(),
+    sensor: SessionSpec = SessionSpec(),
+    prefix: str = "F",
+) -> list[Session]:
+    """``plots`` plots drawn with ``seed``, split into sessions of at most ``per_session`` plots."""
+    if plots < 1 or per_session < 1:
+        raise ValueError("plots and per_session must be >= 1")
+    rng = np.random.default_rng(seed)
+    all_plots = [make_plot(rng, f"{prefix}{seed}-{i + 1:03d}", spec) for i in range(plots)]
+    sessions = []
+    for k, start in enumerate(range(0, plots, per_session)):
+        sessions.append(
+            Session(
+                name=f"{prefix}{seed}-S{k + 1:02d}",
+                plots=all_plots[start : start + per_session],
+                noise_n=round(_uniform(rng, sensor.noise_n), 4),
+                zero_n=round(_uniform(rng, sensor.zero_n), 3),
+                drift_n_per_s=round(_uniform(rng, sensor.drift_n_per_s), 5),
+                seed=int(rng.integers(1, 2**31 - 1)),
+            )
+        )
+    return sessions
+
+
+def sessions_to_json(sessions: list[Session]) -> dict[str, object]:
+    return {
+        "sessions": [
+            {
+                "name": s.name,
+                "noise_n": s.noise_n,
+                "zero_n": s.zero_n,
+                "drift_n_per_s": s.drift_n_per_s,
+                "seed": s.seed,
+                "plots": [p.to_dict() for p in s.plots],
+            }
+            for s in sessions
+        ]
+    }
+
+
+def sessions_from_json(data: dict[str, object]) -> list[Session]:
+    out = []
+    for s in data["sessions"]:  # type: ignore[union-attr]
+        plots = [FieldPlot.from_dict(p) for p in s["plots"]]
+        out.append(Session(s["name"], plots, s["noise_n"], s["zero_n"], s["drift_n_per_s"], s["seed"]))
+    return out

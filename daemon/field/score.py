@@ -1,0 +1,171 @@
+"""Score every estimator on a recorded virtual field: replay the sessions' MCAP logs with each
+method's settings (`stemflex replay --set ...`, a real subprocess), compare each plot's EI with its
+truth (the mean EI of its stems), and tabulate.
+
+Methods (rows of the table):
+- ``socem_top5_prbm``: the SOCEM software's own method, the mean of the 5 highest peaks the daemon
+  logged (the CSV's ``fx_peaks_n``) into the PRBM (`solver.prbm.solve`, the plot's declared geometry);
+- ``first_m_prbm``: the paper's first m = t + 1 - u peaks into the PRBM (`solver.model=prbm`);
+- ``first_m_hifi``: the first m maxima into exact mode (`solver.model=hifi`);
+- ``trace_prbm``, ``trace_hifi``: the whole-trace fit with each model (`solver.estimator=trace`), where
+  this build has that setting (else the row says it is not available);
+- ``live``: the daemon's own plots.csv as written in the field (its default settings).
+Figures per method: plots with an EI, median and 90th percentile of |EI error|, bias (mean signed
+error), Spearman rank correlation of EI with the truth across plots, plots without EI, and how many
+plots exact mode flagged ``outside_hifi_table``. Errors in %.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from stemflex.daemon.field.design import FieldPlot
+
+SOCEM_TOP = 5
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    label: str
+    sets: tuple[str, ...] = ()  # replay --set KEY=VALUE; () with replay=False: from the live CSV
+    replay: bool = True
+
+
+METHODS = (
+    Method("socem_top5_prbm", "SOCEM: mean of the 5 highest peaks, PRBM", replay=False),
+    Method("first_m_prbm", "paper: first m peaks, PRBM", ("solver.model=prbm",)),
+    Method("first_m_hifi", "first m maxima, exact mode", ("solver.model=hifi",)),
+    Method("trace_prbm", "whole-trace fit, PRBM", ("solver.model=prbm", "solver.estimator=trace")),
+    Method("trace_hifi", "whole-trace fit, exact mode", ("solver.model=hifi", "solver.estimator=trace")),
+    Method("live", "live daemon's plots.csv (default settings)", replay=False),
+)
+
+
+@dataclass
+class MethodScore:
+    method: Method
+    ei: dict[str, float] = field(default_factory=dict)  # plot_id -> EI (NaN: none)
+    outside_table: int = 0
+    unavailable: str = ""  # why the method could not be run in this build
+
+    def errors(self, truth: dict[str, float]) -> np.ndarray:
+        """Signed relative errors of the plots with an EI (fractions)."""
+        keys = [k for k in truth if math.isfinite(self.ei.get(k, math.nan))]
+        return np.array([self.ei[k] / truth[k] - 1.0 for k in keys])
+
+    def figures(self, truth: dict[str, float]) -> dict[str, float]:
+        from scipy.stats import spearmanr
+
+        err = self.errors(truth)
+        keys = [k for k in truth if math.isfinite(self.ei.get(k, math.nan))]
+        rho = math.nan
+        if len(keys) >= 3:
+            rho = float(spearmanr([self.ei[k] for k in keys], [truth[k] for k in keys]).statistic)
+        a = np.abs(err) * 100.0
+        return {
+            "plots_with_ei": float(err.size),
+            "median_abs_pct": float(np.median(a)) if a.size else math.nan,
+            "p90_abs_pct": float(np.percentile(a, 90)) if a.size else math.nan,
+            "bias_pct": float(np.mean(err) * 100.0) if a.size else math.nan,
+            "spearman": rho,
+            "without_ei": float(len(truth) - err.size),
+            "outside_hifi_table": float(self.outside_table),
+        }
+
+
+def replay_rows(mcaps: list[Path], sets: tuple[str, ...], out_csv: Path) -> list[dict[str, str]] | str:
+    """The rows of `stemflex replay MCAPS --set ... -o out_csv`; the error text if the replay refuses."""
+    from stemflex.daemon.results.plots_csv import read_rows
+
+    cmd = [sys.executable, "-m", "stemflex.daemon.cli", "replay", *map(str, mcaps), "-o", str(out_csv)]
+    for s in sets:
+        cmd += ["--set", s]
+    cmd += ["--no-progress"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    if proc.returncode != 0:
+        return proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"
+    return read_rows(out_csv)
+
+
+def socem_ei(row: dict[str, str]) -> float:
+    """The SOCEM's method on one CSV row: mean of the 5 highest logged peaks into the PRBM."""
+    from stemflex.solver import prbm
+
+    peaks = sorted((float(v) for v in row["fx_peaks_n"].split(";") if v), reverse=True)
+    if not peaks:
+        return math.nan
+    mean = float(np.mean(peaks[:SOCEM_TOP]))
+    beams = int(row["beams"]) if row.get("beams") else len(peaks)
+    solved = prbm.solve(
+        float(row["length_mm"]), float(row["height_mm"]), float(row["spacing_mm"]), beams=beams,
+        fx_peak_n=mean, errors="mark",
+    )  # fmt: skip
+    return float(solved.ei_nmm2[0])
+
+
+def _ei(row: dict[str, str]) -> float:
+    return float(row["ei_n_mm2"]) if row.get("ei_n_mm2") else math.nan
+
+
+def score_field(
+    plots: list[FieldPlot], mcaps: list[Path], live_csvs: list[Path], work: Path,
+    methods: tuple[Method, ...] = METHODS, jobs: int = 2,
+) -> list[MethodScore]:  # fmt: skip
+    """Every method's EI per plot (replays written to work/replay-<method>.csv)."""
+    from stemflex.daemon.results.plots_csv import read_rows
+
+    work.mkdir(parents=True, exist_ok=True)
+    live_rows = {r["plot_id"]: r for path in live_csvs for r in read_rows(path)}
+    ids = [p.plot_id for p in plots]
+    replayed = [m for m in methods if m.replay]
+    with ThreadPoolExecutor(max(1, min(jobs, len(replayed)))) as pool:  # each replay is a subprocess
+        futures = {
+            m.name: pool.submit(replay_rows, mcaps, m.sets, work / f"replay-{m.name}.csv") for m in replayed
+        }
+        results = {name: f.result() for name, f in futures.items()}
+    out = []
+    for m in methods:
+        score = MethodScore(m)
+        if not m.replay:
+            rows = live_rows
+        else:
+            got = results[m.name]
+            if isinstance(got, str):
+                score.unavailable = got
+                out.append(score)
+                continue
+            rows = {r["plot_id"]: r for r in got}
+        for pid in ids:
+            row = rows.get(pid)
+            if row is None:
+                score.ei[pid] = math.nan
+                continue
+            score.ei[pid] = socem_ei(row) if m.name == "socem_top5_prbm" else _ei(row)
+            if "outside_hifi_table" in row.get("flags", "").split(";"):
+                score.outside_table += 1
+        out.append(score)
+    return out
+
+
+def table(scores: list[MethodScore], truth: dict[str, float]) -> str:
+    """The scores as one markdown table."""
+    head = "| method | plots with EI | median abs. error % | p90 abs. error % | bias % | Spearman | no EI "
+    lines = [head + "| outside_hifi_table |", "|---|---|---|---|---|---|---|---|"]
+    for s in scores:
+        if s.unavailable:
+            lines.append(f"| {s.method.label} | not available in this build: {s.unavailable} | | | | | | |")
+            continue
+        f = s.figures(truth)
+        lines.append(
+            f"| {s.method.label} | {f['plots_with_ei']:.0f} | {f['median_abs_pct']:.2f} "
+            f"| {f['p90_abs_pct']:.2f} | {f['bias_pct']:+.2f} | {f['spearman']:.3f} "
+            f"| {f['without_ei']:.0f} | {f['outside_hifi_table']:.0f} |"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,140 @@
+"""The reference traces of the field's plots: computed in worker processes, cached on disk.
+
+Why a module of its own: a row of 10-40 uneven stems takes the reference several seconds to tens of
+seconds, so traces are computed once per plot (keyed by everything they depend on) and kept as .npz
+files; `run_parallel` is the one place that fans the work out, so another executor can stand in.
+Units: mm, N.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stemflex.daemon.field.design import FieldPlot
+
+DEFAULT_SEGMENTS = 48  # the reference's default (the exact-mode table's mesh)
+DEFAULT_STEP_MM = 1.8  # largest bar increment; the peaks are located exactly whatever the step
+LEAD_MM = 20.0  # zero force before the bar meets the first stem
+TAIL_MM = 30.0  # and after the last stem went under it
+
+
+@dataclass(frozen=True)
+class PlotTrace:
+    """A plot's reference trace, from the bar's start: x_mm increasing, fx_n; and the true stem peaks."""
+
+    x_mm: np.ndarray
+    fx_n: np.ndarray
+    fx_peaks_n: np.ndarray  # each stem's maximum while it was the front stem
+    slip_fx_n: np.ndarray  # each stem's force when it went under the bar (release)
+    fold_slips: np.ndarray  # stems that snapped at a fold of the path
+    seconds: float  # the reference's compute time
+
+    def save(self, path: Path) -> None:
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, **{k: np.asarray(v) for k, v in self.__dict__.items()})
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: Path) -> PlotTrace:
+        with np.load(path) as z:
+            return cls(*(z[k] for k in ("x_mm", "fx_n", "fx_peaks_n", "slip_fx_n", "fold_slips")),
+                       seconds=float(z["seconds"]))  # fmt: skip
+
+
+def simulate_plot(
+    plot: FieldPlot, segments: int = DEFAULT_SEGMENTS, step_mm: float = DEFAULT_STEP_MM
+) -> PlotTrace:
+    """The reference's pass of the bar through ``plot`` (stem 0 at the trace's LEAD_MM)."""
+    import time
+
+    from stemflex.solver.hifi_row import simulate_uneven_row
+
+    t0 = time.process_time()
+    sim = simulate_uneven_row(
+        plot.x_mm, plot.length_mm, plot.ei_nmm2, plot.height_mm, segments=segments, max_step_mm=step_mm
+    )
+    x = np.asarray(sim.x_mm, dtype=float) - plot.x_mm[0] + LEAD_MM
+    f = np.asarray(sim.fx_n, dtype=float)
+    # a slip and the state after it share one bar position: the drop becomes a step 1 um wide
+    for i in range(1, x.size):
+        if x[i] <= x[i - 1]:
+            x[i] = x[i - 1] + 1e-3
+    x = np.concatenate([[0.0], x, [x[-1] + 1e-3, x[-1] + TAIL_MM]])
+    f = np.concatenate([[0.0], f, [0.0, 0.0]])
+    slip_fx = np.asarray(sim.fx_n, dtype=float)[np.asarray(sim.slip, dtype=bool)]
+    return PlotTrace(
+        x, f, np.asarray(sim.fx_peaks_n), slip_fx, np.asarray(sim.fold_slips, dtype=np.int64),
+        time.process_time() - t0,
+    )
+
+
+def _one_thread_blas() -> None:
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+
+
+def run_parallel(
+    fn: Callable[..., Any], items: Sequence[Any], workers: int = 2, executor: Executor | None = None
+) -> list[Any]:
+    """``[fn(item) for item in items]``, on ``workers`` spawned processes (one BLAS thread each), or on
+    the ``executor`` given (anything with ``submit``, e.g. a Dask client's executor). Order kept."""
+    if executor is None and workers <= 1:
+        return [fn(item) for item in items]
+    if executor is not None:
+        futures = [executor.submit(fn, item) for item in items]
+        return [f.result() for f in futures]
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_one_thread_blas) as pool:
+        futures = [pool.submit(fn, item) for item in items]
+        return [f.result() for f in futures]
+
+
+@dataclass(frozen=True)
+class _Job:
+    plot: FieldPlot
+    path: Path
+    segments: int
+    step_mm: float
+
+    def __call__(self) -> PlotTrace:
+        trace = simulate_plot(self.plot, self.segments, self.step_mm)
+        trace.save(self.path)
+        return trace
+
+
+def _run_job(job: _Job) -> PlotTrace:
+    return job()
+
+
+def field_traces(
+    plots: Sequence[FieldPlot],
+    cache_dir: Path,
+    *,
+    workers: int = 2,
+    segments: int = DEFAULT_SEGMENTS,
+    step_mm: float = DEFAULT_STEP_MM,
+    executor: Executor | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, PlotTrace]:
+    """plot_id -> its reference trace; from the cache where present, else computed and stored there."""
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    out: dict[str, PlotTrace] = {}
+    jobs = []
+    for p in plots:
+        path = cache_dir / f"{p.key(segments, step_mm)}.npz"
+        if path.exists():
+            out[p.plot_id] = PlotTrace.load(path)
+        else:
+            jobs.append(_Job(p, path, segments, step_mm))
+    if progress is not None:
+        progress(f"traces: {len(out)} cached, {len(jobs)} to compute on {workers} processes")
+    jobs.sort(key=lambda j: -j.plot.stems)  # longest first: the pool ends together
+    for job, trace in zip(jobs, run_parallel(_run_job, jobs, workers, executor), strict=True):
+        out[job.plot.plot_id] = trace
+    return {p.plot_id: out[p.plot_id] for p in plots}
