@@ -7,13 +7,20 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from concurrent.futures import Executor
+from concurrent.futures import Executor, Future
 from pathlib import Path
 
-from stemflex.daemon.field.design import FieldSpec, Session, make_field, sessions_from_json, sessions_to_json
+from stemflex.daemon.field.design import (
+    FieldPlot,
+    FieldSpec,
+    Session,
+    make_field,
+    sessions_from_json,
+    sessions_to_json,
+)
 from stemflex.daemon.field.live import Recording, record_session
 from stemflex.daemon.field.score import METHODS, Method, MethodScore, score_field, table
-from stemflex.daemon.field.traces import DEFAULT_SEGMENTS, DEFAULT_STEP_MM, field_traces
+from stemflex.daemon.field.traces import DEFAULT_SEGMENTS, DEFAULT_STEP_MM, make_executor, submit_traces
 
 
 def make(
@@ -37,22 +44,34 @@ def make(
     meta = {"seed": seed, "plots": plots, "segments": segments, "step_mm": step_mm}
     meta.update(sessions_to_json(sessions))
     (folder / "field.json").write_text(json.dumps(meta, indent=1))
-    all_plots = [p for s in sessions for p in s.plots]
-    traces = field_traces(
-        all_plots, folder / "traces", workers=workers, segments=segments, step_mm=step_mm,
-        executor=executor, progress=progress,
-    )  # fmt: skip
-    out = []
-    for s in sessions:
-        mcap = folder / "sessions" / f"{s.name}.mcap"
-        csv = folder / "sessions" / f"{s.name}.plots.csv"
-        if mcap.exists() and csv.exists():
-            out.append(Recording(s.name, mcap, csv))
-            continue
+    pool = executor or make_executor(workers)
+    try:
+        # every trace is submitted at once, session by session: a session is recorded as soon as its
+        # own traces are done while the workers go on with the next sessions'
+        cache = folder / "traces"
+        pending = [submit_traces(s.plots, cache, pool, segments=segments, step_mm=step_mm) for s in sessions]
         if progress is not None:
-            progress(f"recording {s.name}: {len(s.plots)} plots through the live daemon")
-        out.append(record_session(s, traces, folder / "sessions"))
+            todo = sum(isinstance(v, Future) for d in pending for v in d.values())
+            progress(f"traces: {todo} to compute, {len(all_plots(sessions)) - todo} cached")
+        out = []
+        for s, futures in zip(sessions, pending, strict=True):
+            mcap = folder / "sessions" / f"{s.name}.mcap"
+            csv = folder / "sessions" / f"{s.name}.plots.csv"
+            traces = {k: v.result() if isinstance(v, Future) else v for k, v in futures.items()}
+            if mcap.exists() and csv.exists():
+                out.append(Recording(s.name, mcap, csv))
+                continue
+            if progress is not None:
+                progress(f"recording {s.name}: {len(s.plots)} plots through the live daemon")
+            out.append(record_session(s, traces, folder / "sessions"))
+    finally:
+        if executor is None:
+            pool.shutdown(cancel_futures=True)
     return out
+
+
+def all_plots(sessions: list[Session]) -> list[FieldPlot]:
+    return [p for s in sessions for p in s.plots]
 
 
 def load_sessions(folder: Path) -> list[Session]:
@@ -62,14 +81,20 @@ def load_sessions(folder: Path) -> list[Session]:
 def score(
     folder: Path, methods: tuple[Method, ...] = METHODS
 ) -> tuple[list[MethodScore], dict[str, float], str]:
-    """Replay the folder's recordings with every method; (scores, truth, markdown table)."""
-    sessions = load_sessions(folder)
-    plots = [p for s in sessions for p in s.plots]
+    """Replay the folder's recordings with every method; (scores, truth, markdown table).
+
+    Sessions not recorded yet (a field still being made) are left out; the truth then holds only the
+    recorded plots."""
+    kept = folder / "sessions"
+    sessions = [
+        s for s in load_sessions(folder)
+        if (kept / f"{s.name}.mcap").exists() and (kept / f"{s.name}.plots.csv").exists()
+    ]  # fmt: skip
+    if not sessions:
+        raise FileNotFoundError(f"no session of {folder} is recorded yet (run `stemflex field make` first)")
+    plots = all_plots(sessions)
     mcaps = [folder / "sessions" / f"{s.name}.mcap" for s in sessions]
     csvs = [folder / "sessions" / f"{s.name}.plots.csv" for s in sessions]
-    missing = [str(p) for p in mcaps + csvs if not p.exists()]
-    if missing:
-        raise FileNotFoundError(f"not recorded yet: {', '.join(missing)} (run `stemflex field make` first)")
     scores = score_field(plots, mcaps, csvs, folder / "replays", methods)
     truth = {p.plot_id: p.truth_ei_nmm2 for p in plots}
     text = table(scores, truth)

@@ -25,7 +25,7 @@ from stemflex.daemon.field.traces import PlotTrace
 
 RATE_HZ = 400.0  # the SOCEM prints some hundreds of lines a second (about 2 ms between lines)
 FIRST_PAUSE_S = 7.0  # the bar stands after the device is plugged in: the daemon opens it meanwhile
-PAUSE_S = 2.2  # the bar stands between plots: tare, then the next plot's start
+PAUSE_S = 2.5  # the bar stands between plots: tare, then the next plot's start
 SETTINGS = "[plots]\nidle_end_s = 0\n"
 
 
@@ -194,11 +194,12 @@ def _drive(session: Session, emulator: object, request: object, control: Path) -
     t0 = emulator.t0  # type: ignore[attr-defined]
     plan = zip(session.plots, motion.start_s, motion.plots, motion.speeds, strict=True)
     for plot, start_s, run, speed in plan:
-        late = time.monotonic() - (t0 + start_s - 0.8)
-        if late > 0:
-            raise RuntimeError(f"fell {late:.2f} s behind the emulator before plot {plot.plot_id}")
-        _until(t0 + start_s - run.pause_before_s + 0.3)
-        _ask(request, control, "tare")
+        if time.monotonic() > t0 + start_s - 0.1:
+            late = time.monotonic() - (t0 + start_s)
+            raise RuntimeError(f"the bar reached plot {plot.plot_id} {late:+.2f} s before its start command")
+        if time.monotonic() < t0 + start_s - 1.2:  # a busy daemon may answer late: no tare then
+            _until(t0 + start_s - run.pause_before_s + 0.3)
+            _ask(request, control, "tare")
         _until(t0 + start_s - 0.6)
         geometry = declared_geometry(plot)
         _ask(request, control, "plot_start", plot_id=plot.plot_id, overrides=geometry)

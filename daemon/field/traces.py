@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from stemflex.daemon.field.design import FieldPlot
 
-DEFAULT_SEGMENTS = 48  # the reference's default (the exact-mode table's mesh)
+DEFAULT_SEGMENTS = 24  # half the reference default: peaks within 0.03 % of 48 segments (1.6 % at folds)
 DEFAULT_STEP_MM = 1.8  # largest bar increment; the peaks are located exactly whatever the step
 LEAD_MM = 20.0  # zero force before the bar meets the first stem
 TAIL_MM = 30.0  # and after the last stem went under it
@@ -80,19 +80,24 @@ def _one_thread_blas() -> None:
         os.environ[var] = "1"
 
 
+def make_executor(workers: int = 2) -> Executor:
+    """The default executor: ``workers`` spawned processes, one BLAS thread each (two processes each
+    running a multi-threaded BLAS on 2 cores slow each other down many times over)."""
+    return ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_one_thread_blas)
+
+
 def run_parallel(
     fn: Callable[..., Any], items: Sequence[Any], workers: int = 2, executor: Executor | None = None
 ) -> list[Any]:
     """``[fn(item) for item in items]``, on ``workers`` spawned processes (one BLAS thread each), or on
-    the ``executor`` given (anything with ``submit``, e.g. a Dask client's executor). Order kept."""
+    the ``executor`` given (anything with ``submit``, e.g. a Dask client's executor). Order kept.
+    The one place the field fans work out: swap the executor to run it elsewhere."""
     if executor is None and workers <= 1:
         return [fn(item) for item in items]
     if executor is not None:
-        futures = [executor.submit(fn, item) for item in items]
-        return [f.result() for f in futures]
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_one_thread_blas) as pool:
-        futures = [pool.submit(fn, item) for item in items]
-        return [f.result() for f in futures]
+        return [f.result() for f in [executor.submit(fn, item) for item in items]]
+    with make_executor(workers) as pool:
+        return [f.result() for f in [pool.submit(fn, item) for item in items]]
 
 
 @dataclass(frozen=True)
@@ -110,6 +115,26 @@ class _Job:
 
 def _run_job(job: _Job) -> PlotTrace:
     return job()
+
+
+def submit_traces(
+    plots: Sequence[FieldPlot],
+    cache_dir: Path,
+    executor: Executor,
+    *,
+    segments: int = DEFAULT_SEGMENTS,
+    step_mm: float = DEFAULT_STEP_MM,
+) -> dict[str, Future[PlotTrace] | PlotTrace]:
+    """plot_id -> its cached trace, or the future of its computation (longest rows submitted first)."""
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    out: dict[str, Future[PlotTrace] | PlotTrace] = {}
+    for p in sorted(plots, key=lambda q: -q.stems):
+        path = cache_dir / f"{p.key(segments, step_mm)}.npz"
+        if path.exists():
+            out[p.plot_id] = PlotTrace.load(path)
+        else:
+            out[p.plot_id] = executor.submit(_run_job, _Job(p, path, segments, step_mm))
+    return out
 
 
 def field_traces(
