@@ -11,6 +11,7 @@ Prints figures, asserts nothing. Run: .venv/bin/python benchmarks/bench_hifi.py 
 - mesh-count: the three validation runs that moved most at 32 -> 64 segments, at N and 2N for N = 32,
   40, 48 (how the default count was chosen; about 30 min, the 80- and 96-segment runs take minutes each).
 - round bar: a lone stem's peak for bar radii R -> 0 (must approach the point bar linearly).
+- uneven: rows through the uniform path and the uneven-row path (same stems), CPU time ratio in one run.
 """
 
 from __future__ import annotations
@@ -121,12 +122,40 @@ def bench_radius() -> None:
               f"{100 * (p / base - 1):+.4f} %")  # fmt: skip
 
 
+def bench_uneven() -> None:
+    """The same 8-stem rows through the uniform path and through the uneven-row path (lengths 1 + 1e-12,
+    so the scaled code runs), CPU time in one process, alternated; and the peaks' largest difference."""
+    from stemflex.solver.hifi_row import UnevenRow
+
+    cases = ((0.711, 23.1 / 180), (0.838, 6.0 / 180), (0.6, 14.7 / 180))
+    t_uniform = t_uneven = 0.0
+    worst = 0.0
+    for rep in range(2):
+        for h, s in cases:
+            row = UnevenRow(np.arange(8) * s, np.full(8, 1.0 + 1e-12), np.ones(8))
+            runs = [("uniform", None), ("uneven", row)]
+            for name, r in runs if rep == 0 else runs[::-1]:
+                t0 = time.process_time()
+                tr = run_row(h, s, 8, first_only=True, row=r)
+                dt = time.process_time() - t0
+                if name == "uniform":
+                    t_uniform += dt
+                    ref = tr.peak_fx[0]
+                else:
+                    t_uneven += dt
+                    got = tr.peak_fx[0]
+            worst = max(worst, abs(got / ref - 1.0))
+    print(f"uneven rows: 3 rows x 2, CPU time uniform path {t_uniform:.2f} s, uneven path {t_uneven:.2f} s: "
+          f"ratio {t_uneven / t_uniform:.3f}; first peaks differ by {worst:.1e} at most")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="skip the 100-run grid and the mesh study")
     parser.add_argument("--workers", type=int, default=2)
     parts_help = "run one part (mesh-count runs only when asked for)"
-    parser.add_argument("--only", choices=("exact", "radius", "mesh", "mesh-count", "grid"), help=parts_help)
+    choices = ("exact", "radius", "mesh", "mesh-count", "grid", "uneven")
+    parser.add_argument("--only", choices=choices, help=parts_help)
     args = parser.parse_args()
     parts = {
         "exact": lambda: (bench_exact(), bench_exact_off_nodes()),
@@ -134,6 +163,7 @@ def main() -> None:
         "mesh": bench_mesh,
         "mesh-count": bench_mesh_count,
         "grid": lambda: bench_grid(args.workers),
+        "uneven": bench_uneven,
     }
     chosen = [args.only] if args.only else ["exact", "radius"] + ([] if args.quick else ["mesh", "grid"])
     for name in chosen:
