@@ -30,7 +30,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plots", type=int, default=100)
     ap.add_argument("--seed", type=int, default=2026)
-    ap.add_argument("--per-session", type=int, default=25)
+    ap.add_argument("--per-session", type=int, default=10)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--work", type=Path, default=None, help="work folder (benchmarks/work/field-SEED)")
     args = ap.parse_args()

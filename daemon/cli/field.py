@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     make.add_argument("folder", type=Path, help="the field's folder (traces cached, recordings kept there)")
     make.add_argument("--plots", type=int, default=100, help="plots in the field (default 100)")
     make.add_argument("--seed", type=int, default=1, help="seed of the design (default 1)")
-    make.add_argument("--per-session", type=int, default=25, help="plots per recorded session (default 25)")
+    make.add_argument("--per-session", type=int, default=10, help="plots per recorded session (default 10)")
     make.add_argument("--workers", type=int, default=2, help="processes for the reference traces (default 2)")
     make.add_argument("--segments", type=int, default=None, help="segments per stem in the reference (48)")
     make.add_argument(

@@ -28,7 +28,7 @@ def make(
     plots: int,
     seed: int,
     *,
-    per_session: int = 25,
+    per_session: int = 10,
     workers: int = 2,
     segments: int = DEFAULT_SEGMENTS,
     step_mm: float = DEFAULT_STEP_MM,

@@ -166,7 +166,7 @@ def make_field(
     plots: int,
     seed: int,
     *,
-    per_session: int = 25,
+    per_session: int = 10,
     spec: FieldSpec = FieldSpec(),
     sensor: SessionSpec = SessionSpec(),
     prefix: str = "F",
