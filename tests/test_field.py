@@ -101,11 +101,12 @@ def test_session_recorded_live_and_scored_by_replay(field: Path) -> None:
         got = saved["ei"]["first_m_prbm"][pid]
         want = float(row["ei_n_mm2"]) if row["ei_n_mm2"] else math.nan
         assert (math.isnan(got) and math.isnan(want)) or got == pytest.approx(want, rel=1e-6)
-    # the SOCEM method recomputed here from the logged peaks: the 5 highest, their mean into the PRBM
+    # the SOCEM method recomputed here from the logged stem maxima: the 5 highest, their mean into the PRBM
     from stemflex.solver import prbm
 
-    for pid, row in live.items():
-        top = sorted((float(v) for v in row["fx_peaks_n"].split(";") if v), reverse=True)[:5]
+    replayed = {r["plot_id"]: r for r in read_rows(field / "replays" / "replay-socem_top5_prbm.csv")}
+    for pid, row in replayed.items():
+        top = sorted((float(v) for v in row["fx_max_peaks_n"].split(";") if v), reverse=True)[:5]
         g = (float(row["length_mm"]), float(row["height_mm"]), float(row["spacing_mm"]))
         want = prbm.solve(*g, beams=int(row["beams"]), fx_peak_n=float(np.mean(top))).ei_nmm2[0]
         assert saved["ei"]["socem_top5_prbm"][pid] == pytest.approx(float(want), rel=1e-12)

@@ -3,10 +3,14 @@ method's settings (`stemflex replay --set ...`, a real subprocess), compare each
 truth (the mean EI of its stems), and tabulate.
 
 Methods (rows of the table):
-- ``socem_top5_prbm``: the SOCEM software's own method, the mean of the 5 highest peaks the daemon
-  logged (the CSV's ``fx_peaks_n``) into the PRBM (`solver.prbm.solve`, the plot's declared geometry);
-- ``first_m_prbm``: the paper's first m = t + 1 - u peaks into the PRBM (`solver.model=prbm`);
+- ``socem_top5_prbm``: the SOCEM software's own method, the mean of the 5 highest stem maxima the
+  daemon logged (the CSV's ``fx_max_peaks_n``, else ``fx_peaks_n``) into the PRBM
+  (`solver.prbm.solve`, the plot's declared geometry);
+- ``sawtooth_prbm``: the closed-form saw-tooth reader (`peaks.reader=drops`), first m, PRBM;
+- ``first_m_prbm``: the paper's first m = t + 1 - u stem values (the release) into the PRBM;
+- ``first_m_prbm_max``: the first m maxima into the PRBM (`solver.peak_value=max`);
 - ``first_m_hifi``: the first m maxima into exact mode (`solver.model=hifi`);
+- ``first_m_auto``: exact mode where its table answers, else the PRBM (`solver.model=auto`);
 - ``trace_prbm``, ``trace_hifi``: the whole-trace fit with each model (`solver.estimator=trace`), where
   this build has that setting (else the row says it is not available);
 - ``live``: the daemon's own plots.csv as written in the field (its default settings).
@@ -39,13 +43,27 @@ class Method:
 
 
 METHODS = (
-    Method("socem_top5_prbm", "SOCEM: mean of the 5 highest peaks, PRBM", replay=False),
-    Method("first_m_prbm", "paper: first m peaks, PRBM", ("solver.model=prbm",)),
+    Method("socem_top5_prbm", "SOCEM: mean of the 5 highest maxima, PRBM", ("solver.model=prbm",)),
+    Method("sawtooth_prbm", "closed-form reader (a 15 % fall per stem), first m, PRBM",
+           ("peaks.reader=drops", "solver.model=prbm")),
+    Method("first_m_prbm", "paper: first m releases, PRBM", ("solver.model=prbm",)),
+    Method("first_m_prbm_max", "first m maxima, PRBM", ("solver.model=prbm", "solver.peak_value=max")),
     Method("first_m_hifi", "first m maxima, exact mode", ("solver.model=hifi",)),
+    Method("first_m_auto", "first m, auto (exact mode inside its table, else PRBM)", ("solver.model=auto",)),
     Method("trace_prbm", "whole-trace fit, PRBM", ("solver.model=prbm", "solver.estimator=trace")),
     Method("trace_hifi", "whole-trace fit, exact mode", ("solver.model=hifi", "solver.estimator=trace")),
     Method("live", "live daemon's plots.csv (default settings)", replay=False),
-)
+)  # fmt: skip
+
+
+def _unavailable(method: Method) -> str:
+    """Why this build cannot run the method ("" when it can)."""
+    if any(s.startswith("solver.estimator=trace") for s in method.sets):
+        try:
+            import stemflex.solver.trace_fit  # noqa: F401
+        except ImportError:
+            return "stemflex.solver.trace_fit is not in this build"
+    return ""
 
 
 @dataclass
@@ -98,7 +116,8 @@ def socem_ei(row: dict[str, str]) -> float:
     """The SOCEM's method on one CSV row: mean of the 5 highest logged peaks into the PRBM."""
     from stemflex.solver import prbm
 
-    peaks = sorted((float(v) for v in row["fx_peaks_n"].split(";") if v), reverse=True)
+    column = "fx_max_peaks_n" if row.get("fx_max_peaks_n") else "fx_peaks_n"
+    peaks = sorted((float(v) for v in row.get(column, "").split(";") if v), reverse=True)
     if not peaks:
         return math.nan
     mean = float(np.mean(peaks[:SOCEM_TOP]))
@@ -124,19 +143,24 @@ def score_field(
     work.mkdir(parents=True, exist_ok=True)
     live_rows = {r["plot_id"]: r for path in live_csvs for r in read_rows(path)}
     ids = [p.plot_id for p in plots]
-    replayed = [m for m in methods if m.replay]
+    replayed = [m for m in methods if m.replay and not _unavailable(m)]
     with ThreadPoolExecutor(max(1, min(jobs, len(replayed)))) as pool:  # each replay is a subprocess
-        futures = {
-            m.name: pool.submit(replay_rows, mcaps, m.sets, work / f"replay-{m.name}.csv") for m in replayed
-        }
-        results = {name: f.result() for name, f in futures.items()}
+        futures = {}  # one replay per distinct setting (the SOCEM method reads the PRBM replay's peaks)
+        for m in replayed:
+            if m.sets not in futures:
+                futures[m.sets] = pool.submit(replay_rows, mcaps, m.sets, work / f"replay-{m.name}.csv")
+        results = {sets: f.result() for sets, f in futures.items()}
     out = []
     for m in methods:
         score = MethodScore(m)
+        if _unavailable(m):
+            score.unavailable = _unavailable(m)
+            out.append(score)
+            continue
         if not m.replay:
             rows = live_rows
         else:
-            got = results[m.name]
+            got = results[m.sets]
             if isinstance(got, str):
                 score.unavailable = got
                 out.append(score)
