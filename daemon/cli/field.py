@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     make.add_argument("--seed", type=int, default=1, help="seed of the design (default 1)")
     make.add_argument("--per-session", type=int, default=10, help="plots per recorded session (default 10)")
     make.add_argument("--workers", type=int, default=2, help="processes for the reference traces (default 2)")
-    make.add_argument("--segments", type=int, default=None, help="segments per stem in the reference (48)")
+    make.add_argument("--segments", type=int, default=None, help="segments per stem in the reference (24)")
     make.add_argument(
         "--stems", type=int, nargs=2, default=None, metavar=("MIN", "MAX"), help="stems per plot (10 40)"
     )
