@@ -7,8 +7,6 @@ equilibrium equations, and the CLI's own file checks.
 """
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -103,19 +101,17 @@ def test_uneven_jacobian_matches_finite_differences() -> None:
     np.testing.assert_allclose(jac, fd, atol=2e-4 * np.max(np.abs(jac)))
 
 
-def _stemflex(*argv: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "stemflex.daemon.cli", *argv], capture_output=True, text=True, timeout=120
-    )
-
-
-def test_simulate_row_file_gives_the_library_peaks(tmp_path: Path) -> None:
+def test_simulate_row_file_gives_the_library_peaks(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     f = tmp_path / "row.csv"
     f.write_text("x_mm,length_mm,ei_nmm2\n0,180,63000\n20,190,80000\n\n600,175,50000\n")
-    proc = _stemflex("simulate", "--row", str(f), "--height", "150", "--segments", "16", "--json")
-    assert proc.returncode == 0, proc.stderr
-    out = json.loads(proc.stdout)
-    sim = simulate_uneven_row([0, 20, 600], [180, 190, 175], [63000, 80000, 50000], 150.0, segments=16)
+    argv = ["simulate", "--row", str(f), "--height", "150", "--segments", "12", "--step", "3.6", "--json"]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    sim = simulate_uneven_row(
+        [0, 20, 600], [180, 190, 175], [63000, 80000, 50000], 150.0, segments=12, max_step_mm=3.6
+    )
     np.testing.assert_allclose(out["fx_peaks"], sim.fx_peaks_n, rtol=1e-8)
     assert out["row"]["x_mm"] == [0.0, 20.0, 600.0] and out["beams"] == 3
 
