@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from concurrent.futures import Executor, Future
+from dataclasses import replace
 from pathlib import Path
 
 from stemflex.daemon.field.design import (
@@ -58,6 +59,13 @@ def make(
             mcap = folder / "sessions" / f"{s.name}.mcap"
             csv = folder / "sessions" / f"{s.name}.plots.csv"
             traces = {k: v.result() if isinstance(v, Future) else v for k, v in futures.items()}
+            failed = {k: t.error for k, t in traces.items() if t.failed}
+            if failed:
+                (folder / "sessions").mkdir(parents=True, exist_ok=True)
+                (folder / "sessions" / f"{s.name}.left_out.json").write_text(json.dumps(failed, indent=1))
+                if progress is not None:
+                    progress(f"{s.name}: {len(failed)} plots left out (the reference found no equilibrium)")
+                s = replace(s, plots=[p for p in s.plots if p.plot_id not in failed])
             if mcap.exists() and csv.exists():
                 out.append(Recording(s.name, mcap, csv))
                 continue
@@ -92,16 +100,24 @@ def score(
     ]  # fmt: skip
     if not sessions:
         raise FileNotFoundError(f"no session of {folder} is recorded yet (run `stemflex field make` first)")
-    plots = all_plots(sessions)
+    left_out: dict[str, str] = {}
+    for s in sessions:
+        path = kept / f"{s.name}.left_out.json"
+        if path.exists():
+            left_out.update(json.loads(path.read_text()))
+    plots = [p for p in all_plots(sessions) if p.plot_id not in left_out]
     mcaps = [folder / "sessions" / f"{s.name}.mcap" for s in sessions]
     csvs = [folder / "sessions" / f"{s.name}.plots.csv" for s in sessions]
     scores = score_field(plots, mcaps, csvs, folder / "replays", methods)
     truth = {p.plot_id: p.truth_ei_nmm2 for p in plots}
     text = table(scores, truth)
+    if left_out:
+        names = ", ".join(left_out)
+        text += f"\n\n{len(left_out)} plot(s) left out: the reference found no equilibrium path ({names})"
     summary = {
         s.method.name: {"unavailable": s.unavailable} if s.unavailable else s.figures(truth) for s in scores
     }
     per_plot = {s.method.name: s.ei for s in scores}
-    record = {"figures": summary, "ei": per_plot, "truth": truth}
+    record = {"figures": summary, "ei": per_plot, "truth": truth, "left_out": left_out}
     (folder / "scores.json").write_text(json.dumps(record, indent=1))
     return scores, truth, text

@@ -35,6 +35,11 @@ class PlotTrace:
     slip_fx_n: np.ndarray  # each stem's force when it went under the bar (release)
     fold_slips: np.ndarray  # stems that snapped at a fold of the path
     seconds: float  # the reference's compute time
+    error: str = ""  # the reference found no equilibrium somewhere: no trace (the plot is left out)
+
+    @property
+    def failed(self) -> bool:
+        return bool(self.error)
 
     def save(self, path: Path) -> None:
         tmp = path.with_suffix(".tmp.npz")
@@ -44,8 +49,9 @@ class PlotTrace:
     @classmethod
     def load(cls, path: Path) -> PlotTrace:
         with np.load(path) as z:
+            error = str(z["error"]) if "error" in z.files else ""
             return cls(*(z[k] for k in ("x_mm", "fx_n", "fx_peaks_n", "slip_fx_n", "fold_slips")),
-                       seconds=float(z["seconds"]))  # fmt: skip
+                       seconds=float(z["seconds"]), error=error)  # fmt: skip
 
 
 def simulate_plot(
@@ -108,7 +114,20 @@ class _Job:
     step_mm: float
 
     def __call__(self) -> PlotTrace:
-        trace = simulate_plot(self.plot, self.segments, self.step_mm)
+        """The trace; where the reference loses the equilibrium path, once more at half the step, then
+        a failed trace (kept in the cache too, so a rerun does not try again)."""
+        from stemflex.solver.hifi_row import RowSolveError
+
+        errors = []
+        for step in (self.step_mm, 0.5 * self.step_mm):
+            try:
+                trace = simulate_plot(self.plot, self.segments, step)
+                break
+            except RowSolveError as exc:
+                errors.append(f"step {step:g} mm: {exc}")
+        else:
+            empty = np.zeros(0)
+            trace = PlotTrace(empty, empty, empty, empty, np.zeros(0, np.int64), 0.0, "; ".join(errors))
         trace.save(self.path)
         return trace
 
