@@ -564,12 +564,20 @@ def _refine_peak(model: RowModel, start: _State, lo: float, hi: float) -> tuple[
     return (x, cache[x]) if x in cache and np.isfinite(opt.fun) else None
 
 
-def _after_release(model: RowModel, released: _State, xb: float, max_step: float) -> _State:
+def _after_release(
+    model: RowModel,
+    released: _State,
+    xb: float,
+    max_step: float,
+    snapped: Callable[[int], None] | None = None,
+) -> _State:
     """Equilibrium at xb once the front stem has gone under the bar.
 
     Newton from the pre-release shapes first; where the rest of the row springs back too far for that,
     follow the bar again from the upright row (frictionless elastic contact: the state does not depend
-    on the path, only on xb).
+    on the path, only on xb). Where even that finds no state before xb, the new front stem has no
+    equilibrium under the bar at xb: it goes under at once too (``snapped(stem)`` is told), and the
+    next one is followed (in rows of close, uneven stems one fold can carry the next stem with it).
     """
     direct = model.equilibrium(released, xb)
     if direct is not None:
@@ -590,7 +598,14 @@ def _after_release(model: RowModel, released: _State, xb: float, max_step: float
             step *= 0.5
             if step < 1e-9:
                 gone = released.front - 1
-                raise RowSolveError(f"no equilibrium after stem {gone} went under at xb = {xb:.6g}")
+                if snapped is None:
+                    raise RowSolveError(f"no equilibrium after stem {gone} went under at xb = {xb:.6g}")
+                snapped(st.front)
+                nxt = model.initial_state()
+                nxt.front = nxt.last = st.front + 1
+                if nxt.front >= model.t:
+                    return nxt
+                return _after_release(model, nxt, xb, max_step, snapped)
             continue
         st, x = res[0], trial
         step = min(max_step, 2.0 * step)
@@ -656,6 +671,16 @@ def run_row(
         peak_u[front] = model.chain_length(state)
         phase.clear()
 
+    def snapped_at(x: float) -> Callable[[int], None]:
+        """A stem that goes under at x together with the one before it (no equilibrium of its own)."""
+
+        def mark(stem: int) -> None:
+            tr.fold_slips.append(stem)
+            slip_xb[stem] = x
+            slip_fx[stem] = 0.0
+
+        return mark
+
     def record(state: _State, x: float, slip: bool = False) -> None:
         records.append((x, state, slip))
         if state.bar_active and state.front < model.t:
@@ -684,7 +709,8 @@ def run_row(
                 close_phase(st.front)
                 if first_only:
                     break
-                st, xb = _after_release(model, model.release_front(slip_state), x_slip, max_step), x_slip
+                released = model.release_front(slip_state)
+                st, xb = _after_release(model, released, x_slip, max_step, snapped_at(x_slip)), x_slip
                 phase.clear()
                 record(st, xb)
                 step = max_step
@@ -704,7 +730,7 @@ def run_row(
             close_phase(st.front)
             if first_only:
                 break
-            st = _after_release(model, model.release_front(st), xb, max_step)
+            st = _after_release(model, model.release_front(st), xb, max_step, snapped_at(xb))
             phase.clear()
             record(st, xb)
             step = max_step
