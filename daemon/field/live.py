@@ -194,13 +194,12 @@ def _drive(session: Session, emulator: object, request: object, control: Path) -
     t0 = emulator.t0  # type: ignore[attr-defined]
     plan = zip(session.plots, motion.start_s, motion.plots, motion.speeds, strict=True)
     for plot, start_s, run, speed in plan:
-        if time.monotonic() > t0 + start_s - 0.1:
+        # tare and open the plot at once in the pause (not just before the bar moves): a busy daemon
+        # that answers late then costs standing time, not the start of the plot's trace
+        if time.monotonic() > t0 + start_s:
             late = time.monotonic() - (t0 + start_s)
             raise RuntimeError(f"the bar reached plot {plot.plot_id} {late:+.2f} s before its start command")
-        if time.monotonic() < t0 + start_s - 1.2:  # a busy daemon may answer late: no tare then
-            _until(t0 + start_s - run.pause_before_s + 0.3)
-            _ask(request, control, "tare")
-        _until(t0 + start_s - 0.6)
+        _ask(request, control, "tare")
         geometry = declared_geometry(plot)
         _ask(request, control, "plot_start", plot_id=plot.plot_id, overrides=geometry)
         _until(t0 + start_s + run.trace.length_mm / speed + 0.3)
