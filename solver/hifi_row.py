@@ -390,6 +390,8 @@ class RowModel:
         below_a = ar < node[:, None]  # angles that move node k of stem A
         below_b = ar < cr.ref[:, None]  # angles that move the reference node of stem B's piece
         sig = cr.slope[:, None]
+        ds_a: float | Array
+        ds_b: float | Array
         if self.uniform_length:
             ds_a = ds_b = ds
         else:

@@ -42,7 +42,7 @@ def make(
     A session whose recording is already in the folder is not recorded again."""
     folder.mkdir(parents=True, exist_ok=True)
     sessions = make_field(plots, seed, per_session=per_session, spec=spec or FieldSpec())
-    meta = {"seed": seed, "plots": plots, "segments": segments, "step_mm": step_mm}
+    meta: dict[str, object] = {"seed": seed, "plots": plots, "segments": segments, "step_mm": step_mm}
     meta.update(sessions_to_json(sessions))
     (folder / "field.json").write_text(json.dumps(meta, indent=1))
     pool = executor or make_executor(workers)

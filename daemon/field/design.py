@@ -23,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -100,14 +101,14 @@ class FieldPlot:
         return out
 
     @classmethod
-    def from_dict(cls, d: dict[str, object]) -> FieldPlot:
+    def from_dict(cls, d: dict[str, Any]) -> FieldPlot:
         return cls(
             plot_id=str(d["plot_id"]),
-            x_mm=tuple(float(v) for v in d["x_mm"]),  # type: ignore[union-attr]
-            length_mm=tuple(float(v) for v in d["length_mm"]),  # type: ignore[union-attr]
-            ei_nmm2=tuple(float(v) for v in d["ei_nmm2"]),  # type: ignore[union-attr]
-            height_mm=float(d["height_mm"]),  # type: ignore[arg-type]
-            speed_mm_s=float(d["speed_mm_s"]),  # type: ignore[arg-type]
+            x_mm=tuple(float(v) for v in d["x_mm"]),
+            length_mm=tuple(float(v) for v in d["length_mm"]),
+            ei_nmm2=tuple(float(v) for v in d["ei_nmm2"]),
+            height_mm=float(d["height_mm"]),
+            speed_mm_s=float(d["speed_mm_s"]),
         )
 
 
@@ -207,9 +208,9 @@ def sessions_to_json(sessions: list[Session]) -> dict[str, object]:
     }
 
 
-def sessions_from_json(data: dict[str, object]) -> list[Session]:
+def sessions_from_json(data: dict[str, Any]) -> list[Session]:
     out = []
-    for s in data["sessions"]:  # type: ignore[union-attr]
+    for s in data["sessions"]:
         plots = [FieldPlot.from_dict(p) for p in s["plots"]]
         out.append(Session(s["name"], plots, s["noise_n"], s["zero_n"], s["drift_n_per_s"], s["seed"]))
     return out

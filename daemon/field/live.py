@@ -104,7 +104,7 @@ def _ask(request: object, control: Path, cmd: str, **fields: object) -> dict[str
 
     for attempt in range(4):
         try:
-            return request(control, cmd, timeout_s=30.0, **fields)  # type: ignore[operator,no-any-return]
+            return request(control, cmd, timeout_s=30.0, **fields)  # type: ignore[operator]
         except ControlError as exc:
             if "did not take" not in str(exc) or attempt == 3:
                 raise

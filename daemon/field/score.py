@@ -59,9 +59,9 @@ METHODS = (
 def _unavailable(method: Method) -> str:
     """Why this build cannot run the method ("" when it can)."""
     if any(s.startswith("solver.estimator=trace") for s in method.sets):
-        try:
-            import stemflex.solver.trace_fit  # noqa: F401
-        except ImportError:
+        from importlib.util import find_spec
+
+        if find_spec("stemflex.solver.trace_fit") is None:
             return "stemflex.solver.trace_fit is not in this build"
     return ""
 

@@ -43,15 +43,18 @@ class PlotTrace:
 
     def save(self, path: Path) -> None:
         tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, **{k: np.asarray(v) for k, v in self.__dict__.items()})
+        arrays: dict[str, Any] = {k: np.asarray(v) for k, v in self.__dict__.items()}
+        np.savez(tmp, **arrays)
         os.replace(tmp, path)
 
     @classmethod
     def load(cls, path: Path) -> PlotTrace:
         with np.load(path) as z:
             error = str(z["error"]) if "error" in z.files else ""
-            return cls(*(z[k] for k in ("x_mm", "fx_n", "fx_peaks_n", "slip_fx_n", "fold_slips")),
-                       seconds=float(z["seconds"]), error=error)  # fmt: skip
+            return cls(
+                z["x_mm"], z["fx_n"], z["fx_peaks_n"], z["slip_fx_n"], z["fold_slips"],
+                seconds=float(z["seconds"]), error=error,
+            )  # fmt: skip
 
 
 def simulate_plot(
