@@ -52,7 +52,7 @@ METHODS = (
     Method("first_m_auto", "first m, auto (exact mode inside its table, else PRBM)", ("solver.model=auto",)),
     Method("trace_prbm", "whole-trace fit, PRBM", ("solver.model=prbm", "solver.estimator=trace")),
     Method("trace_hifi", "whole-trace fit, exact mode", ("solver.model=hifi", "solver.estimator=trace")),
-    Method("live", "live daemon's plots.csv (default settings)", replay=False),
+    Method("live", "live daemon's plots.csv (its default settings)", replay=False),
 )  # fmt: skip
 
 
