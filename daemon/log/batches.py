@@ -15,8 +15,16 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
+from mcap.opcode import Opcode
 from stemflex.daemon.log import topics as topics
-from stemflex.daemon.log.reader import ChannelInfo, Converter, Input, McapScan, input_converter
+from stemflex.daemon.log.reader import (
+    MESSAGE_HEADER_BYTES,
+    ChannelInfo,
+    Converter,
+    Input,
+    McapScan,
+    input_converter,
+)
 from stemflex.drivers.record_batch import RecordBatch
 
 # an MCAP message record's header: opcode, record length, channel, sequence, log and publish time
@@ -24,8 +32,9 @@ _MESSAGE_HEAD = np.dtype(
     [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log_time", "<u8"),
      ("publish_time", "<u8")]
 )  # fmt: skip
-_HEAD = _MESSAGE_HEAD.itemsize  # 31
-_OP_MESSAGE = 5
+_HEAD = _MESSAGE_HEAD.itemsize
+assert _HEAD == MESSAGE_HEADER_BYTES
+_OP_MESSAGE = Opcode.MESSAGE
 _RAW = object()  # marks a raw record found by the record-by-record walk
 
 

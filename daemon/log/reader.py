@@ -17,7 +17,6 @@ import fnmatch
 import json
 import mmap
 import struct
-import zlib
 from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
@@ -25,18 +24,25 @@ from pathlib import Path
 from typing import Any
 
 from mcap.data_stream import ReadDataStream
-from mcap.records import Channel, Metadata, Schema
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Metadata, Schema
+from mcap.stream_reader import get_chunk_data_stream
+from mcap.writer import MCAP0_MAGIC
 from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.control_events import ControlEvent, ControlEventError
 from stemflex.drivers.acquisition import Gap
 from stemflex.drivers.records import CanFlags, RawRecord, RecordKind
 
-MAGIC = b"\x89MCAP0\r\n"
-_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
-_OP_MESSAGE_INDEX, _OP_METADATA, _OP_DATA_END = 7, 0x0C, 0x0F
-_KNOWN_OPS = frozenset(range(1, 0x10))
-_REC = struct.Struct("<BQ")
+# Framing constants and record parsing come from the mcap package; what is here is the speed layer
+# (fixed-layout headers unpacked with struct, no per-record objects) and the recovery layer (resync).
+MAGIC = MCAP0_MAGIC
+_OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL = Opcode.FOOTER, Opcode.SCHEMA, Opcode.CHANNEL
+_OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = Opcode.MESSAGE, Opcode.CHUNK, Opcode.MESSAGE_INDEX
+_OP_METADATA, _OP_DATA_END = Opcode.METADATA, Opcode.DATA_END
+_KNOWN_OPS = frozenset(int(op) for op in Opcode)
+_REC = struct.Struct("<BQ")  # every record: opcode, body length
 _RECMSG = struct.Struct("<BQHIQQ")  # a record header and, for a message, its fixed fields
+MESSAGE_HEADER_BYTES = _RECMSG.size  # what a message record adds to its payload (31 bytes)
 _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
 _U64 = struct.Struct("<Q")
 _MAX_COMPRESSION_NAME = 16
@@ -132,20 +138,6 @@ def _as_message(info: ChannelInfo) -> Converter:
         return RecordedMessage(info, log_time, publish_time, buf[start:end])
 
     return convert
-
-
-def _decompress(compression: str, data: bytes, size: int) -> bytes:
-    if compression == "":
-        return data
-    if compression == "zstd":
-        import zstandard
-
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame
-
-        return lz4.frame.decompress(data)
-    raise ValueError(f"unknown compression {compression!r}")
 
 
 class McapScan:
@@ -405,23 +397,18 @@ def _has_footer(buf: mmap.mmap, size: int) -> bool:
 
 
 def _chunk_records(buf: mmap.mmap, start: int, end: int) -> bytes:
-    """The chunk's uncompressed records; raises on bad compression, size or CRC."""
-    _s, _e, usize, crc, clen = _CHUNK_HEAD.unpack_from(buf, start)
-    if clen > _MAX_COMPRESSION_NAME:
-        raise ValueError(f"compression name of {clen} bytes")
-    p = start + _CHUNK_HEAD.size
-    compression = bytes(buf[p : p + clen]).decode()
-    p += clen
-    (dlen,) = _U64.unpack_from(buf, p)
-    p += 8
-    if p + dlen != end:
-        raise ValueError(f"chunk data length {dlen} does not fit the record")
-    data = _decompress(compression, buf[p : p + dlen], usize)
-    if len(data) != usize:
-        raise ValueError(f"chunk holds {len(data)} bytes, header says {usize}")
-    if crc and zlib.crc32(data) != crc:
-        raise ValueError("chunk CRC mismatch")
-    return data
+    """The chunk's uncompressed records (the mcap package parses and decompresses the chunk and
+    checks its CRC); raises on bad framing, compression, size or CRC."""
+    if _CHUNK_HEAD.unpack_from(buf, start)[4] > _MAX_COMPRESSION_NAME:  # garbage: do not read it
+        raise ValueError("compression name too long")
+    body = ReadDataStream(BytesIO(buf[start:end]))
+    chunk = Chunk.read(body)
+    if body.count != end - start:
+        raise ValueError(f"chunk data of {len(chunk.data)} bytes does not fit the record")
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    if size != chunk.uncompressed_size:
+        raise ValueError(f"chunk holds {size} bytes, header says {chunk.uncompressed_size}")
+    return stream.read(size)
 
 
 def _resync(buf: mmap.mmap, pos: int, size: int) -> int | None:

@@ -16,12 +16,14 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mcap.opcode import Opcode
 from mcap.writer import CompressionType, Writer
 from stemflex.config.errors import StemflexError
 from stemflex.daemon.log import topics as topics
 from stemflex.daemon.log.reader import MAGIC, ChannelInfo, Damage, McapScan
 
 log = logging.getLogger(__name__)
+_FOOTER_RECORD = 1 + 8 + 8 + 8 + 4  # the footer record: opcode, length, summary start, offset start, crc
 
 
 @dataclass
@@ -71,14 +73,14 @@ def is_complete(path: Path | str) -> bool:
     path = Path(path)
     try:
         size = path.stat().st_size
-        if size < 2 * len(MAGIC) + 9 + 20:
+        if size < 2 * len(MAGIC) + _FOOTER_RECORD:
             return False
         with open(path, "rb") as fh:
-            fh.seek(size - len(MAGIC) - 29)
+            fh.seek(size - len(MAGIC) - _FOOTER_RECORD)
             tail = fh.read()
     except OSError:
         return False
-    return tail[-len(MAGIC) :] == MAGIC and tail[0] == 0x02
+    return tail[-len(MAGIC) :] == MAGIC and tail[0] == Opcode.FOOTER
 
 
 class FileInUse(StemflexError, OSError):

@@ -27,14 +27,39 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 from stemflex.config.recording import RecordingSettings
 from stemflex.daemon.log import topics as topics
+from stemflex.daemon.log.reader import MESSAGE_HEADER_BYTES
 from stemflex.daemon.log.topics import JsonTopic
 from stemflex.drivers.records import RawRecord
 
 log = logging.getLogger(__name__)
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-# bytes a message adds to a chunk besides its payload (opcode, length, channel, seq, two times)
-_MESSAGE_OVERHEAD = 1 + 8 + 2 + 4 + 8 + 8
+
+
+class _CountedFile:
+    """The file as the mcap Writer sees it, counting the bytes it writes: the file's size is known
+    without a system call, and a chunk closed by the Writer shows as bytes written."""
+
+    def __init__(self, fh: Any) -> None:
+        self.fh = fh
+        self.written = 0
+
+    def write(self, data: Any) -> int:
+        n = self.fh.write(data)
+        self.written += len(data)
+        return n
+
+    def tell(self) -> int:
+        return self.fh.tell()
+
+    def flush(self) -> None:
+        self.fh.flush()
+
+    def fileno(self) -> int:
+        return self.fh.fileno()
+
+    def close(self) -> None:
+        self.fh.close()
 
 
 def software_metadata() -> dict[str, str]:
@@ -68,6 +93,7 @@ class LogWriter:
         self._lock = threading.Lock()
         self._writer: Writer | None = None
         self._fh: Any = None
+        self._out = _CountedFile(None)
         self._path: Path | None = None
         self._files: list[Path] = []
         self._healthy = True
@@ -221,10 +247,12 @@ class LogWriter:
     def _added(self, nbytes: int) -> None:
         self.messages += 1
         self._dirty = True
-        self._pending_bytes += nbytes + _MESSAGE_OVERHEAD
-        if self._pending_bytes >= self.settings.chunk_bytes:  # the mcap writer closed the chunk
+        written = self._out.written
+        if written != self._file_bytes:  # the mcap Writer closed the chunk (with this message in it)
+            self._file_bytes = written
             self._pending_bytes = 0
-            self._file_bytes = self._fh.tell()
+        else:  # still in the open chunk: its size, uncompressed
+            self._pending_bytes += nbytes + MESSAGE_HEADER_BYTES
 
     def _due_for_rotation(self) -> bool:
         """Checked *before* each message, so a message and whatever the pipeline makes of it land in
@@ -303,8 +331,9 @@ class LogWriter:
             fh = open(path, "xb", buffering=256 * 1024)  # noqa: SIM115 (lives as long as the file)
             # advisory lock while writing: `stemflex recover` refuses a file that is still being written
             fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            out = _CountedFile(fh)
             writer = Writer(
-                fh,
+                out,
                 chunk_size=self.settings.chunk_bytes,
                 compression=_COMPRESSION[self.settings.compression],
             )
@@ -327,14 +356,14 @@ class LogWriter:
         except OSError as exc:
             self._fail(f"cannot start {path}: {exc}")
             return
-        self._fh, self._writer, self._path = fh, writer, path
+        self._fh, self._out, self._writer, self._path = fh, out, writer, path
         self._files.append(path)
         self._channels = {}
         self._channel_table = {}
         self._sequence += 1
         self._file_opened_mono = time.monotonic()
         self._pending_bytes = 0
-        self._file_bytes = fh.tell()
+        self._file_bytes = out.written
         log.info("recording to %s", path)
 
     def _finish_file(self) -> None:
@@ -381,7 +410,7 @@ class LogWriter:
                 return None
             self._dirty = False
             self._pending_bytes = 0
-            self._file_bytes = self._fh.tell()
+            self._file_bytes = self._out.written
             return fd
 
     def _fsync_dup(self, fd: int) -> None:

@@ -1,0 +1,139 @@
+"""Sessions recorded by the live daemon for the replay benchmarks, cached in a work folder.
+
+`stemflex run --profile can` as a real subprocess (tests/daemon_harness.py) reads an SLCAN adapter
+emulated on a pty (python-can's ``slcan`` interface) at 2 kHz force + 2 kHz encoder frames; a plot
+is started every 4 s through the control CLI (8 stems of the reference curve, 500 mm/s, 0.02 N
+noise) and ended after its travel. The MCAP file the daemon wrote is kept as
+``<work>/<name>.mcap``; a later run finds it there and records nothing (delete it to re-record).
+
+``hour_from_live`` makes hourly files out of a live recording: its recorded raw frames, control
+events and gaps, repeated back to back with their host times shifted (the LogWriter writes them as
+the daemon does, raw first); every frame in them is one the live daemon received.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_WORK = ROOT / "benchmarks" / ".work"
+RATE_HZ, SPEED_MM_S, NOISE_N, PERIOD_S = 2000.0, 500.0, 0.02, 4.0
+
+
+def _trace():
+    from stemflex.drivers.emulators.trace import Trace
+    from stemflex.solver.curve import force_curve
+
+    return Trace.from_curve(force_curve(180.0, 160.0, 25.0, 8, 2.0e5))
+
+
+def record_live(name: str, seconds: float, work: Path = DEFAULT_WORK, seed: int = 1) -> Path:
+    """``<work>/<name>.mcap``: a ``seconds`` long CAN session recorded by the live daemon (cached)."""
+    out = work / f"{name}.mcap"
+    if out.is_file():
+        return out
+    sys.path.insert(0, str(ROOT / "tests"))
+    from daemon_harness import Daemon
+    from stemflex.drivers.emulators.player import PlayerConfig
+    from stemflex.drivers.emulators.slcan import SlcanEmulator
+    from stemflex.drivers.emulators.trace import PlotRun
+
+    trace = _trace()
+    travel_s = float(trace.x_mm[-1] - trace.x_mm[0]) / SPEED_MM_S
+    plots = int(seconds // PERIOD_S)
+    runs = [PlotRun(trace, pause_before_s=PERIOD_S - travel_s) for _ in range(plots)]
+    config = PlayerConfig(rate_hz=RATE_HZ, speed_mm_s=SPEED_MM_S, noise_n=NOISE_N, seed=seed)
+    emulator = SlcanEmulator(runs, config, keep_log=False)
+    work.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=work) as tmp:
+        folder = Path(tmp)
+        settings = folder / "stemflex.toml"
+        settings.write_text(
+            "[plots]\nlength_mm = 180.0\nheight_mm = 160.0\nspacing_mm = 25.0\nidle_end_s = 0\n"
+        )
+        port = emulator.start()
+        try:
+            with Daemon(folder, ["--config", str(settings), "--profile", "can", "--port", port]) as daemon:
+                daemon.start()
+                motion = emulator.frames.player.motion
+                for k, start_s in enumerate(motion.start_s):
+                    _sleep_until(emulator.t0 + start_s - 0.5)
+                    daemon.cli("plot", "start", f"{name}-P{k + 1:03d}", "--beams", "8")
+                    _sleep_until(emulator.t0 + start_s + travel_s + 0.3)
+                    daemon.cli("plot", "end")
+                _sleep_until(emulator.t0 + seconds)
+                rc, _ = daemon.terminate()
+                if rc != 0:
+                    raise RuntimeError(f"daemon exited {rc}:\n{daemon.output()}")
+        finally:
+            emulator.stop()
+        [mcap] = sorted(daemon.data_dir.glob("*.mcap"))
+        tmp_out = out.with_suffix(".mcap.tmp")
+        shutil.copyfile(mcap, tmp_out)
+        tmp_out.replace(out)
+    return out
+
+
+def _sleep_until(t_mono: float) -> None:
+    delay = t_mono - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
+
+
+def hour_from_live(source: Path, out_dir: Path, hours_s: float = 3600.0) -> Path:
+    """One file of ``hours_s`` seconds: the live recording's inputs repeated, re-timed (cached)."""
+    out = out_dir / f"{source.stem}-hour.mcap"
+    if out.is_file():
+        return out
+    from stemflex.config.recording import RecordingSettings
+    from stemflex.daemon.log import topics
+    from stemflex.daemon.log.reader import McapScan, read_metadata
+    from stemflex.daemon.log.writer import LogWriter
+    from stemflex.drivers.records import RawRecord
+
+    inputs = []
+    scan = McapScan(source)
+    for msg in scan.messages(["/raw/*", topics.CONTROL.name, topics.GAP.name]):
+        inputs.append(msg)
+    first, last = inputs[0].log_time_ns, inputs[-1].log_time_ns
+    span = last - first + 250_000  # one 4 kHz frame interval between the copies
+    copies = max(1, round(hours_s * 1e9 / span))
+    kept = ("settings", "software", "calibration")
+    metadata = {k: v for k, v in read_metadata(source).items() if k in kept}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
+        recording = RecordingSettings(rotate_bytes=2**50, rotate_s=1e12, file_prefix="hour")
+        writer = LogWriter(recording, Path(tmp), metadata, flusher=False)
+        json_topics = {topics.CONTROL.name: topics.CONTROL, topics.GAP.name: topics.GAP}
+        for k in range(copies):
+            shift = k * span
+            for msg in inputs:
+                if msg.topic.startswith("/raw/"):
+                    r = RawRecord.decode(msg.data)
+                    mono, wall = r.host_mono_ns + shift, r.host_wall_ns + shift
+                    moved = RawRecord(r.kind, mono, wall, r.data, r.can_id, r.dlc, r.flags)
+                    writer.write_raw(msg.topic.removeprefix("/raw/"), moved)
+                else:
+                    message = topics.decode_json(msg.data)
+                    for key in ("t_mono_ns", "start_mono_ns", "end_mono_ns"):
+                        if isinstance(message.get(key), int):
+                            message[key] += shift
+                    for key in ("t_wall_ns",):
+                        if isinstance(message.get(key), int):
+                            message[key] += shift
+                    if message.get("plot_id"):
+                        message["plot_id"] = f"{message['plot_id']}-h{k:02d}"
+                    writer.write_json(json_topics[msg.topic], message, msg.log_time_ns + shift)
+        writer.close()
+        [made] = writer.files
+        made.replace(out)
+    return out
+
+
+if __name__ == "__main__":
+    for path in (record_live("live60", 60.0), record_live("live20", 20.0, seed=2)):
+        print(path, f"{path.stat().st_size / 1e6:.1f} MB")
