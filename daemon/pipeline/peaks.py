@@ -15,8 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import find_peaks
 from stemflex.config.processing import PeakSettings
+from stemflex.daemon.pipeline.peak_finding import find_peaks_prominent
 
 _MAD_TO_SIGMA = 1.482602218505602  # 1 / Phi^-1(3/4): MAD of a normal variable -> its sigma
 _SECOND_DIFF_GAIN = np.sqrt(6.0)  # std of x[i-1] - 2 x[i] + x[i+1] for white noise of std 1
@@ -127,7 +127,7 @@ def find_stem_peaks(
     # the end of a row count as well as the equal ones.
     reach_mm = min_mm
     top_mm = np.maximum.accumulate(x)
-    candidates, _ = find_peaks(fx, prominence=max(3.0 * noise, np.finfo(float).tiny))
+    candidates = find_peaks_prominent(fx, max(3.0 * noise, np.finfo(float).tiny))
     if candidates.size:
         ends = _forward_ends(top_mm, candidates, reach_mm)
         candidates = candidates[fx[candidates] - _window_min(fx, candidates, ends) >= prominence]
