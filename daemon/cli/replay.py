@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
 from stemflex.daemon.cli import CommandError
+from stemflex.daemon.compute.executor import CLUSTER_ENV
 
 if TYPE_CHECKING:
     from stemflex.daemon.replay.reprocess import SettingsChange
@@ -18,7 +20,14 @@ HELP = "reprocess MCAP logs through the same pipeline as live (recorded settings
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("files", nargs="+", type=Path, metavar="FILE", help="MCAP logs (rotated files chain)")
+    parser.add_argument(
+        "files", nargs="*", type=Path, metavar="FILE",
+        help="MCAP logs, folders (searched recursively) or quoted glob patterns; rotated files chain",
+    )
+    parser.add_argument(
+        "--manifest", action="append", default=[], type=Path, metavar="LIST",
+        help="a file listing logs, folders or patterns, one per line; repeatable",
+    )
     parser.add_argument("--config", type=Path, help="TOML settings merged over the recorded ones")
     parser.add_argument(
         "--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
@@ -33,8 +42,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--mcap-dir", type=Path, metavar="DIR",
         help="also write a new log per recording here: its inputs and the reprocessed outputs",
     )
-    parser.add_argument("--jobs", "-j", type=int, default=1, help="recordings replayed in parallel")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+    parser.add_argument(
+        "--jobs", "-j", type=int, default=None, help="recordings replayed in parallel (default: the cores)"
+    )
+    parser.add_argument(
+        "--cluster", metavar="tcp://HOST:PORT", default=os.environ.get(CLUSTER_ENV) or None,
+        help=f"run the recordings on this Dask scheduler (default: ${CLUSTER_ENV}; needs stemflex[cluster])",
+    )
+    parser.add_argument(
+        "--no-resume", action="store_true",
+        help="with -o: start over instead of reusing the results an interrupted run committed",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress line even on a terminal")
+    parser.add_argument(
+        "--progress", action="store_true", help="progress lines on stderr also when it is not a terminal"
+    )
     parser.add_argument("--summary-json", type=Path, help="also write the summary as JSON to this file")
     parser.add_argument(
         "--realtime", action="store_true",
@@ -49,20 +71,42 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 class ProgressBar:
-    """One self-rewriting line on stderr: percent of bytes, MB/s; silent when not a terminal."""
+    """Progress on stderr: percent of bytes, files done, records/s and time left. On a terminal one
+    self-rewriting line (at most every 0.2 s); elsewhere (``enabled=True``) a line every 5 s."""
 
-    def __init__(self, total_bytes: int, stream: IO[str] | None = None, enabled: bool | None = None) -> None:
+    def __init__(
+        self, total_bytes: int, stream: IO[str] | None = None, enabled: bool | None = None, files: int = 0
+    ) -> None:
         self.stream = stream or sys.stderr
-        self.enabled = self.stream.isatty() if enabled is None else enabled
+        self.tty = self.stream.isatty()
+        self.enabled = self.tty if enabled is None else enabled
         self.total = max(total_bytes, 1)
-        self.done = 0
+        self.files = files
+        self.files_done = 0
+        self.streamed = 0  # bytes read by replays in this process
+        self.finished_bytes = 0  # bytes of the recordings finished
+        self.records = 0  # raw records of the recordings finished
         self.started = time.perf_counter()
         self._last_draw = 0.0
+        self._period = 0.2 if self.tty else 5.0
+
+    @property
+    def done(self) -> int:
+        return max(self.streamed, self.finished_bytes)
 
     def __call__(self, nbytes: int) -> None:
-        self.done += nbytes
+        self.streamed += nbytes
+        self._maybe_draw()
+
+    def recording_done(self, files: int, nbytes: int, records: int) -> None:
+        self.files_done += files
+        self.finished_bytes += nbytes
+        self.records += records
+        self._maybe_draw()
+
+    def _maybe_draw(self) -> None:
         now = time.perf_counter()
-        if self.enabled and (now - self._last_draw >= 0.1 or self.done >= self.total):
+        if self.enabled and (now - self._last_draw >= self._period or self.done >= self.total):
             self._last_draw = now
             self._draw(now)
 
@@ -70,14 +114,27 @@ class ProgressBar:
         frac = min(self.done / self.total, 1.0)
         width = 30
         bar = "#" * int(frac * width) + "-" * (width - int(frac * width))
-        rate = self.done / max(now - self.started, 1e-9) / 1e6
-        self.stream.write(f"\rreplay [{bar}] {frac * 100:5.1f}% {rate:6.1f} MB/s")
+        elapsed = max(now - self.started, 1e-9)
+        byte_rate = self.done / elapsed
+        parts = [f"replay [{bar}] {frac * 100:5.1f}%"]
+        if self.files:
+            parts.append(f"{self.files_done}/{self.files} files")
+        if self.records and self.finished_bytes:
+            parts.append(f"{self.records / self.finished_bytes * byte_rate:,.0f} records/s")
+        else:
+            parts.append(f"{byte_rate / 1e6:6.1f} MB/s")
+        if 0 < self.done < self.total:
+            left = (self.total - self.done) / byte_rate
+            parts.append(f"{int(left // 60)}:{int(left % 60):02d} left")
+        line = ", ".join(parts)
+        self.stream.write(f"\r{line}" if self.tty else line + "\n")
         self.stream.flush()
 
     def close(self) -> None:
         if self.enabled:
             self._draw(time.perf_counter())
-            self.stream.write("\n")
+            if self.tty:
+                self.stream.write("\n")
             self.stream.flush()
 
 
@@ -129,6 +186,12 @@ def _print_summary(summary: dict) -> None:
         if rec["rejected"]:
             rejected = ", ".join(f"{k} {v}" for k, v in rec["rejected"].items())
             print(f"  rejected records: {rejected}", file=err)
+    damaged = [rec for rec in summary["per_recording"] if rec["damaged"] or rec["error"]]
+    if damaged:
+        print(f"damaged or failed: {len(damaged)} of {summary['recordings']} recordings", file=err)
+        for rec in damaged:
+            what = rec["error"] or "; ".join(r.splitlines()[0] for r in rec["reports"]) or "damaged"
+            print(f"  {', '.join(rec['files'])}: {what}", file=err)
     rate = summary["records_per_s"]
     print(
         f"replayed {summary['recordings']} recordings: {summary['plots']} plots, "
@@ -139,21 +202,24 @@ def _print_summary(summary: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from stemflex.daemon.compute.executor import ExecutorError
+    from stemflex.daemon.replay.archive import ArchiveError, expand_inputs
     from stemflex.daemon.replay.reprocess import (
         ReplaySettingsError,
         SettingsChange,
-        group_recordings,
         parse_overrides,
-        replay_many,
-        write_rows_csv,
     )
 
-    for f in args.files:
-        if not f.is_file():
-            raise CommandError(f"no such file: {f}")
+    try:
+        files = expand_inputs(args.files, args.manifest)
+    except ArchiveError as exc:
+        raise CommandError(str(exc)) from None
+    if not files:
+        raise CommandError("no logs to replay: give files, folders, patterns or --manifest")
+    args.files = files
     if args.config is not None and not args.config.is_file():
         raise CommandError(f"no such settings file: {args.config}")
-    if args.jobs < 1:
+    if args.jobs is not None and args.jobs < 1:
         raise CommandError("--jobs must be at least 1")
     change = SettingsChange(args.config, tuple(args.sets), tuple(args.overrides))
     try:
@@ -162,22 +228,63 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(str(exc)) from None
     if args.realtime:
         return _realtime(args, change)
-    recordings = group_recordings(args.files)
-    total = sum(f.stat().st_size for f in args.files)
-    progress = ProgressBar(total, enabled=False if args.no_progress else None)
-    started = time.perf_counter()
     try:
-        if args.mcap_dir is not None:
-            args.mcap_dir.mkdir(parents=True, exist_ok=True)
-        results = replay_many(recordings, change, args.jobs, progress, args.mcap_dir)
+        return _replay(args, change)
     except ReplaySettingsError as exc:
         raise CommandError(str(exc)) from None
+    except ExecutorError as exc:
+        raise CommandError(str(exc)) from None
+
+
+def _replay(args: argparse.Namespace, change: SettingsChange) -> int:
+    """The recordings through the pipeline (resumable with -o), then the CSV and the summary."""
+    from stemflex.daemon.compute.executor import default_jobs
+    from stemflex.daemon.replay.journal import ReplayJournal, journal_dir, recording_key
+    from stemflex.daemon.replay.reprocess import ReplayResult, group_recordings, replay_many, write_rows_csv
+
+    recordings = group_recordings(args.files)
+    total = sum(f.stat().st_size for f in args.files)
+    enabled = False if args.no_progress else (True if args.progress else None)
+    progress = ProgressBar(total, enabled=enabled, files=len(args.files))
+    jobs = default_jobs() if args.jobs is None else args.jobs
+    if args.mcap_dir is not None:
+        args.mcap_dir.mkdir(parents=True, exist_ok=True)
+    journal = ReplayJournal(journal_dir(args.output)) if args.output is not None else None
+    if journal is not None and args.no_resume:
+        journal.remove()
+    keys = [recording_key(r, change, args.mcap_dir) for r in recordings] if journal else []
+    results: list[ReplayResult | None] = [None] * len(recordings)
+    if journal is not None:
+        for i, key in enumerate(keys):
+            results[i] = journal.load(key)
+    resumed = [i for i, r in enumerate(results) if r is not None]
+    for i in resumed:
+        r = results[i]
+        assert r is not None
+        progress.recording_done(len(r.files), r.bytes, r.records)
+    if resumed:
+        print(f"resuming: {len(resumed)} of {len(recordings)} recordings already replayed", file=sys.stderr)
+
+    def done(index: int, result: ReplayResult) -> None:
+        results[index] = result
+        if journal is not None and not result.error:
+            journal.commit(keys[index], result)
+        progress.recording_done(len(result.files), result.bytes, result.records)
+
+    started = time.perf_counter()
+    try:
+        replay_many(
+            recordings, change, jobs, progress, args.mcap_dir, cluster=args.cluster, done=done, skip=resumed
+        )
     finally:
         progress.close()
     seconds = time.perf_counter() - started
-    rows = [row for r in results for row in r.rows]
+    finished = [r for r in results if r is not None]
+    rows = [row for r in finished for row in r.rows]
     if args.output is not None:
         write_rows_csv(rows, args.output)
+        if journal is not None:
+            journal.remove()
     else:
         try:
             from stemflex.daemon.results.plots_csv import write_rows
@@ -185,10 +292,8 @@ def run(args: argparse.Namespace) -> int:
             write_rows(rows, sys.stdout)
             sys.stdout.flush()
         except BrokenPipeError:  # piped into `head`: the reader left
-            import os
-
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-    summary = _summary(results, seconds)
+    summary = _summary(finished, seconds)
     _print_summary(summary)
     if args.summary_json is not None:
         args.summary_json.write_text(json.dumps(summary, indent=2) + "\n")

@@ -34,6 +34,10 @@ _MESSAGE_HEAD = np.dtype(
 )  # fmt: skip
 _HEAD = _MESSAGE_HEAD.itemsize
 assert _HEAD == MESSAGE_HEADER_BYTES
+# what the fast path gathers of each message header: all but the sequence and the publish time
+_GATHERED = np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("log_time", "<u8")])
+_GATHER = np.concatenate([np.arange(0, 11), np.arange(15, 23)])
+_PUBLISH = np.dtype("<u8")
 _OP_MESSAGE = Opcode.MESSAGE
 _RAW = object()  # marks a raw record found by the record-by-record walk
 
@@ -122,9 +126,8 @@ class _BatchReader:
                 convert = selected[ch]
                 assert convert is not None
                 try:
-                    yield convert(
-                        records, int(starts[k]), int(ends[k]), int(log_times[k]), int(head["publish_time"][k])
-                    )
+                    publish = int(np.frombuffer(records, _PUBLISH, 1, int(offsets[k]) + 23)[0])
+                    yield convert(records, int(starts[k]), int(ends[k]), int(log_times[k]), publish)
                 except ValueError as exc:
                     self._rejected(scan.channels[ch].topic, exc)
 
@@ -151,7 +154,7 @@ class _BatchReader:
         if offsets[-1] + _HEAD > len(records):
             return None
         u8 = np.frombuffer(records, np.uint8)
-        head = u8[offsets[:, None] + np.arange(_HEAD)].view(_MESSAGE_HEAD)[:, 0]
+        head = u8[offsets[:, None] + _GATHER].view(_GATHERED)[:, 0]
         ends = offsets + 9 + head["length"].astype(np.int64)
         if np.any(head["op"] != _OP_MESSAGE) or np.any(head["channel"] != channels):
             return None

@@ -201,11 +201,12 @@ class LogWriter:
                 channel = self._channels.get(key)
                 if channel is None:
                     channel = new_channel()
+                before = self._out.written
                 self._writer.add_message(channel, log_time_ns, data, publish_time_ns)
             except OSError as exc:
                 self._fail(f"write error: {exc}")
                 return
-            self._added(len(data))
+            self._added(len(data), self._out.written != before)
 
     def set_metadata(self, name: str, values: dict[str, str]) -> None:
         """Add or replace a metadata record (e.g. calibration after a tare): written now and in every
@@ -244,12 +245,11 @@ class LogWriter:
         return _McapLogHandler(self, level)
 
     # ----- internals (called with the lock held)
-    def _added(self, nbytes: int) -> None:
+    def _added(self, nbytes: int, chunk_closed: bool) -> None:
         self.messages += 1
         self._dirty = True
-        written = self._out.written
-        if written != self._file_bytes:  # the mcap Writer closed the chunk (with this message in it)
-            self._file_bytes = written
+        if chunk_closed:  # the mcap Writer closed the chunk (with this message in it)
+            self._file_bytes = self._out.written
             self._pending_bytes = 0
         else:  # still in the open chunk: its size, uncompressed
             self._pending_bytes += nbytes + MESSAGE_HEADER_BYTES

@@ -14,8 +14,7 @@ import json
 import logging
 import time
 import tomllib
-from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Collection, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -211,11 +210,12 @@ def group_recordings(paths: Sequence[Path]) -> list[list[Path]]:
     """Files that continue one another (``clock.previous_file`` of the next names the previous)
     replay as one recording, so a plot that spans a rotation is one plot; others stand alone."""
     paths = [Path(p) for p in paths]
+    known = set(paths)
     previous: dict[Path, Path] = {}
     for p in paths:
         prev = read_metadata(p).get(topics.METADATA_CLOCK, {}).get("previous_file", "")
         candidate = p.with_name(prev) if prev else None
-        if candidate is not None and candidate in paths and candidate != p:
+        if candidate is not None and candidate in known and candidate != p:
             previous[p] = candidate
     following = {prev: p for p, prev in previous.items()}
     groups: list[list[Path]] = []
@@ -390,27 +390,26 @@ def _logging_inputs(
     return raw, control, gap
 
 
-# ----- many recordings, in parallel
-_worker_queue: Any = None
+# ----- many recordings: this process, a local pool or a Dask cluster (stemflex.daemon.compute)
+@dataclass(frozen=True)
+class ReplayJob:
+    """One recording to replay, as sent to a worker (picklable)."""
+
+    files: tuple[Path, ...]
+    change: SettingsChange = SettingsChange()
+    mcap_dir: Path | None = None
 
 
-def _init_worker(progress_queue: Any) -> None:
-    global _worker_queue
-    _worker_queue = progress_queue
-
-
-def _job(files: list[Path], change: SettingsChange, mcap_dir: Path | None = None) -> ReplayResult:
-    def report(nbytes: int) -> None:
-        if _worker_queue is not None and nbytes:
-            _worker_queue.put(nbytes)
-
+def run_job(job: ReplayJob, progress: Progress | None = None) -> ReplayResult:
+    """Replay one recording; a failure becomes the result's ``error`` (one broken recording must
+    not stop the others), except bad settings, which stop the whole run."""
     try:
-        return replay_recording(files, change, report, mcap_dir)
+        return replay_recording(job.files, job.change, progress, job.mcap_dir)
     except ReplaySettingsError:
         raise
-    except Exception as exc:  # one broken recording must not stop the others
-        log.exception("replaying %s failed", files[0])
-        return ReplayResult(list(files), error=f"{type(exc).__name__}: {exc}")
+    except Exception as exc:
+        log.exception("replaying %s failed", job.files[0])
+        return ReplayResult(list(job.files), error=f"{type(exc).__name__}: {exc}")
 
 
 def replay_many(
@@ -419,47 +418,30 @@ def replay_many(
     jobs: int = 1,
     progress: Progress | None = None,
     mcap_dir: Path | None = None,
-) -> list[ReplayResult]:
-    """Replay each recording (``jobs`` > 1: in a process pool); results in the given order."""
-    recordings = [list(r) for r in recordings]
-    if jobs <= 1 or len(recordings) <= 1:
-        out = []
-        for files in recordings:
-            try:
-                out.append(replay_recording(files, change, progress, mcap_dir))
-            except ReplaySettingsError:
-                raise
-            except Exception as exc:
-                log.exception("replaying %s failed", files[0])
-                out.append(ReplayResult(list(files), error=f"{type(exc).__name__}: {exc}"))
-        return out
-    import multiprocessing
-    import queue as queue_mod
+    *,
+    cluster: Any = None,
+    done: Callable[[int, ReplayResult], None] | None = None,
+    skip: Collection[int] = (),
+) -> list[ReplayResult | None]:
+    """Replay each recording (``jobs`` > 1: a local process pool; ``cluster``: a Dask scheduler
+    address or client); results in the given order. ``progress`` gets the bytes read when the
+    recordings run in this process; ``done(index, result)`` is called as each one finishes (in
+    the order they finish); recordings whose index is in ``skip`` are not run (None in their place)."""
+    from stemflex.daemon.compute.executor import completed
 
-    ctx = multiprocessing.get_context("spawn")
-    progress_queue = ctx.Queue()
-    results: dict[int, ReplayResult] = {}
-    workers = min(jobs, len(recordings))
-    with ProcessPoolExecutor(workers, ctx, initializer=_init_worker, initargs=(progress_queue,)) as pool:
-        futures = {pool.submit(_job, list(files), change, mcap_dir): i for i, files in enumerate(recordings)}
-        pending = set(futures)
-        while pending:
-            try:
-                nbytes = progress_queue.get(timeout=0.1)
-                if progress is not None:
-                    progress(nbytes)
-            except queue_mod.Empty:
-                pass
-            done = {f for f in pending if f.done()}
-            for f in done:
-                results[futures[f]] = f.result()
-            pending -= done
-    while progress is not None:  # what the workers reported last
-        try:
-            progress(progress_queue.get_nowait())
-        except queue_mod.Empty:
-            break
-    return [results[i] for i in range(len(recordings))]
+    todo = [i for i in range(len(recordings)) if i not in skip]
+    items = [ReplayJob(tuple(Path(f) for f in recordings[i]), change, mcap_dir) for i in todo]
+    out: list[ReplayResult | None] = [None] * len(recordings)
+    local = cluster is None and (jobs <= 1 or len(items) <= 1)
+    if local:  # in this process: progress as the bytes are read
+        runs: Any = ((k, run_job(item, progress)) for k, item in enumerate(items))
+    else:
+        runs = completed(run_job, items, jobs=jobs, cluster=cluster)
+    for k, result in runs:
+        out[todo[k]] = result
+        if done is not None:
+            done(todo[k], result)
+    return out
 
 
 def write_rows_csv(rows: Sequence[dict[str, str]], path: Path) -> None:
