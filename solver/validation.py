@@ -81,6 +81,7 @@ def first_peak(args: Job) -> RunResult:
 
 
 _BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+ONE_BLAS_THREAD = dict.fromkeys(_BLAS_THREAD_VARS, "1")  # the environment of worker processes
 
 
 @contextmanager
@@ -112,17 +113,25 @@ def grid_peaks(
     workers: int = 1,
     curve: str = DEFAULT_CURVE,
     runner: Callable[[Job], RunResult] = first_peak,
+    map_runs: Callable[[Callable[[Job], RunResult], list[Job]], list[RunResult]] | None = None,
 ) -> GridPeaks:
     """Run the reference for every (h/l, s/l) pair (workers > 1: a process pool).
 
     The pool (spawned processes, one BLAS thread each) gets the runs longest first (lowest bar,
     closest spacing: the longest contact chains), one at a time, so no process is left with a long
-    run at the end.
+    run at the end. ``map_runs(runner, jobs)`` (results in the order of ``jobs``), if given, runs
+    them instead (the daemon's executor: a process pool or a Dask cluster); it gets them longest
+    first too.
     """
     hs = np.asarray(height_ratios, dtype=float)
     ss = np.asarray(spacing_ratios, dtype=float)
     jobs = [(float(h), float(s), int(stems), int(segments), curve) for h in hs for s in ss]
-    if workers > 1:
+    if map_runs is not None:
+        order = sorted(range(len(jobs)), key=lambda k: (jobs[k][0] + 2.0 * jobs[k][1], k))
+        out = [(np.nan, np.nan, np.nan, np.nan, 0, False)] * len(jobs)
+        for k, result in zip(order, map_runs(runner, [jobs[k] for k in order]), strict=True):
+            out[k] = result
+    elif workers > 1:
         order = sorted(range(len(jobs)), key=lambda k: (jobs[k][0] + 2.0 * jobs[k][1], k))
         out: list[RunResult] = [(np.nan, np.nan, np.nan, np.nan, 0, False)] * len(jobs)
         ctx = multiprocessing.get_context("spawn")

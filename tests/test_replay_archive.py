@@ -173,3 +173,20 @@ def test_a_worker_killed_mid_run_loses_and_duplicates_no_row(archive, cluster, t
     write_rows_csv([row for r in results for row in r.rows], out)
     assert len(read_rows(out)) == _expected_rows(files)
     assert out.read_bytes() == local
+
+
+def test_the_reference_grid_runs_on_the_same_executor(cluster) -> None:
+    """`stemflex validate --recompute` maps the reference runs through the executor: on the cluster
+    the grid equals the one computed in this process."""
+    import numpy as np
+    from stemflex.daemon.compute.executor import map_ordered
+    from stemflex.solver import validation
+
+    _c, client = cluster
+    here = validation.grid_peaks([0.85], [0.15, 0.2], 3, segments=8)
+    def on_cluster(fn, runs):
+        return map_ordered(fn, runs, cluster=client)
+
+    there = validation.grid_peaks([0.85], [0.15, 0.2], 3, segments=8, map_runs=on_cluster)
+    for name in ("fx_peak_hat", "f_peak_hat", "peak_xb_hat", "slip_fx_hat", "in_contact", "folded"):
+        assert np.array_equal(getattr(here, name), getattr(there, name), equal_nan=name != "folded"), name

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import fields
@@ -13,6 +14,7 @@ from typing import Any
 
 import numpy as np
 from stemflex.daemon.cli import CommandError
+from stemflex.daemon.compute.executor import CLUSTER_ENV
 
 HELP = "EI error of the closed form (3 force directions) and of exact mode on the paper's 10 x 10 grid"
 
@@ -28,6 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="rerun the 100 reference runs (minutes) instead of reading the shipped grid",
     )
     parser.add_argument("--workers", type=int, default=2, metavar="N", help="processes for --recompute")
+    parser.add_argument(
+        "--cluster", metavar="tcp://HOST:PORT", default=os.environ.get(CLUSTER_ENV) or None,
+        help=f"with --recompute: run the reference on this Dask scheduler (default: ${CLUSTER_ENV})",
+    )
     parser.add_argument("--save-grid", type=Path, metavar="GRID.npz", help="write the reference peaks")
 
 
@@ -173,13 +179,22 @@ def run(args: argparse.Namespace) -> int:
     if args.recompute:
         if args.workers < 1:
             raise CommandError("--workers must be >= 1")
+        from stemflex.daemon.compute.executor import ExecutorError, map_ordered
+
+        def map_runs(fn: Any, runs: list[Any]) -> list[Any]:
+            env = v.ONE_BLAS_THREAD
+            return map_ordered(fn, runs, jobs=args.workers, cluster=args.cluster, worker_env=env)
+
         t0 = time.perf_counter()
-        grid = v.grid_peaks(
-            v.PAPER_HEIGHT_RATIOS,
-            v.PAPER_SPACINGS_MM / v.PAPER_LENGTH_MM,
-            v.PAPER_STEMS,
-            workers=args.workers,
-        )
+        try:
+            grid = v.grid_peaks(
+                v.PAPER_HEIGHT_RATIOS,
+                v.PAPER_SPACINGS_MM / v.PAPER_LENGTH_MM,
+                v.PAPER_STEMS,
+                map_runs=map_runs,
+            )
+        except ExecutorError as exc:
+            raise CommandError(str(exc)) from None
         wall = time.perf_counter() - t0
     else:
         try:
