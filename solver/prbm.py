@@ -425,13 +425,41 @@ def solve(
     length, spacing, h_eff = inp.length_mm, inp.spacing_mm, inp.height_eff_mm
 
     idx = inp.valid_rows()
-    drop = (length[idx] - h_eff[idx]) / length[idx]
-    first = _iterate_first_stem(drop, BY_HEIGHT, _first_stem_start(drop))
     cap = np.where(inp.beams[idx] > 0, inp.beams[idx], MAX_STEMS + 1)
-    geo = chain_geometry(length[idx], spacing[idx], cap, first, force_direction)
+    geo = _geometry(length[idx], h_eff[idx], spacing[idx], cap, force_direction)
     msgs |= _no_solution_messages(inp, idx, geo)
     raise_first(msgs, inp.size, errors)
     return _assemble(inp, idx, geo, msgs, force_direction)
+
+
+_GEOMETRIES: dict[tuple[str, bytes, bytes, bytes, bytes], Geometry] = {}
+_CACHED_ROWS, _CACHE_SIZE = 4, 1024
+
+
+def _geometry(
+    length: FloatArray, h_eff: FloatArray, spacing: FloatArray, cap: NDArray[np.int64], force_direction: str
+) -> Geometry:
+    """The chain's geometry (independent of EI and of the force): computed once per configuration
+    for small solves (a field's plots share a few geometries; each plot solves two to three times),
+    each time for batches. The cached object is never modified by its users."""
+    small = length.shape[0] <= _CACHED_ROWS
+    if small:
+        key = (
+            force_direction, np.ascontiguousarray(length, float).tobytes(),
+            np.ascontiguousarray(h_eff, float).tobytes(), np.ascontiguousarray(spacing, float).tobytes(),
+            np.ascontiguousarray(cap, np.int64).tobytes(),
+        )  # fmt: skip
+        geo = _GEOMETRIES.get(key)
+        if geo is not None:
+            return geo
+    drop = (length - h_eff) / length
+    first = _iterate_first_stem(drop, BY_HEIGHT, _first_stem_start(drop))
+    geo = chain_geometry(length, spacing, cap, first, force_direction)
+    if small:
+        if len(_GEOMETRIES) >= _CACHE_SIZE:
+            _GEOMETRIES.clear()
+        _GEOMETRIES[key] = geo
+    return geo
 
 
 def _no_solution_messages(inp: CheckedInputs, idx: NDArray[np.intp], geo: Geometry) -> dict[int, str]:
