@@ -1,288 +1,177 @@
-"""Replay and MCAP-writer throughput, beside python-can's BLFReader on the same frames (same run).
+"""Replay throughput on sessions the live daemon recorded, whole processes, beside python-can's
+BLFReader on the same frames (same run).
 
-A synthetic CAN session (the "can" profile: load-cell frames 0x101 and encoder frames 0x102, each
-at 2 kHz, plots of 8 stems every few seconds) is recorded with the LogWriter, and the same frames
-are written to a BLF file with ``can.BLFWriter``. Then, in one run:
+Sessions (benchmarks/live_sessions.py, cached in benchmarks/.work): ``stemflex run --profile can``
+against the SLCAN emulator on a pty at 2 kHz force + 2 kHz encoder frames, a plot started every
+4 s, 60 s (and 20 s for the archive). The BLF file holds the live recording's raw CAN frames
+(``can.BLFWriter``). In one run, best of three interleaved repetitions each:
 
-- BLFReader: bare read of every frame (the baseline);
-- MCAP decode: the recorded inputs decoded in batches (``input_batches``, what replay reads), and
-  one message at a time (``read_inputs``), no pipeline;
-- replay: decode + the live Pipeline + the plots.csv (``replay_recording`` + ``write_rows_csv``);
-- (each: the best of three interleaved runs)
-- a SOCEM serial session of the same length and plots at 2 kHz lines, replayed (text parsing; no
-  BLF counterpart);
-- writer: ``write_raw`` for both sources plus ``write_json`` for the decoded samples (what the live
-  service writes at 2+2 kHz), as records/s and the CPU share that 2+2 kHz costs.
+1. 8 copies of the 60 s session in one ``stemflex replay --jobs 1`` process (start-up included)
+   against BLFReader reading as many frames: in its own process (``import can`` included) and as a
+   bare read in this process (no start-up): records/s and ratios, by wall clock and by CPU time
+   (user + system of the process; the machine is shared, so wall clock is disturbed by other work);
+2. ``--hour``: one hour made of the live minute (its recorded frames repeated, re-timed, written by
+   the LogWriter: every frame in it is one the live daemon received), replayed by one process;
+3. ``--archive N``: N copies of the 20 s session in a folder, replayed on 1 and 2 local processes
+   and on a 2-worker Dask LocalCluster (worker processes), with the scaling efficiency
+   T1 / (2 T2); the CSVs of the three runs are checked equal byte for byte.
 
-The one-hour figures are extrapolated linearly from the measured rate (replay cost is per record:
-the pipeline keeps one plot in memory at a time); ``--hour`` also records a real one-hour session
-(about 3 minutes to make, 0.4 GB in the temporary folder) and replays it.
-Run: ``.venv/bin/python benchmarks/bench_replay.py
-[--seconds 60]``.
+Run: ``.venv/bin/python benchmarks/bench_replay.py [--hour] [--archive 50]``.
 """
 
 from __future__ import annotations
 
 import argparse
-import struct
-import tempfile
+import os
+import resource
+import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import can
-from stemflex.config.recording import RecordingSettings
-from stemflex.config.settings import Settings
-from stemflex.config.sources import (
-    CAN_ENCODER_ID,
-    CAN_FORCE_ID,
-    can_settings,
-    profile_calibration,
-    socem_settings,
-)
-from stemflex.daemon.log import topics as topics
-from stemflex.daemon.log.batches import input_batches
-from stemflex.daemon.log.control_events import ControlEvent
-from stemflex.daemon.log.reader import McapScan, read_inputs
-from stemflex.daemon.log.writer import LogWriter, software_metadata
-from stemflex.daemon.pipeline.output_topics import SAMPLES_FORCE, SAMPLES_POSITION
-from stemflex.daemon.replay.reprocess import replay_recording, write_rows_csv
-from stemflex.drivers.records import RawRecord, RecordKind
+from live_sessions import DEFAULT_WORK, hour_from_live, record_live
 
-RATE_HZ = 2000  # per signal
-SPEED_MM_S = 150.0
-SPACING_MM = 24.9
-STEMS = 8
-WALL0 = 1_780_000_000_000_000_000
+CLI = [sys.executable, "-m", "stemflex.daemon.cli"]
 
 
-def _force_n(x_mm: float) -> float:
-    """Triangular stem peaks of 3 N, one per spacing (the pipeline's job is the same as real data)."""
-    if x_mm < 0 or x_mm > STEMS * SPACING_MM:
-        return 0.0
-    phase = (x_mm / SPACING_MM) % 1.0
-    return 3.0 * min(phase / 0.8, (1.0 - phase) / 0.2)
+def blf_of(mcap: Path) -> tuple[Path, int]:
+    """The recording's raw CAN frames as a BLF file (cached beside it); returns (path, frames)."""
+    from stemflex.daemon.log.reader import McapScan
+    from stemflex.drivers.records import RawRecord
 
-
-def _writer(folder: Path, source: Any, calibration: Any) -> LogWriter:
-    """A LogWriter recording one source with these settings, as the daemon records them."""
-    tree: dict[str, Any] = {
-        "sources": [source.model_dump()],
-        "recording": RecordingSettings(rotate_bytes=2**40, rotate_s=1e9).model_dump(),
-    }
-    if calibration is not None:
-        tree["calibration"] = calibration.model_dump()
-    settings = Settings.model_validate(tree)
-    metadata = {
-        topics.METADATA_SETTINGS: {"json": settings.to_json()},
-        topics.METADATA_SOFTWARE: software_metadata(),
-    }
-    return LogWriter(settings.recording, folder, metadata, flusher=False)
-
-
-class _Plots:
-    """Plots of 8 stems with a 1 s pause between them; records their start and end events."""
-
-    def __init__(self, writer: LogWriter, prefix: str) -> None:
-        self.writer, self.prefix = writer, prefix
-        self.plot_s = STEMS * SPACING_MM / SPEED_MM_S + 1.0
-        self.period_s = self.plot_s + 1.0
-        self.count = 0
-        self.x0: float | None = None  # bar travel (mm) at the open plot's start
-
-    def at(self, t_s: float, t_ns: int) -> float | None:
-        """The open plot's start travel at time t_s (None between plots)."""
-        in_plot = (t_s - 1.0) % self.period_s < self.plot_s
-        if in_plot and self.x0 is None:
-            self.count += 1
-            event = ControlEvent.plot_start(f"{self.prefix}{self.count}", t_ns, WALL0 + t_ns)
-            self.writer.write_json(topics.CONTROL, event.to_dict(), t_ns)
-            self.x0 = SPEED_MM_S * (t_s - 1.0)
-        elif not in_plot and self.x0 is not None:
-            self.writer.write_json(topics.CONTROL, ControlEvent.plot_end(t_ns, WALL0 + t_ns).to_dict(), t_ns)
-            self.x0 = None
-        return self.x0
-
-
-def make_session(folder: Path, seconds: float, blf_too: bool = True) -> tuple[Path, Path, int]:
-    """The MCAP recording and the BLF file of the same frames; returns (mcap, blf, frames)."""
-    writer = _writer(folder, can_settings("bench", name="can"), profile_calibration("can"))
-    blf_path = folder / "session.blf"
-    blf = can.BLFWriter(str(blf_path)) if blf_too else None
-    plots = _Plots(writer, "P")
-    n = int(seconds * RATE_HZ)
+    out = mcap.with_suffix(".blf")
     frames = 0
-    for i in range(n):
-        t_s = 1.0 + i / RATE_HZ
-        t_ns = round(t_s * 1e9)
-        plot_x0 = plots.at(t_s, t_ns)
-        x_mm = SPEED_MM_S * (t_s - 1.0)
-        force_mn = round(_force_n(x_mm - plot_x0) * 1000) if plot_x0 is not None else 0
-        device_us = i * 1_000_000 // RATE_HZ
-        counts = round(x_mm * 40.0) % 65536
-        for can_id, data in (
-            (CAN_FORCE_ID, struct.pack("<iI", force_mn, device_us)),
-            (CAN_ENCODER_ID, struct.pack("<HHI", counts, 0, device_us)),
-        ):
-            record = RawRecord(RecordKind.CAN_FRAME, t_ns, WALL0 + t_ns, data, can_id, 8)
-            writer.write_raw("can", record)
-            stamp = (WALL0 + t_ns) / 1e9
-            if blf is not None:
-                blf.on_message_received(can.Message(timestamp=stamp, arbitration_id=can_id, data=data))
-            frames += 1
-    writer.close()
-    if blf is not None:
-        blf.stop()
-    return writer.files[0], blf_path, frames
+    if not out.is_file():
+        tmp = out.with_suffix(".blf.tmp")
+        writer = can.BLFWriter(str(tmp))
+        for m in McapScan(mcap).messages(["/raw/*"]):
+            r = RawRecord.decode(m.data)
+            msg = can.Message(timestamp=r.host_wall_ns / 1e9, arbitration_id=r.can_id, data=r.data, dlc=r.dlc)
+            writer.on_message_received(msg)
+        writer.stop()
+        tmp.replace(out)
+    frames = sum(1 for _ in can.BLFReader(str(out)))
+    return out, frames
 
 
-def make_serial_session(folder: Path, seconds: float, rate_hz: int = 2000) -> tuple[Path, int]:
-    """A SOCEM session (``inches|force N|ms`` lines at ``rate_hz``, the same plots); returns (mcap, lines)."""
-    writer = _writer(folder, socem_settings("/dev/null"), None)
-    plots = _Plots(writer, "S")
-    n = int(seconds * rate_hz)
-    for i in range(n):
-        t_s = 1.0 + i / rate_hz
-        t_ns = round(t_s * 1e9)
-        plot_x0 = plots.at(t_s, t_ns)
-        x_mm = SPEED_MM_S * (t_s - 1.0)
-        force = _force_n(x_mm - plot_x0) if plot_x0 is not None else 0.0
-        line = f"{x_mm / 25.4:.2f}|{force:.3f}|{i * 1000 // rate_hz}".encode()
-        writer.write_raw("socem", RawRecord(RecordKind.SERIAL_LINE, t_ns, WALL0 + t_ns, line))
-    writer.close()
-    return writer.files[0], n
-
-
-def bench_serial(folder: Path, seconds: float) -> None:
-    """Replay of a SOCEM session: text lines, parsed in batches (no BLF counterpart: CAN only)."""
-    path, lines = make_serial_session(folder, seconds)
-    runs = [bench_replay(path, folder) for _ in range(3)]
-    records, plots, took = min(runs, key=lambda r: r[2])
-    assert records == lines
-    rate = records / took
-    print(f"SOCEM serial session, {seconds:g} s at 2 kHz ({lines} lines, {plots} plots): replay "
-          f"{rate:,.0f} records/s; one hour at 2 kHz ~{3600 * 2000 / rate:.1f} s (extrapolated)")
-
-
-def bench_hour(folder: Path) -> None:
-    """Real one-hour recordings reprocessed end to end: CAN at 2+2 kHz (14.4 M frames, and the
-    process's peak memory), then SOCEM lines at 2 kHz (7.2 M lines)."""
-    import resource
-
+def timed(cmd: list[str]) -> tuple[float, float, str]:
+    """(wall s, CPU s of the child, its stderr) of one whole process."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    path, _, frames = make_session(folder, 3600.0, blf_too=False)
-    made = time.perf_counter() - t0
-    records, plots, took = bench_replay(path, folder)
-    assert records == frames
-    rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"one hour at 2+2 kHz, measured: {frames} frames, MCAP {path.stat().st_size / 1e6:.0f} MB "
-          f"(made in {made:.0f} s): replayed in {took:.1f} s = {frames / took:,.0f} records/s, "
-          f"{plots} plots; peak RSS of the benchmark process {rss_mib:.0f} MiB")
-    path.unlink()
-    t0 = time.perf_counter()
-    path, lines = make_serial_session(folder, 3600.0)
-    made = time.perf_counter() - t0
-    records, plots, took = bench_replay(path, folder)
-    assert records == lines
-    print(f"one hour of SOCEM lines at 2 kHz, measured: {lines} lines, MCAP "
-          f"{path.stat().st_size / 1e6:.0f} MB (made in {made:.0f} s): replayed in {took:.1f} s = "
-          f"{lines / took:,.0f} records/s, {plots} plots")
-
-
-def bench_blf(path: Path) -> tuple[int, float]:
-    t0 = time.perf_counter()
-    n = sum(1 for _ in can.BLFReader(str(path)))
-    return n, time.perf_counter() - t0
-
-
-def bench_decode(path: Path) -> tuple[int, float]:
-    t0 = time.perf_counter()
-    n = sum(1 for kind, *_ in read_inputs(path) if kind == "raw")
-    return n, time.perf_counter() - t0
-
-
-def bench_batches(path: Path) -> tuple[int, float]:
-    t0 = time.perf_counter()
-    n = sum(len(batch) for kind, _t, _s, batch in input_batches(McapScan(path)) if kind == "raw")
-    return n, time.perf_counter() - t0
-
-
-def bench_replay(path: Path, folder: Path) -> tuple[int, int, float]:
-    import stemflex.daemon.pipeline.core  # noqa: F401  (scipy and the solver load once, not per record)
-
-    t0 = time.perf_counter()
-    result = replay_recording([path])
-    write_rows_csv(result.rows, folder / "replayed.csv")
-    return result.records, len(result.rows), time.perf_counter() - t0
-
-
-def bench_writer(folder: Path, records: int) -> tuple[float, float]:
-    """Write 2 raw records + 2 samples per 1/2000 s; returns (raw records/s, CPU s per second of 2+2 kHz)."""
-    w = LogWriter(RecordingSettings(), folder, {"settings": {"json": "{}"}})
-    data = struct.pack("<iI", 1234, 0)
-    cpu0, t0 = time.process_time(), time.perf_counter()
-    for i in range(records // 2):
-        t_ns = i * 500_000
-        w.write_raw("can", RawRecord(RecordKind.CAN_FRAME, t_ns, WALL0 + t_ns, data, CAN_FORCE_ID, 8))
-        w.write_raw("can", RawRecord(RecordKind.CAN_FRAME, t_ns, WALL0 + t_ns, data, CAN_ENCODER_ID, 8))
-        t_s = t_ns / 1e9
-        force = {"source": "can", "t_s": t_s, "device_t_s": t_s, "force_n": 1.234}
-        position = {"source": "can", "t_s": t_s, "device_t_s": t_s, "position_mm": 5.5}
-        w.write_json(SAMPLES_FORCE, force, t_ns)
-        w.write_json(SAMPLES_POSITION, position, t_ns)
+    proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
-    cpu = time.process_time() - cpu0
-    w.close()
-    seconds_of_data = records / 2 / RATE_HZ
-    return records / wall, cpu / seconds_of_data
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, proc.stderr
+
+
+def copies(src: Path, folder: Path, n: int) -> Path:
+    """``n`` copies of ``src`` in ``folder`` (hard links where possible)."""
+    if folder.is_dir() and len(list(folder.glob("*.mcap"))) == n:
+        return folder
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    for k in range(n):
+        dst = folder / f"{src.stem}-{k:03d}.mcap"
+        try:
+            os.link(src, dst)
+        except OSError:
+            shutil.copyfile(src, dst)
+    return folder
+
+
+def bench_eight(work: Path) -> None:
+    live = record_live("live60", 60.0, work)
+    blf, frames = blf_of(live)
+    eight = copies(live, work / "eight", 8)
+    total = 8 * frames
+    code = f"import can\nfor _ in range(8):\n    sum(1 for _ in can.BLFReader({str(blf)!r}))"
+    blf_cmd = [sys.executable, "-c", code]
+    replay_cmd = [*CLI, "replay", str(eight), "--jobs", "1", "-o", str(work / "eight.csv"), "--no-progress"]
+    runs: dict[str, list[tuple[float, float]]] = {"replay": [], "blf_process": [], "blf_bare": []}
+    for _ in range(3):
+        wall, cpu, _err = timed(replay_cmd)
+        runs["replay"].append((wall, cpu))
+        wall, cpu, _err = timed(blf_cmd)
+        runs["blf_process"].append((wall, cpu))
+        t0, c0 = time.perf_counter(), time.process_time()
+        n = sum(sum(1 for _ in can.BLFReader(str(blf))) for _ in range(8))
+        runs["blf_bare"].append((time.perf_counter() - t0, time.process_time() - c0))
+        assert n == total
+    best = {k: (min(w for w, _ in v), min(c for _, c in v)) for k, v in runs.items()}
+    mb = live.stat().st_size / 1e6
+    print(f"live session: {live.name}, {frames} raw CAN frames, {mb:.1f} MB; x 8 = {total}")
+    for key, label in (
+        ("replay", "stemflex replay, 8 files, one process (start-up incl.)"),
+        ("blf_process", "BLFReader, same frames, own process (import incl.)"),
+        ("blf_bare", "BLFReader, same frames, bare read in this process"),
+    ):
+        wall, cpu = best[key]
+        print(f"  {label:<56} {total / wall:>11,.0f} records/s wall, {total / cpu:>11,.0f} /s CPU")
+    rw, rc = best["replay"]
+    for key in ("blf_process", "blf_bare"):
+        bw, bc = best[key]
+        print(f"  replay / {key:<12}: {bw / rw:5.2f}x by wall clock, {bc / rc:5.2f}x by CPU time")
+
+
+def bench_hour(work: Path) -> None:
+    live = record_live("live60", 60.0, work)
+    t0 = time.perf_counter()
+    hour = hour_from_live(live, work / "hour")
+    made = time.perf_counter() - t0
+    cmd = [*CLI, "replay", str(hour), "--jobs", "1", "-o", str(work / "hour.csv"), "--no-progress"]
+    wall, cpu, err = timed(cmd)
+    last = err.strip().splitlines()[-1]
+    mark = "ok" if wall < 30 else "OVER 30 s"
+    print(f"one hour from the live minute: {hour.stat().st_size / 1e6:.0f} MB (made in {made:.0f} s): "
+          f"replayed in {wall:.1f} s wall [{mark}], {cpu:.1f} s CPU, whole process\n  {last}")
+
+
+def bench_archive(work: Path, n: int) -> None:
+    live = record_live("live20", 20.0, work, seed=2)
+    folder = copies(live, work / f"archive{n}", n)
+    size = sum(p.stat().st_size for p in folder.glob("*.mcap")) / 1e6
+    import distributed
+
+    outs = {}
+    times = {}
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, scheduler_port=0
+    ) as cluster:
+        address = cluster.scheduler_address
+        for label, extra in (("1 process", ["--jobs", "1"]), ("2 processes", ["--jobs", "2"]),
+                             ("Dask, 2 workers", ["--cluster", address])):  # fmt: skip
+            out = work / f"archive-{label.split()[0]}.csv"
+            wall, _cpu, _err = timed([*CLI, "replay", str(folder), *extra, "-o", str(out), "--no-progress"])
+            times[label], outs[label] = wall, out.read_bytes()
+    assert len(set(outs.values())) == 1, "the three runs wrote different CSVs"
+    print(f"archive: {n} live-recorded files ({size:.0f} MB, copies of {live.name}); whole processes:")
+    t1 = times["1 process"]
+    for label, wall in times.items():
+        eff = "" if label == "1 process" else f", scaling efficiency {t1 / (2 * wall) * 100:.0f} %"
+        print(f"  {label:<16} {wall:6.1f} s{eff}")
+    print("  (the three CSVs are identical byte for byte)")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=60.0, help="length of the synthetic session (s)")
-    parser.add_argument("--hour", action="store_true", help="also record and replay a real one-hour session")
+    parser.add_argument("--work", type=Path, default=DEFAULT_WORK, help="recordings cache (benchmarks/.work)")
+    parser.add_argument("--hour", action="store_true", help="also replay one hour made of the live minute")
+    parser.add_argument("--archive", type=int, default=0, metavar="N", help="also an archive of N files")
+    parser.add_argument("--skip-eight", action="store_true", help="leave out the 8-file comparison")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        folder = Path(tmp)
-        t0 = time.perf_counter()
-        mcap_path, blf_path, frames = make_session(folder, args.seconds)
-        mb_mcap, mb_blf = mcap_path.stat().st_size / 1e6, blf_path.stat().st_size / 1e6
-        print(
-            f"session: {args.seconds:g} s at 2+2 kHz = {frames} CAN frames; MCAP {mb_mcap:.1f} MB, "
-            f"BLF {mb_blf:.1f} MB (made in {time.perf_counter() - t0:.1f} s)"
-        )
-        # best of 3 runs each, interleaved, so a busy machine penalizes all of them alike
-        blf_runs, bat_runs, dec_runs, rep_runs = [], [], [], []
-        for _ in range(3):
-            blf_runs.append(bench_blf(blf_path))
-            bat_runs.append(bench_batches(mcap_path))
-            dec_runs.append(bench_decode(mcap_path))
-            rep_runs.append(bench_replay(mcap_path, folder))
-        n_blf, t_blf = min(blf_runs, key=lambda r: r[1])
-        n_bat, t_bat = min(bat_runs, key=lambda r: r[1])
-        n_dec, t_dec = min(dec_runs, key=lambda r: r[1])
-        n_rep, plots, t_rep = min(rep_runs, key=lambda r: r[2])
-        assert n_blf == n_bat == n_dec == n_rep == frames, (n_blf, n_bat, n_dec, n_rep, frames)
-        blf_rate, bat_rate, dec_rate = n_blf / t_blf, n_bat / t_bat, n_dec / t_dec
-        rep_rate = n_rep / t_rep
-        print(f"BLFReader bare read:          {blf_rate:12,.0f} frames/s")
-        print(f"MCAP inputs, batched:         {bat_rate:12,.0f} records/s = {bat_rate / blf_rate:5.2f} x BLF")
-        print(f"MCAP inputs, one by one:      {dec_rate:12,.0f} records/s = {dec_rate / blf_rate:5.2f} x BLF")
-        print(f"replay (decode+pipeline+CSV): {rep_rate:12,.0f} records/s = {rep_rate / blf_rate:5.2f} x BLF")
-        print(f"  {plots} plots; chain + pipeline ~{1e6 / rep_rate - 1e6 / bat_rate:.2f} us/record")
-        for label, per_s in (("2 kHz total", 2000), ("2+2 kHz", 4000)):
-            hour = 3600 * per_s / rep_rate
-            mark = "ok" if hour < 30 else "OVER 30 s"
-            print(f"one hour at {label:<11}: {hour:6.1f} s to reprocess (extrapolated) [{mark}]; "
-                  f"with --jobs 2 over two files ~{hour / 2:5.1f} s")
-        w_rate, cpu_share = bench_writer(folder / "w", min(frames, 200_000))
-        print(
-            f"writer: {w_rate:12,.0f} raw records/s (+1 sample each); CPU at 2+2 kHz raw + samples: "
-            f"{cpu_share * 100:.1f} % of one core"
-        )
-        bench_serial(folder / "serial", args.seconds)
-        if args.hour:
-            bench_hour(folder / "hour")
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start")
+    if not args.skip_eight:
+        bench_eight(args.work)
+    if args.hour:
+        bench_hour(args.work)
+    if args.archive:
+        bench_archive(args.work, args.archive)
+    print(f"load average {os.getloadavg()[0]:.1f} at the end")
 
 
 if __name__ == "__main__":
