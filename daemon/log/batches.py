@@ -25,7 +25,7 @@ from stemflex.daemon.log.reader import (
     McapScan,
     input_converter,
 )
-from stemflex.drivers.record_batch import RecordBatch
+from stemflex.drivers.record_batch import RecordBatch, rows_at
 
 # an MCAP message record's header: opcode, record length, channel, sequence, log and publish time
 _MESSAGE_HEAD = np.dtype(
@@ -34,9 +34,10 @@ _MESSAGE_HEAD = np.dtype(
 )  # fmt: skip
 _HEAD = _MESSAGE_HEAD.itemsize
 assert _HEAD == MESSAGE_HEADER_BYTES
-# what the fast path gathers of each message header: all but the sequence and the publish time
-_GATHERED = np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("log_time", "<u8")])
-_GATHER = np.concatenate([np.arange(0, 11), np.arange(15, 23)])
+# what the fast path gathers of each message header: all but the publish time
+_GATHERED = np.dtype(
+    [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log_time", "<u8")]
+)  # fmt: skip
 _PUBLISH = np.dtype("<u8")
 _OP_MESSAGE = Opcode.MESSAGE
 _RAW = object()  # marks a raw record found by the record-by-record walk
@@ -154,7 +155,7 @@ class _BatchReader:
         if offsets[-1] + _HEAD > len(records):
             return None
         u8 = np.frombuffer(records, np.uint8)
-        head = u8[offsets[:, None] + _GATHER].view(_GATHERED)[:, 0]
+        head = rows_at(u8, offsets, _GATHERED.itemsize).view(_GATHERED)[:, 0]
         ends = offsets + 9 + head["length"].astype(np.int64)
         if np.any(head["op"] != _OP_MESSAGE) or np.any(head["channel"] != channels):
             return None
