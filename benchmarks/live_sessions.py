@@ -6,9 +6,9 @@ is started every 4 s through the control CLI (8 stems of the reference curve, 50
 noise) and ended after its travel. The MCAP file the daemon wrote is kept as
 ``<work>/<name>.mcap``; a later run finds it there and records nothing (delete it to re-record).
 
-``hour_from_live`` makes hourly files out of a live recording: its recorded raw frames, control
-events and gaps, repeated back to back with their host times shifted (the LogWriter writes them as
-the daemon does, raw first); every frame in them is one the live daemon received.
+``hour_from_live`` makes an hourly file out of a live recording: its recorded raw frames, control
+events and gaps, repeated back to back with their host times shifted (plot ids get ``-hNN``);
+every frame in it is one the live daemon received.
 """
 
 from __future__ import annotations
@@ -85,52 +85,74 @@ def _sleep_until(t_mono: float) -> None:
 
 
 def hour_from_live(source: Path, out_dir: Path, hours_s: float = 3600.0) -> Path:
-    """One file of ``hours_s`` seconds: the live recording's inputs repeated, re-timed (cached)."""
+    """One file of ``hours_s`` seconds: the live recording's inputs repeated, re-timed (cached).
+
+    Written with the mcap package's Writer as the LogWriter writes them (same channels, metadata,
+    chunk size and compression), the raw records' host times shifted with numpy, so that an hour
+    is made in a minute or two."""
     out = out_dir / f"{source.stem}-hour.mcap"
     if out.is_file():
         return out
+    import numpy as np
+    from mcap.writer import CompressionType, Writer
     from stemflex.config.recording import RecordingSettings
     from stemflex.daemon.log import topics
-    from stemflex.daemon.log.reader import McapScan, read_metadata
-    from stemflex.daemon.log.writer import LogWriter
-    from stemflex.drivers.records import RawRecord
+    from stemflex.daemon.log.reader import McapScan
 
-    inputs = []
     scan = McapScan(source)
-    for msg in scan.messages(["/raw/*", topics.CONTROL.name, topics.GAP.name]):
-        inputs.append(msg)
+    inputs = list(scan.messages(["/raw/*", topics.CONTROL.name, topics.GAP.name]))
     first, last = inputs[0].log_time_ns, inputs[-1].log_time_ns
     span = last - first + 250_000  # one 4 kHz frame interval between the copies
     copies = max(1, round(hours_s * 1e9 / span))
-    kept = ("settings", "software", "calibration")
-    metadata = {k: v for k, v in read_metadata(source).items() if k in kept}
+    raw = [m for m in inputs if m.topic.startswith("/raw/")]
+    sizes = {len(m.data) for m in raw}
+    if len(sizes) != 1:
+        raise ValueError("raw records of one size expected (CAN frames)")
+    payload = np.frombuffer(b"".join(m.data for m in raw), np.uint8).reshape(len(raw), -1)
+    is_raw = [m.topic.startswith("/raw/") for m in inputs]
+    recording = RecordingSettings()
     out_dir.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
-        recording = RecordingSettings(rotate_bytes=2**50, rotate_s=1e12, file_prefix="hour")
-        writer = LogWriter(recording, Path(tmp), metadata, flusher=False)
-        json_topics = {topics.CONTROL.name: topics.CONTROL, topics.GAP.name: topics.GAP}
+    tmp = out.with_suffix(".mcap.tmp")
+    with open(tmp, "wb") as fh:
+        w = Writer(fh, chunk_size=recording.chunk_bytes, compression=CompressionType.ZSTD)
+        w.start(profile=topics.PROFILE, library="stemflex benchmark")
+        for name, values in scan.metadata.items():
+            if name == topics.METADATA_CLOCK:
+                values = {**values, "file_name": out.name, "previous_file": ""}
+            if name != topics.METADATA_CHANNELS:
+                w.add_metadata(name, values)
+        ids: dict[int, int] = {}
+        for m in inputs:
+            if m.channel.id not in ids:
+                ch = m.channel
+                schema = 0
+                if ch.schema_encoding:
+                    schema = w.register_schema(ch.schema_name, ch.schema_encoding, ch.schema)
+                ids[ch.id] = w.register_channel(ch.topic, ch.message_encoding, schema, ch.metadata)
+        channel = [ids[m.channel.id] for m in inputs]
+        log_time = np.array([m.log_time_ns for m in inputs], np.int64)
+        publish = np.array([m.publish_time_ns for m in inputs], np.int64)
         for k in range(copies):
             shift = k * span
-            for msg in inputs:
-                if msg.topic.startswith("/raw/"):
-                    r = RawRecord.decode(msg.data)
-                    mono, wall = r.host_mono_ns + shift, r.host_wall_ns + shift
-                    moved = RawRecord(r.kind, mono, wall, r.data, r.can_id, r.dlc, r.flags)
-                    writer.write_raw(msg.topic.removeprefix("/raw/"), moved)
+            moved = payload.copy()
+            times = moved[:, 1:17].view("<i8")  # host monotonic and wall ns (RawRecord header)
+            times += shift
+            blobs = iter([bytes(row) for row in moved])
+            logs, pubs = (log_time + shift).tolist(), (publish + shift).tolist()
+            for i, m in enumerate(inputs):
+                if is_raw[i]:
+                    data = next(blobs)
                 else:
-                    message = topics.decode_json(msg.data)
-                    for key in ("t_mono_ns", "start_mono_ns", "end_mono_ns"):
-                        if isinstance(message.get(key), int):
-                            message[key] += shift
-                    for key in ("t_wall_ns",):
+                    message = topics.decode_json(m.data)
+                    for key in ("t_mono_ns", "t_wall_ns", "start_mono_ns", "end_mono_ns"):
                         if isinstance(message.get(key), int):
                             message[key] += shift
                     if message.get("plot_id"):
                         message["plot_id"] = f"{message['plot_id']}-h{k:02d}"
-                    writer.write_json(json_topics[msg.topic], message, msg.log_time_ns + shift)
-        writer.close()
-        [made] = writer.files
-        made.replace(out)
+                    data = topics.encode_json(message)
+                w.add_message(channel[i], logs[i], data, pubs[i])
+        w.finish()
+    tmp.replace(out)
     return out
 
 

@@ -190,3 +190,16 @@ def test_the_reference_grid_runs_on_the_same_executor(cluster) -> None:
     there = validation.grid_peaks([0.85], [0.15, 0.2], 3, segments=8, map_runs=on_cluster)
     for name in ("fx_peak_hat", "f_peak_hat", "peak_xb_hat", "slip_fx_hat", "in_contact", "folded"):
         assert np.array_equal(getattr(here, name), getattr(there, name), equal_nan=name != "folded"), name
+
+
+def test_damaged_files_are_summarized_at_the_end(tmp_path: Path, capfd) -> None:
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    shutil.copy(DATA / "can_session.mcap", logs / "a.mcap")
+    data = (DATA / "socem_session.mcap").read_bytes()
+    (logs / "b.mcap").write_bytes(data[: len(data) // 2])  # writer killed half-way
+    assert cli_main(["replay", str(logs), "--jobs", "1", "-o", str(tmp_path / "out.csv")]) == 0
+    err = capfd.readouterr().err
+    summary = err[err.index("damaged or failed:") :]
+    assert summary.startswith("damaged or failed: 1 of 2 recordings")
+    assert "b.mcap" in summary and "a.mcap" not in summary and "no footer" in summary
