@@ -126,6 +126,7 @@ def grid_peaks(
     hs = np.asarray(height_ratios, dtype=float)
     ss = np.asarray(spacing_ratios, dtype=float)
     jobs = [(float(h), float(s), int(stems), int(segments), curve) for h in hs for s in ss]
+    out: list[RunResult]
     if map_runs is not None:
         order = sorted(range(len(jobs)), key=lambda k: (jobs[k][0] + 2.0 * jobs[k][1], k))
         out = [(np.nan, np.nan, np.nan, np.nan, 0, False)] * len(jobs)
@@ -133,7 +134,7 @@ def grid_peaks(
             out[k] = result
     elif workers > 1:
         order = sorted(range(len(jobs)), key=lambda k: (jobs[k][0] + 2.0 * jobs[k][1], k))
-        out: list[RunResult] = [(np.nan, np.nan, np.nan, np.nan, 0, False)] * len(jobs)
+        out = [(np.nan, np.nan, np.nan, np.nan, 0, False)] * len(jobs)
         ctx = multiprocessing.get_context("spawn")
         with _one_blas_thread_per_process(), ProcessPoolExecutor(workers, mp_context=ctx) as pool:
             futures = {pool.submit(runner, jobs[k]): k for k in order}

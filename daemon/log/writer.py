@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, cast
 
 from mcap.writer import CompressionType, Writer
 from stemflex.config.recording import RecordingSettings
@@ -333,7 +333,7 @@ class LogWriter:
             fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
             out = _CountedFile(fh)
             writer = Writer(
-                out,
+                cast(IO[bytes], out),  # what the Writer uses of a file: write, tell, flush
                 chunk_size=self.settings.chunk_bytes,
                 compression=_COMPRESSION[self.settings.compression],
             )
