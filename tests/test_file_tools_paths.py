@@ -44,6 +44,8 @@ def _write(path: Path, data: bytes) -> Path:
 @pytest.mark.parametrize("tool", list(TOOLS))
 def test_each_bad_path_has_its_own_exit_status_and_is_left_untouched(tmp_path, capsys, tool, kind) -> None:
     make, status, words = KINDS[kind]
+    if tool == "replay" and kind == "directory":  # replay reads a folder as an archive: this one is empty
+        words = "no .mcap file in the folder"
     path = make(tmp_path)
     before = path.read_bytes() if path.is_file() else None
     assert cli_main(TOOLS[tool](path, tmp_path)) == status

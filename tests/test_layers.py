@@ -21,13 +21,18 @@ ALLOWED = {
     "daemon.results": {"solver", "config", "drivers", "daemon.log", "daemon.pipeline"},
     "daemon.service": {"solver", "config", "drivers", "daemon.log", "daemon.pipeline", "daemon.results"},
     # the real-time replay drives a live service through its control socket
+    # the executor that runs replays and reference runs on local processes or a Dask cluster
+    "daemon.compute": {"config"},
     "daemon.replay": {"solver", "config", "drivers", "daemon.log", "daemon.pipeline", "daemon.results",
-                      "daemon.service"},
+                      "daemon.service", "daemon.compute"},
+    # the virtual field plays reference rows into a live daemon and scores its replays
+    "daemon.field": {"solver", "config", "drivers", "daemon.log", "daemon.pipeline", "daemon.results",
+                     "daemon.service", "daemon.compute"},
     # the operator's screens read a running service (its status, its control server)
     "daemon.web": {"solver", "config", "drivers", "daemon.log", "daemon.pipeline", "daemon.results",
                    "daemon.service"},
     "daemon.cli": {"solver", "config", "drivers", "daemon.log", "daemon.pipeline", "daemon.results",
-                   "daemon.service", "daemon.replay", "daemon.web"},
+                   "daemon.service", "daemon.replay", "daemon.web", "daemon.compute", "daemon.field"},
 }
 SHARED = {"daemon", "daemon.version"}
 

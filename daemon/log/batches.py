@@ -15,17 +15,31 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
+from mcap.opcode import Opcode
 from stemflex.daemon.log import topics as topics
-from stemflex.daemon.log.reader import ChannelInfo, Converter, Input, McapScan, input_converter
-from stemflex.drivers.record_batch import RecordBatch
+from stemflex.daemon.log.reader import (
+    MESSAGE_HEADER_BYTES,
+    ChannelInfo,
+    Converter,
+    Input,
+    McapScan,
+    input_converter,
+)
+from stemflex.drivers.record_batch import RecordBatch, rows_at
 
 # an MCAP message record's header: opcode, record length, channel, sequence, log and publish time
 _MESSAGE_HEAD = np.dtype(
     [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log_time", "<u8"),
      ("publish_time", "<u8")]
 )  # fmt: skip
-_HEAD = _MESSAGE_HEAD.itemsize  # 31
-_OP_MESSAGE = 5
+_HEAD = _MESSAGE_HEAD.itemsize
+assert _HEAD == MESSAGE_HEADER_BYTES
+# what the fast path gathers of each message header: all but the publish time
+_GATHERED = np.dtype(
+    [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log_time", "<u8")]
+)  # fmt: skip
+_PUBLISH = np.dtype("<u8")
+_OP_MESSAGE = Opcode.MESSAGE
 _RAW = object()  # marks a raw record found by the record-by-record walk
 
 
@@ -113,9 +127,8 @@ class _BatchReader:
                 convert = selected[ch]
                 assert convert is not None
                 try:
-                    yield convert(
-                        records, int(starts[k]), int(ends[k]), int(log_times[k]), int(head["publish_time"][k])
-                    )
+                    publish = int(np.frombuffer(records, _PUBLISH, 1, int(offsets[k]) + 23)[0])
+                    yield convert(records, int(starts[k]), int(ends[k]), int(log_times[k]), publish)
                 except ValueError as exc:
                     self._rejected(scan.channels[ch].topic, exc)
 
@@ -142,7 +155,7 @@ class _BatchReader:
         if offsets[-1] + _HEAD > len(records):
             return None
         u8 = np.frombuffer(records, np.uint8)
-        head = u8[offsets[:, None] + np.arange(_HEAD)].view(_MESSAGE_HEAD)[:, 0]
+        head = rows_at(u8, offsets, _GATHERED.itemsize).view(_GATHERED)[:, 0]
         ends = offsets + 9 + head["length"].astype(np.int64)
         if np.any(head["op"] != _OP_MESSAGE) or np.any(head["channel"] != channels):
             return None
