@@ -198,7 +198,7 @@ def test_damaged_files_are_summarized_at_the_end(tmp_path: Path, capfd) -> None:
     shutil.copy(DATA / "can_session.mcap", logs / "a.mcap")
     data = (DATA / "socem_session.mcap").read_bytes()
     (logs / "b.mcap").write_bytes(data[: len(data) // 2])  # writer killed half-way
-    assert cli_main(["replay", str(logs), "--jobs", "1", "-o", str(tmp_path / "out.csv")]) == 0
+    assert cli_main(["replay", str(logs), "--jobs", "1", "-o", str(tmp_path / "out.csv")]) == 7  # damaged
     err = capfd.readouterr().err
     summary = err[err.index("damaged or failed:") :]
     assert summary.startswith("damaged or failed: 1 of 2 recordings")

@@ -309,12 +309,13 @@ class Pipeline:
         self.last_processing_s = time.process_time() - started
         end = result.end_message()
         peaks, summary = result.peaks_message(), result.result_message()
+        mcap_file = self.sink.mcap_file  # the file that holds the plot's end, before its outputs rotate it
         self.sink.emit(topics.PLOT, end.to_json(), now)
         self.sink.emit(topics.PEAKS, peaks.to_json(), now)
         self.sink.emit(topics.RESULT, summary.to_json(), now)
         self.last_result = result
         self.plots_finished += 1
-        self.sink.plot_finished(result.row(self.sink.mcap_file))
+        self.sink.plot_finished(result.row(mcap_file))
 
 
 def _at_record(cols: SampleColumns, record: int, source: int) -> SampleColumns:
