@@ -27,6 +27,10 @@ class Flag(enum.IntFlag):
     NOT_CONVERGED = 1 << 4
     #: exact mode: the configuration lies outside the shipped table of the reference model (not solved)
     OUTSIDE_HIFI_TABLE = 1 << 5
+    #: the model is for a point bar and a bar radius > 0 was given: the radius is not honoured
+    BAR_RADIUS_IGNORED = 1 << 6
+    #: whole-trace fit: the model leaves a residual above its threshold (trace_fit.UNEXPLAINED_FRACTION)
+    TRACE_UNEXPLAINED = 1 << 7
 
 
 FLAG_NAMES: dict[Flag, str] = {
@@ -36,6 +40,8 @@ FLAG_NAMES: dict[Flag, str] = {
     Flag.NO_CONTACT: "no_contact",
     Flag.NOT_CONVERGED: "not_converged",
     Flag.OUTSIDE_HIFI_TABLE: "outside_hifi_table",
+    Flag.BAR_RADIUS_IGNORED: "bar_radius_ignored",
+    Flag.TRACE_UNEXPLAINED: "trace_unexplained",
 }
 _BY_NAME = {name: flag for flag, name in FLAG_NAMES.items()}
 

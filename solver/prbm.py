@@ -27,6 +27,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from stemflex.solver import fits
+from stemflex.solver.bar_radius import bar_radius_array
 from stemflex.solver.bounds import MAX_STEMS
 from stemflex.solver.errors import ERROR_MODES, CheckedInputs, check_inputs, raise_first
 from stemflex.solver.flags import Flag
@@ -402,6 +403,7 @@ def solve(
     force_direction: str = "beam_i",
     height_factor: ArrayLike = 1.0,
     errors: str = "raise",
+    bar_radius_mm: ArrayLike = 0.0,
 ) -> SolveResult:
     """Solve N configurations (arguments broadcast together; results are 1-D of length N).
 
@@ -411,6 +413,8 @@ def solve(
     force between stems i and i+1: perpendicular to stem i's end ("beam_i", the paper's default), to
     stem i+1's end ("beam_next"), or to their mean. errors="raise": the first invalid row raises
     ValueError naming the parameter and the row; errors="mark": invalid rows get NaN and `error` text.
+    bar_radius_mm: the PRBM is a point-bar model; rows with a radius > 0 are solved as a point bar and
+    flagged `bar_radius_ignored` (accepted so that every model takes the same arguments).
     """
     if force_direction not in FORCE_DIRECTIONS:
         raise ValueError(f"force_direction must be one of {FORCE_DIRECTIONS}, got {force_direction!r}")
@@ -421,6 +425,9 @@ def solve(
         {"ei_nmm2": ei_nmm2, "f_peak_n": f_peak_n, "fx_peak_n": fx_peak_n},
     )  # fmt: skip
     msgs = dict(inp.messages)
+    radius_mm, r_msgs = bar_radius_array(bar_radius_mm, inp.size)
+    for i, text in r_msgs.items():
+        msgs.setdefault(i, text)
     raise_first(msgs, inp.size, errors)
     length, spacing, h_eff = inp.length_mm, inp.spacing_mm, inp.height_eff_mm
 
@@ -431,7 +438,10 @@ def solve(
     geo = chain_geometry(length[idx], spacing[idx], cap, first, force_direction)
     msgs |= _no_solution_messages(inp, idx, geo)
     raise_first(msgs, inp.size, errors)
-    return _assemble(inp, idx, geo, msgs, force_direction)
+    res = _assemble(inp, idx, geo, msgs, force_direction)
+    if np.any(radius_mm > 0):
+        res.flags[(radius_mm > 0) & (res.error == "")] |= np.uint32(Flag.BAR_RADIUS_IGNORED)
+    return res
 
 
 def _no_solution_messages(inp: CheckedInputs, idx: NDArray[np.intp], geo: Geometry) -> dict[int, str]:

@@ -13,17 +13,14 @@ and later peaks drop, so only the first peak matches the closed form's geometry 
 
 from __future__ import annotations
 
-import multiprocessing
-import os
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 from stemflex.solver.hifi_beam import DEFAULT_CURVE
 from stemflex.solver.hifi_row import DEFAULT_SEGMENTS, RowSolveError, run_row
+from stemflex.solver.parallel import map_runs
 
 Array = NDArray[np.float64]
 
@@ -80,29 +77,6 @@ def first_peak(args: Job) -> RunResult:
     return (*peak, int(tr.peak_in_contact[0]), folded)
 
 
-_BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-@contextmanager
-def _one_blas_thread_per_process() -> Iterator[None]:
-    """Environment for worker processes: one BLAS thread each.
-
-    The reference's matrices are small (<= 260 unknowns); with two processes each running a BLAS
-    thread pool on a 2-core machine the pools spin against each other and a run takes 15-20x longer.
-    Spawned workers read these variables when they import numpy.
-    """
-    saved = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
-    os.environ.update(dict.fromkeys(_BLAS_THREAD_VARS, "1"))
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
 def grid_peaks(
     height_ratios: Sequence[float] | NDArray[np.float64],
     spacing_ratios: Sequence[float] | NDArray[np.float64],
@@ -122,16 +96,11 @@ def grid_peaks(
     hs = np.asarray(height_ratios, dtype=float)
     ss = np.asarray(spacing_ratios, dtype=float)
     jobs = [(float(h), float(s), int(stems), int(segments), curve) for h in hs for s in ss]
-    if workers > 1:
-        order = sorted(range(len(jobs)), key=lambda k: (jobs[k][0] + 2.0 * jobs[k][1], k))
-        out: list[RunResult] = [(np.nan, np.nan, np.nan, np.nan, 0, False)] * len(jobs)
-        ctx = multiprocessing.get_context("spawn")
-        with _one_blas_thread_per_process(), ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-            futures = {pool.submit(runner, jobs[k]): k for k in order}
-            for fut, k in futures.items():
-                out[k] = fut.result()
-    else:
-        out = [runner(j) for j in jobs]
+    order = sorted(range(len(jobs)), key=lambda k: (jobs[k][0] + 2.0 * jobs[k][1], k))
+    done = map_runs(runner, [jobs[k] for k in order], workers)
+    out: list[RunResult] = [(np.nan, np.nan, np.nan, np.nan, 0, False)] * len(jobs)
+    for k, r in zip(order, done, strict=True):
+        out[k] = r
     arr = np.array([o[:4] for o in out], dtype=float).reshape(hs.size, ss.size, 4)
     u = np.array([o[4] for o in out], dtype=np.int64).reshape(hs.size, ss.size)
     folded = np.array([o[5] for o in out], dtype=bool).reshape(hs.size, ss.size)

@@ -96,6 +96,8 @@ def test_flag_names_are_stable_and_round_trip() -> None:
         "no_contact",
         "not_converged",
         "outside_hifi_table",
+        "bar_radius_ignored",
+        "trace_unexplained",
     ]
     mask = Flag.HEIGHT_RATIO_OVER_0_9 | Flag.N_OUTSIDE_FIT
     assert flags_from_names(flags_text(mask)) == mask
