@@ -25,8 +25,8 @@ from stemflex.solver.hifi_row import run_row
 from stemflex.solver.models import MODELS
 
 PAPER_FEA_S = 3600.0
-# off-node points of the exact-mode table (h/l, s/l): cell centres of the 19 x 19 table spread over the
-# range, biased to the deep bars and close spacings where the chain length changes
+# off-node points of exact mode (h/l, s/l; rows of 8 stems): the cell centres of the first, 19 x 19
+# table (deep bars and close spacings biased); `bench_exact_tables.py` measures the present table
 OFF_NODE_POINTS = (
     (0.511, 0.0170), (0.532, 0.0639), (0.553, 0.1344), (0.595, 0.0287), (0.627, 0.0991),
     (0.669, 0.1755), (0.711, 0.0522), (0.742, 0.1579), (0.775, 0.0815), (0.817, 0.2046),
@@ -74,8 +74,8 @@ def bench_exact_off_nodes() -> None:
     table = exact_table.shipped_table()
     errs = []
     for h, s in OFF_NODE_POINTS:
-        direct = run_row(h, s, table.stems, segments=table.segments, first_only=True).peak_fx[0]
-        res = exact_table.solve(1.0, h, s, beams=table.stems, fx_peak_n=direct, errors="mark")
+        direct = run_row(h, s, 8, segments=table.segments, first_only=True).peak_fx[0]
+        res = exact_table.solve(1.0, h, s, beams=8, fx_peak_n=direct, errors="mark")
         errs.append(100.0 * (float(res.ei_nmm2[0]) - 1.0))
         print(f"exact mode off the nodes: h/l={h:.3f} s/l={s:.4f}: EI error {errs[-1]:+.3f} %")
     a = np.abs(errs)

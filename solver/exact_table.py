@@ -1,34 +1,31 @@
-"""Exact mode: a shipped table of the reference model's dimensionless first-stem peaks, inverted in µs.
+"""Exact mode: shipped tables of the reference model's dimensionless first-stem peaks, inverted in µs.
 
-Why: the reference (`hifi_row`) takes about a second per configuration; for a fixed geometry its peak
-force scales exactly with EI / l^2, so Fx_peak * l^2 / EI = fx_hat(h/l, s/l) (for a row of `stems`
-stems) tabulated once gives EI = Fx_peak * l^2 / fx_hat for any l and EI. Interpolation is monotone
-cubic (PCHIP) in ln s/l, then in h/l, on ln fx_hat (the sequence scipy's RegularGridInterpolator
-uses, evaluated for all points at once, see `_pchip_2d`); a configuration outside
-the table (or with fewer stems than the chain the table saw at its first peak) is flagged
-`outside_hifi_table` and not solved, never extrapolated.
+Why: the reference (`hifi_row`) takes seconds per configuration; for a fixed geometry its peak force
+scales exactly with EI / l^2, so Fx_peak * l^2 / EI = fx_hat(h/l, s/l, t) tabulated once gives
+EI = Fx_peak * l^2 / fx_hat for any l and EI. Interpolation is monotone cubic (PCHIP) in ln s/l, then
+in h/l, on ln fx_hat (the sequence scipy's RegularGridInterpolator uses, evaluated for all points at
+once, see `_pchip_2d`); t is not interpolated (rows of t = 1..max_stems stems are table slices).
+Rows longer than max_stems take the max_stems slice where every surrounding node saturated (its
+longest run never touched its last stem, `table_build`); s/l beyond the last node (1.0) is the lone
+stem's limit (a stem of length l cannot reach the next one). A round bar multiplies the peak by a
+factor peak(R) / peak(0) from a second, coarser table, linear in R between its radii. Anything else
+outside the tables is flagged `outside_hifi_table` and not solved, never extrapolated.
 
-The shipped table's nodes are the paper's validation grid (h/l 0.50..0.88, s 2..40 mm at l = 180 mm,
-8 stems) with a node between each pair: 19 x 19. Regenerate it (361 reference runs, about 3 min on
-2 cores):
-    python -m stemflex.solver.exact_table --out solver/data/hifi_table.npz --workers 2
-or, from a saved reference grid (e.g. the one `stemflex validate --save-grid` writes), in a second:
-    python -m stemflex.solver.exact_table --out table.npz --from-grid grid.npz
-`--wide` uses a wider 10 x 10 grid (h/l 0.48..0.92, s/l 0.0095..0.24).
+The tables are built by `table_build` (reference runs) and written by `stemflex table`; this module
+only reads the shipped package data.
 """
 
 from __future__ import annotations
 
-import argparse
 import functools
-import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import PchipInterpolator, RegularGridInterpolator
+from scipy.interpolate import PchipInterpolator
+from stemflex.solver.bar_radius import bar_radius_array, widen
 from stemflex.solver.errors import ERROR_MODES, check_inputs, raise_first
 from stemflex.solver.flags import Flag
 from stemflex.solver.result import SolveResult
@@ -36,125 +33,16 @@ from stemflex.solver.result import SolveResult
 Array = NDArray[np.float64]
 
 TABLE_FILE = "hifi_table.npz"
-# the paper's validation grid (h/l 0.50..0.88, s 2..40 mm at l = 180 mm) with a node between each pair
-TABLE_HEIGHT_RATIOS: Array = np.linspace(0.50, 0.88, 19)
-TABLE_SPACING_RATIOS: Array = np.linspace(2.0, 40.0, 19) / 180.0
-WIDE_HEIGHT_RATIOS: Array = np.round(np.linspace(0.48, 0.92, 10), 4)
-WIDE_SPACING_RATIOS: Array = np.geomspace(0.0095, 0.24, 10)
-TABLE_STEMS = 8
-INTERPOLATION = "pchip"  # monotone cubic: 1.1 % max off-grid error vs 1.3 % cubic, 2.8 % linear
-
-
-@dataclass(frozen=True)
-class ExactTable:
-    """Dimensionless first-stem peaks on a (h/l, s/l) grid for a row of `stems` stems."""
-
-    height_ratios: Array
-    spacing_ratios: Array
-    stems: int
-    segments: int
-    fx_peak_hat: Array  # (n_h, n_s) Fx_peak l^2 / EI
-    f_peak_hat: Array  # (n_h, n_s) F_peak l^2 / EI
-    in_contact: NDArray[np.int64]  # (n_h, n_s) stems in the chain at the first peak
-    method: str = INTERPOLATION
-    curve: str = "spline"  # the reference's contact surface (hifi_beam.CURVES)
-
-    @functools.cached_property
-    def _interp(self) -> tuple[RegularGridInterpolator, RegularGridInterpolator]:
-        axes = (self.height_ratios, np.log(self.spacing_ratios))
-        return (
-            RegularGridInterpolator(axes, np.log(self.fx_peak_hat), method=self.method),
-            RegularGridInterpolator(axes, np.log(self.f_peak_hat), method=self.method),
-        )
-
-    def _log_peaks(self, h: Array, log_s: Array) -> tuple[Array, Array]:
-        """ln fx_hat and ln f_hat at points inside the table."""
-        if self.method != "pchip":
-            ifx, if_ = self._interp
-            pts = np.column_stack([h, log_s])
-            return ifx(pts), if_(pts)
-        rows_fx, rows_f = self._rows
-        hs = self.height_ratios
-        return _pchip_2d(hs, rows_fx, h, log_s), _pchip_2d(hs, rows_f, h, log_s)
-
-    @functools.cached_property
-    def _rows(self) -> tuple[PchipInterpolator, PchipInterpolator]:
-        """PCHIP along ln s/l of every table row, for ln fx_hat and ln f_hat."""
-        log_s = np.log(self.spacing_ratios)
-        return (
-            PchipInterpolator(log_s, np.log(self.fx_peak_hat), axis=1),
-            PchipInterpolator(log_s, np.log(self.f_peak_hat), axis=1),
-        )
-
-    def inside(self, height_ratio: Array, spacing_ratio: Array) -> NDArray[np.bool_]:
-        h, s = np.asarray(height_ratio, float), np.asarray(spacing_ratio, float)
-        return (
-            (h >= self.height_ratios[0])
-            & (h <= self.height_ratios[-1])
-            & (s >= self.spacing_ratios[0])
-            & (s <= self.spacing_ratios[-1])
-        )
-
-    def peaks_hat(
-        self, height_ratio: ArrayLike, spacing_ratio: ArrayLike
-    ) -> tuple[Array, Array, NDArray[np.int64]]:
-        """(fx_hat, f_hat, chain length) at the points; NaN / 0 outside the table."""
-        h = np.asarray(height_ratio, float).ravel()
-        s = np.asarray(spacing_ratio, float).ravel()
-        ok = self.inside(h, s)
-        fx = np.full(h.shape, np.nan)
-        f = np.full(h.shape, np.nan)
-        u = np.zeros(h.shape, dtype=np.int64)
-        if ok.any():
-            lfx, lf = self._log_peaks(h[ok], np.log(s[ok]))
-            fx[ok] = np.exp(lfx)
-            f[ok] = np.exp(lf)
-            # the chain length of the nearest grid point, and the largest of the surrounding cell
-            ih = np.clip(np.searchsorted(self.height_ratios, h[ok]), 1, self.height_ratios.size - 1)
-            js = np.clip(np.searchsorted(self.spacing_ratios, s[ok]), 1, self.spacing_ratios.size - 1)
-            cell = np.maximum.reduce(
-                [self.in_contact[ih - a, js - b] for a in (0, 1) for b in (0, 1)]
-            )
-            u[ok] = cell
-        return fx, f, u
-
-    def save(self, path: Path) -> None:
-        np.savez_compressed(
-            path,
-            height_ratios=self.height_ratios,
-            spacing_ratios=self.spacing_ratios,
-            stems=self.stems,
-            segments=self.segments,
-            fx_peak_hat=self.fx_peak_hat,
-            f_peak_hat=self.f_peak_hat,
-            in_contact=self.in_contact,
-            curve=self.curve,
-        )
-
-    @classmethod
-    def load(cls, path: Path | None = None, method: str = INTERPOLATION) -> ExactTable:
-        if path is None:
-            with resources.as_file(resources.files("stemflex.solver") / "data" / TABLE_FILE) as p:
-                return cls.load(Path(p), method)
-        with np.load(path) as d:
-            return cls(
-                height_ratios=d["height_ratios"],
-                spacing_ratios=d["spacing_ratios"],
-                stems=int(d["stems"]),
-                segments=int(d["segments"]),
-                fx_peak_hat=d["fx_peak_hat"],
-                f_peak_hat=d["f_peak_hat"],
-                in_contact=d["in_contact"].astype(np.int64),
-                method=method,
-                curve=str(d["curve"]) if "curve" in d else "blend",
-            )
+RADIUS_FILE = "hifi_radius.npz"
+INTERPOLATION = "pchip"
+LONE_KEYS = ("lone_height_ratios", "lone_fx_peak_hat", "lone_f_peak_hat", "lone_end_y")
 
 
 def _pchip_2d(xa: Array, rows: PchipInterpolator, a: Array, b: Array, chunk: int = 4096) -> Array:
     """Tensor PCHIP on a grid at points (a, b): `rows` (PCHIP along b of every row at xa), then along
     a through those values, point by point. Same result as RegularGridInterpolator(method="pchip"),
-    whose second pass is a Python loop over the points (0.4-0.6 ms each on a 19 x 19 table); here the
-    second pass is one PchipInterpolator over all points' columns, its local cubics read per point."""
+    whose second pass is a Python loop over the points (0.4-0.6 ms each); here the second pass is one
+    PchipInterpolator over all points' columns, its local cubics read per point."""
     out = np.empty(a.size)
     for lo in range(0, a.size, chunk):
         sl = slice(lo, lo + chunk)
@@ -167,38 +55,200 @@ def _pchip_2d(xa: Array, rows: PchipInterpolator, a: Array, b: Array, chunk: int
     return out
 
 
+def _cell_corners(axis: Array, v: Array) -> NDArray[np.intp]:
+    """Index of the upper node of the cell holding each value (1..len - 1)."""
+    return np.clip(np.searchsorted(axis, v), 1, axis.size - 1)
+
+
+@dataclass(frozen=True)
+class RadiusTable:
+    """peak(R) / peak(0) of the first stem on a (h/l, s/l, R/l) grid (rows of `stems` stems)."""
+
+    height_ratios: Array
+    spacing_ratios: Array
+    radius_ratios: Array  # 0 first
+    factor: Array  # (n_h, n_s, n_r)
+    stems: int
+
+    @functools.cached_property
+    def _rows(self) -> list[PchipInterpolator]:
+        return [PchipInterpolator(np.log(self.spacing_ratios), np.log(self.factor[:, :, k]), axis=1)
+                for k in range(self.radius_ratios.size)]  # fmt: skip
+
+    def inside(self, h: Array, s: Array, r: Array) -> NDArray[np.bool_]:
+        fin = np.isfinite(self.factor).all(axis=2)
+        ok = (h >= self.height_ratios[0]) & (h <= self.height_ratios[-1]) & (s >= self.spacing_ratios[0])
+        ok &= (r >= 0) & (r <= self.radius_ratios[-1])
+        sc = np.minimum(s, self.spacing_ratios[-1])
+        ih, js = _cell_corners(self.height_ratios, h), _cell_corners(self.spacing_ratios, sc)
+        return ok & np.logical_and.reduce([fin[ih - a, js - b] for a in (0, 1) for b in (0, 1)])
+
+    def correction(self, h: Array, s: Array, r: Array) -> Array:
+        """The factor at points inside (h/l, s/l clipped at the lone-stem limit, R/l); 1 at R = 0."""
+        sc = np.log(np.minimum(s, self.spacing_ratios[-1]))
+        logs = np.stack([_pchip_2d(self.height_ratios, rows, h, sc) for rows in self._rows])  # (n_r, m)
+        k = np.clip(np.searchsorted(self.radius_ratios, r) - 1, 0, self.radius_ratios.size - 2)
+        r0, r1 = self.radius_ratios[k], self.radius_ratios[k + 1]
+        w = (r - r0) / (r1 - r0)
+        cols = np.arange(h.size)
+        f = np.exp((1 - w) * logs[k, cols] + w * logs[k + 1, cols])  # linear in R: the peak is
+        return np.where(r == 0, 1.0, f)
+
+    @classmethod
+    def from_arrays(cls, d: Mapping[str, NDArray]) -> RadiusTable:
+        peaks = np.asarray(d["fx_peak_hat"], float)
+        axes = [np.asarray(d[k], float) for k in ("height_ratios", "spacing_ratios", "radius_ratios")]
+        return cls(*axes, peaks / peaks[:, :, :1], int(d["stems"]))
+
+
+@dataclass(frozen=True)
+class ExactTable:
+    """Dimensionless first-stem peaks on a (h/l, s/l, t) grid, t = 1..max_stems, and the first cycles'
+    normalized traces (for `trace_fit`). Arrays (n_h, n_s, max_stems[, samples])."""
+
+    height_ratios: Array
+    spacing_ratios: Array
+    segments: int
+    fx_peak_hat: Array  # Fx_peak l^2 / EI
+    f_peak_hat: Array  # F_peak l^2 / EI
+    in_contact: NDArray[np.int64]  # stems in the chain at the first peak
+    chain_max: NDArray[np.int64]  # longest chain during the first cycle
+    saturated: NDArray[np.int64]  # (n_h, n_s): rows of this many stems or more are the same
+    peak_y: Array  # travel from contact to the first peak, / l
+    end_y: Array  # travel from contact to the slip (or fold), / l
+    folded: NDArray[np.bool_]
+    trace_shape: NDArray[np.float32]  # Fx / fx_peak at end_y * j / (samples - 1)
+    radius: RadiusTable | None = None
+    curve: str = "spline"
+    # lone stems on a finer h/l grid: (h/l, Fx_peak, F_peak, slip travel); the peaks and end_y are
+    # interpolated relative to them (most of their change with h/l is the lone stem's)
+    lone: tuple[Array, Array, Array, Array] | None = None
+
+    def lone_log(self, h: Array) -> Array:
+        """(3, m): ln of the lone stem's Fx_peak, F_peak and slip travel at h/l (0 without lone data)."""
+        h = np.asarray(h, float)
+        if self.lone is None:
+            return np.zeros((3, h.size))
+        return self._lone_interp(h)
+
+    @functools.cached_property
+    def _lone_interp(self) -> PchipInterpolator:
+        assert self.lone is not None
+        hs, *vals = self.lone
+        return PchipInterpolator(hs, np.log(np.stack(vals)), axis=1)
+
+    def relative_log(self, values: Array, which: int) -> Array:
+        """ln(values) minus the lone stem's at each node's h/l (which: 0 Fx, 1 F, 2 slip travel)."""
+        ref = self.lone_log(self.height_ratios)[which]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.log(values) - ref.reshape(-1, *([1] * (values.ndim - 1)))
+
+    @property
+    def max_stems(self) -> int:
+        return int(self.fx_peak_hat.shape[2])
+
+    @functools.cached_property
+    def _rows(self) -> list[tuple[PchipInterpolator, PchipInterpolator]]:
+        """Per t: PCHIP along ln s/l of every h row, for ln fx_hat and ln f_hat."""
+        log_s = np.log(self.spacing_ratios)
+        rel_fx, rel_f = self.relative_log(self.fx_peak_hat, 0), self.relative_log(self.f_peak_hat, 1)
+        return [
+            (PchipInterpolator(log_s, a[:, :, k], axis=1), PchipInterpolator(log_s, b[:, :, k], axis=1))
+            for a, b in [(rel_fx, rel_f)]
+            for k in range(self.max_stems)
+        ]
+
+    def stems_slice(
+        self, height_ratio: Array, spacing_ratio: Array, beams: Array
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """(slice index t - 1 or -1, reason) per point: 0 inside, 1 h/l or s/l outside, 2 a row longer
+        than max_stems whose chain did not saturate, 3 a failed reference run at a surrounding node."""
+        h, s, t = np.asarray(height_ratio, float), np.asarray(spacing_ratio, float), np.asarray(beams)
+        hs, ss = self.height_ratios, self.spacing_ratios
+        inside = (h >= hs[0]) & (h <= hs[-1]) & (s >= ss[0])
+        sc = np.minimum(s, ss[-1])
+        ih, js = _cell_corners(hs, np.where(inside, h, hs[0])), _cell_corners(ss, np.where(inside, sc, ss[0]))
+        corners = [(ih - a, js - b) for a in (0, 1) for b in (0, 1)]
+        sat = np.maximum.reduce([self.saturated[c] for c in corners])
+        long_row = (t <= 0) | (t > self.max_stems)
+        k = np.where(long_row, self.max_stems, t).astype(np.int64) - 1
+        k = np.clip(k, 0, self.max_stems - 1)
+        fin = np.logical_and.reduce([np.isfinite(self.fx_peak_hat[c][np.arange(k.size), k]) for c in corners])
+        reason = np.where(~inside, 1, np.where(long_row & (sat > self.max_stems), 2, np.where(~fin, 3, 0)))
+        return np.where(reason == 0, k, -1), reason
+
+    def peaks_hat(
+        self, height_ratio: ArrayLike, spacing_ratio: ArrayLike, beams: ArrayLike = 0
+    ) -> tuple[Array, Array, NDArray[np.int64]]:
+        """(fx_hat, f_hat, chain length at the peak) at the points; NaN / 0 outside the table.
+        beams: t per point (0: unknown, a long row)."""
+        h = np.asarray(height_ratio, float).ravel()
+        s = np.asarray(spacing_ratio, float).ravel()
+        t = np.broadcast_to(np.asarray(beams), h.shape).astype(np.int64)
+        k, _ = self.stems_slice(h, s, t)
+        fx = np.full(h.shape, np.nan)
+        f = np.full(h.shape, np.nan)
+        u = np.zeros(h.shape, dtype=np.int64)
+        sc = np.log(np.minimum(s, self.spacing_ratios[-1]))
+        lone = self.lone_log(h)
+        for kk in np.unique(k[k >= 0]):
+            sel = k == kk
+            rows_fx, rows_f = self._rows[kk]
+            fx[sel] = np.exp(lone[0, sel] + _pchip_2d(self.height_ratios, rows_fx, h[sel], sc[sel]))
+            f[sel] = np.exp(lone[1, sel] + _pchip_2d(self.height_ratios, rows_f, h[sel], sc[sel]))
+            # the chain length: the largest of the surrounding cell's nodes
+            ih = _cell_corners(self.height_ratios, h[sel])
+            js = _cell_corners(self.spacing_ratios, np.exp(sc[sel]))
+            u[sel] = np.maximum.reduce([self.in_contact[ih - a, js - b, kk] for a in (0, 1) for b in (0, 1)])
+        return fx, f, u
+
+    @classmethod
+    def from_arrays(cls, d: Mapping[str, NDArray], radius: RadiusTable | None = None) -> ExactTable:
+        return cls(
+            height_ratios=np.asarray(d["height_ratios"], float),
+            spacing_ratios=np.asarray(d["spacing_ratios"], float),
+            segments=int(d["segments"]),
+            fx_peak_hat=np.asarray(d["fx_peak_hat"], float),
+            f_peak_hat=np.asarray(d["f_peak_hat"], float),
+            in_contact=np.asarray(d["in_contact"]).astype(np.int64),
+            chain_max=np.asarray(d["chain_max"]).astype(np.int64),
+            saturated=np.asarray(d["saturated"]).astype(np.int64),
+            peak_y=np.asarray(d["peak_y"], float),
+            end_y=np.asarray(d["end_y"], float),
+            folded=np.asarray(d["folded"]).astype(bool),
+            trace_shape=np.asarray(d["trace_shape"], np.float32),
+            radius=radius,
+            lone=tuple(np.asarray(d[k], float) for k in LONE_KEYS) if "lone_height_ratios" in d else None,
+        )
+
+
+def _package_arrays(name: str) -> dict[str, NDArray]:
+    with resources.as_file(resources.files("stemflex.solver") / "data" / name) as p, np.load(p) as d:
+        return {k: d[k] for k in d.files}
+
+
 @functools.cache
 def shipped_table() -> ExactTable:
-    return ExactTable.load()
+    """The package's tables (solver/data/hifi_table.npz and, for a round bar, hifi_radius.npz)."""
+    has_radius = (resources.files("stemflex.solver") / "data" / RADIUS_FILE).is_file()
+    radius = RadiusTable.from_arrays(_package_arrays(RADIUS_FILE)) if has_radius else None
+    return ExactTable.from_arrays(_package_arrays(TABLE_FILE), radius)
 
 
-def build_table(
-    height_ratios: Array = TABLE_HEIGHT_RATIOS,
-    spacing_ratios: Array = TABLE_SPACING_RATIOS,
-    stems: int = TABLE_STEMS,
-    *,
-    segments: int | None = None,
-    workers: int = 1,
-) -> ExactTable:
-    """Run the reference model at every table node (see `validation.grid_peaks`)."""
-    from stemflex.solver.hifi_row import DEFAULT_SEGMENTS
-    from stemflex.solver.validation import grid_peaks
-
-    n_seg = segments or DEFAULT_SEGMENTS
-    g = grid_peaks(height_ratios, spacing_ratios, stems, segments=n_seg, workers=workers)
-    if g.failed.any():
-        bad = [(float(height_ratios[i]), float(spacing_ratios[j])) for i, j in np.argwhere(g.failed)]
-        raise RuntimeError(f"reference runs failed at (h/l, s/l) = {bad}")
-    return ExactTable(
-        g.height_ratios,
-        g.spacing_ratios,
-        stems,
-        g.segments,
-        g.fx_peak_hat,
-        g.f_peak_hat,
-        g.in_contact,
-        curve=g.curve,
-    )
+def _outside_text(reason: int, h: float, s: float, t: int, r: float, tab: ExactTable) -> str:
+    if reason == 1:
+        hs = tab.height_ratios
+        return (f"outside the hifi table: h/l = {h:.4g} (table {hs[0]:g}..{hs[-1]:g}), "
+                f"s/l = {s:.4g} (table >= {tab.spacing_ratios[0]:.4g})")  # fmt: skip
+    if reason == 2:
+        rows = f"{t} stems" if t > 0 else "a row of unknown length"
+        return (f"outside the hifi table: {rows}, and the chain at h/l = {h:.4g}, s/l = {s:.4g} still "
+                f"grows at the table's {tab.max_stems} stems")  # fmt: skip
+    if reason == 3:
+        return f"outside the hifi table: no reference result near h/l = {h:.4g}, s/l = {s:.4g}"
+    rt = tab.radius
+    top = rt.radius_ratios[-1] if rt is not None else 0.0
+    return f"outside the hifi table: bar radius / l = {r:.4g} (table 0..{top:g})"
 
 
 def solve(
@@ -213,16 +263,18 @@ def solve(
     force_direction: str = "beam_i",
     height_factor: ArrayLike = 1.0,
     errors: str = "raise",
+    bar_radius_mm: ArrayLike = 0.0,
     table: ExactTable | None = None,
 ) -> SolveResult:
     """Exact mode with the arguments of `prbm.solve` (force_direction is ignored: the reference model
-    resolves the contact forces itself). Peaks are the first stem's; u is the reference's chain at that
-    peak, m = t + 1 - u. Per-stem PRBM quantities are NaN. Rows outside the table, or with fewer stems
-    than the table's chain, or a chain that fills the table's whole row while the real row may be longer,
-    get the flag `outside_hifi_table` and an error (NaN results)."""
+    resolves the contact forces itself) and bar_radius_mm (a round bar, mm; 0 the point bar). Peaks are
+    the first stem's; u is the reference's chain at that peak, m = t + 1 - u. Per-stem PRBM quantities
+    are NaN. Rows outside the tables get the flag `outside_hifi_table` and an error (NaN results)."""
     if errors not in ERROR_MODES:
         raise ValueError(f"errors must be 'raise' or 'mark', got {errors!r}")
     tab = shipped_table() if table is None else table
+    length_mm = widen(length_mm, bar_radius_mm, height_mm, spacing_mm, beams, height_factor,
+                      ei_nmm2, f_peak_n, fx_peak_n)  # fmt: skip
     inp = check_inputs(
         length_mm,
         height_mm,
@@ -231,36 +283,37 @@ def solve(
         height_factor,
         {"ei_nmm2": ei_nmm2, "f_peak_n": f_peak_n, "fx_peak_n": fx_peak_n},
     )
-    msgs = dict(inp.messages)
-    raise_first(msgs, inp.size, errors)
     n = inp.size
+    radius_mm, r_msgs = bar_radius_array(bar_radius_mm, n)
+    msgs = dict(inp.messages)
+    for i, text in r_msgs.items():
+        msgs.setdefault(i, text)
+    raise_first(msgs, n, errors)
     length = inp.length_mm
     h_ratio = inp.height_eff_mm / length
     s_ratio = inp.spacing_mm / length
-    fx_hat, f_hat, u = tab.peaks_hat(h_ratio, s_ratio)
+    r_ratio = radius_mm / length
     t = inp.beams
+    fx_hat, f_hat, u = tab.peaks_hat(h_ratio, s_ratio, t)
+    _, reason = tab.stems_slice(h_ratio, s_ratio, t)
+    round_bar = r_ratio > 0
+    if round_bar.any():
+        rt = tab.radius
+        ok_r = np.zeros(n, dtype=bool) if rt is None else rt.inside(h_ratio, s_ratio, r_ratio)
+        reason = np.where((reason == 0) & round_bar & ~ok_r, 4, reason)
+        sel = np.nonzero(round_bar & (reason == 0))[0]
+        if sel.size and rt is not None:
+            c = rt.correction(h_ratio[sel], s_ratio[sel], r_ratio[sel])
+            fx_hat[sel] *= c
+            f_hat[sel] *= c  # the bar force's direction is taken as the point bar's
     flags = np.zeros(n, dtype=np.uint32)
-    outside = ~np.isfinite(fx_hat)
-    short_row = (t > 0) & (u > t)
-    long_row = ((t == 0) | (t > tab.stems)) & (u >= tab.stems)
-    off = (outside | short_row | long_row) & ~np.isin(np.arange(n), list(msgs))
+    off = (reason > 0) & ~np.isin(np.arange(n), list(msgs))
     for i in np.nonzero(off)[0]:
-        if outside[i]:
-            why = (
-                f"outside the hifi table: h/l = {h_ratio[i]:.4g} (table {tab.height_ratios[0]:g}.."
-                f"{tab.height_ratios[-1]:g}), s/l = {s_ratio[i]:.4g} (table {tab.spacing_ratios[0]:.4g}.."
-                f"{tab.spacing_ratios[-1]:.4g})"
-            )
-        elif short_row[i]:
-            why = f"outside the hifi table: {int(t[i])} stems, its first peak has {int(u[i])} in contact"
-        else:
-            why = f"outside the hifi table: the chain fills its {tab.stems} stems, a longer row may differ"
-        msgs[int(i)] = why
+        msgs[int(i)] = _outside_text(int(reason[i]), h_ratio[i], s_ratio[i], int(t[i]), r_ratio[i], tab)
     flags[off] = int(Flag.OUTSIDE_HIFI_TABLE)
     raise_first(msgs, n, errors)
-    scale = np.full(n, np.nan)  # EI / l^2
     if inp.load_name == "ei_nmm2":
-        scale = inp.load / length**2
+        scale = inp.load / length**2  # EI / l^2
     elif inp.load_name == "fx_peak_n":
         scale = inp.load / fx_hat
     else:
@@ -295,37 +348,3 @@ def solve(
         d_mm=nan_col.copy(),
         contact_force_n=nan_col.copy(),
     )
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="regenerate the exact-mode table of the reference model")
-    parser.add_argument("--out", type=Path, required=True, help="output .npz (solver/data/hifi_table.npz)")
-    parser.add_argument("--workers", type=int, default=2, help="processes (default 2)")
-    parser.add_argument("--wide", action="store_true", help="the wider grid (h/l 0.48..0.92)")
-    parser.add_argument("--from-grid", type=Path, metavar="GRID.npz", help="reuse saved reference peaks")
-    args = parser.parse_args(argv)
-    t0 = time.perf_counter()
-    if args.from_grid is not None:
-        with np.load(args.from_grid) as d:
-            table = ExactTable(
-                d["height_ratios"],
-                d["spacing_ratios"],
-                int(d["stems"]),
-                int(d["segments"]),
-                d["fx_peak_hat"],
-                d["f_peak_hat"],
-                d["in_contact"].astype(np.int64),
-                curve=str(d["curve"]) if "curve" in d else "blend",
-            )
-    elif args.wide:
-        table = build_table(WIDE_HEIGHT_RATIOS, WIDE_SPACING_RATIOS, workers=args.workers)
-    else:
-        table = build_table(workers=args.workers)
-    table.save(args.out)
-    source = f"from {args.from_grid}" if args.from_grid is not None else "reference runs"
-    print(f"{table.fx_peak_hat.size} nodes ({source}) in {time.perf_counter() - t0:.1f} s -> {args.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

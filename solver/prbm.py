@@ -27,7 +27,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from stemflex.solver import fits
-from stemflex.solver.bar_radius import bar_radius_array
+from stemflex.solver.bar_radius import bar_radius_array, widen
 from stemflex.solver.bounds import MAX_STEMS
 from stemflex.solver.errors import ERROR_MODES, CheckedInputs, check_inputs, raise_first
 from stemflex.solver.flags import Flag
@@ -420,6 +420,8 @@ def solve(
         raise ValueError(f"force_direction must be one of {FORCE_DIRECTIONS}, got {force_direction!r}")
     if errors not in ERROR_MODES:
         raise ValueError(f"errors must be 'raise' or 'mark', got {errors!r}")
+    length_mm = widen(length_mm, bar_radius_mm, height_mm, spacing_mm, beams, height_factor,
+                      ei_nmm2, f_peak_n, fx_peak_n)  # fmt: skip
     inp = check_inputs(
         length_mm, height_mm, spacing_mm, beams, height_factor,
         {"ei_nmm2": ei_nmm2, "f_peak_n": f_peak_n, "fx_peak_n": fx_peak_n},

@@ -31,33 +31,86 @@ def test_peak_scales_with_ei_over_l_squared() -> None:
     np.testing.assert_allclose(b.fx_peak_n, 8.0 * a.fx_peak_n, rtol=1e-12)
 
 
-@pytest.mark.parametrize(("h", "s"), [(0.81, 0.07), (0.73, 0.19)])
-def test_table_matches_direct_reference_runs_off_the_grid(h: float, s: float) -> None:
+# off-node points (h/l, s/l, stems): a dense row shorter than its chain, a sparse long row (rows of
+# 12 stems are the table's saturated slice there), the paper's Fig. 9 row (l 180, h 165, s 24.9, 6)
+OFF_NODE = [(0.62, 0.04, 3), (0.81, 0.13, 12), (165 / 180, 24.9 / 180, 6)]
+
+
+@pytest.mark.parametrize(("h", "s", "t"), OFF_NODE)
+def test_table_matches_direct_reference_runs_off_the_grid(h: float, s: float, t: int) -> None:
     table = exact_table.shipped_table()
     assert not np.isclose(table.height_ratios, h).any() and not np.isclose(table.spacing_ratios, s).any()
-    direct = run_row(h, s, table.stems, segments=table.segments, first_only=True).peak_fx[0]
-    res = solve("hifi", length_mm=1.0, height_mm=h, spacing_mm=s, beams=table.stems, fx_peak_n=direct)
+    direct = run_row(h, s, t, segments=table.segments, first_only=True).peak_fx[0]
+    res = solve("hifi", length_mm=1.0, height_mm=h, spacing_mm=s, beams=t, fx_peak_n=direct)
     # EI within 1 % of the reference model (the exact-mode target)
     assert res.ei_nmm2[0] == pytest.approx(1.0, rel=1e-2)
+
+
+def test_stems_beyond_the_chain_do_not_change_the_first_peak() -> None:
+    # a run whose last stem is never touched in its first cycle is the run of every longer row
+    # (table_build's argument), measured: 6 stems (the chain reaches 5 at most) against 13
+    from stemflex.solver.table_build import _chain_max
+
+    h, s = 0.84, 0.14
+    runs = {t: run_row(h, s, t, first_only=True) for t in (6, 13)}
+    assert _chain_max(runs[6]) < 6
+    assert runs[13].peak_fx[0] == pytest.approx(runs[6].peak_fx[0], rel=1e-9)
+    assert runs[13].slip_xb[0] == pytest.approx(runs[6].slip_xb[0], rel=1e-9)
+    long_rows = solve("hifi", length_mm=1.0, height_mm=h, spacing_mm=s, beams=[12, 13, 40, 0], ei_nmm2=1.0)
+    np.testing.assert_allclose(long_rows.fx_peak_n, long_rows.fx_peak_n[0], rtol=1e-12)
+    assert exact_table.shipped_table().max_stems == 12
+
+
+def test_lone_stem_limit_beyond_the_last_spacing_node() -> None:
+    # s/l >= 1: a stem of length l cannot reach the next one, every row is a lone stem
+    table = exact_table.shipped_table()
+    assert table.spacing_ratios[-1] == 1.0
+    res = solve("hifi", length_mm=180.0, height_mm=126.0, spacing_mm=[180.0, 400.0, 4000.0], beams=[1, 5, 0],
+                ei_nmm2=63000.0)  # fmt: skip
+    lone = run_row(0.7, 5.0, 1, first_only=True).peak_fx[0] * 63000.0 / 180.0**2
+    np.testing.assert_allclose(res.fx_peak_n, lone, rtol=1e-3)
 
 
 def test_outside_the_table_is_flagged_never_extrapolated() -> None:
     res = solve(
         "hifi",
         length_mm=180.0,
-        height_mm=[175.0, 150.0, 150.0, 150.0],
-        spacing_mm=[20.0, 20.0, 1.0, 20.0],
-        beams=[8, 8, 8, 1],
+        height_mm=[175.0, 150.0, 150.0, 90.0, 150.0],
+        spacing_mm=[20.0, 20.0, 1.0, 2.0, 20.0],
+        beams=[8, 8, 8, 30, 1],
         fx_peak_n=5.0,
         errors="mark",
     )
     outside = Flag.OUTSIDE_HIFI_TABLE
-    assert [bool(f & outside) for f in res.flags] == [True, False, True, True]
-    assert np.isnan(res.ei_nmm2[[0, 2, 3]]).all() and np.isfinite(res.ei_nmm2[1])
-    assert "h/l" in res.error[0] and "s/l" in res.error[2] and "1 stems" in res.error[3]
+    assert [bool(f & outside) for f in res.flags] == [True, False, True, True, False]
+    assert np.isnan(res.ei_nmm2[[0, 2, 3]]).all() and np.isfinite(res.ei_nmm2[[1, 4]]).all()
+    assert "h/l" in res.error[0] and "s/l" in res.error[2] and "still grows" in res.error[3]
     assert flag_names(int(res.flags[0])) == ["outside_hifi_table"]
     with pytest.raises(ValueError, match="outside the hifi table"):
         solve("hifi", length_mm=180.0, height_mm=175.0, spacing_mm=20.0, beams=8, fx_peak_n=5.0)
+
+
+def test_round_bar_matches_direct_reference_runs() -> None:
+    # off the radius table's nodes in h/l, s/l and R/l; rows of 8 stems (the table's runs have 6)
+    h, s, r, t = 0.66, 0.06, 0.015, 8
+    direct = run_row(h, s, t, first_only=True, bar_radius=r).peak_fx[0]
+    geo = {"length_mm": 180.0, "height_mm": h * 180, "spacing_mm": s * 180, "beams": t}
+    res = solve("hifi", **geo, bar_radius_mm=r * 180, fx_peak_n=direct * 63000.0 / 180**2)
+    assert res.ei_nmm2[0] == pytest.approx(63000.0, rel=1e-2)
+    point = solve("hifi", **geo, ei_nmm2=63000.0)
+    assert res.fx_peak_n[0] != point.fx_peak_n[0]
+
+
+def test_bar_radius_outside_the_table_or_in_the_point_bar_model_is_flagged() -> None:
+    geo = {"length_mm": 180.0, "height_mm": 150.0, "spacing_mm": 20.0, "beams": 8, "fx_peak_n": 5.0}
+    res = solve("hifi", **geo, bar_radius_mm=[0.0, 3.0, 12.0], errors="mark")
+    assert [bool(f & Flag.OUTSIDE_HIFI_TABLE) for f in res.flags] == [False, False, True]
+    assert "bar radius" in res.error[2]
+    pr = solve("prbm", **geo, bar_radius_mm=[0.0, 3.0])
+    assert [bool(f & Flag.BAR_RADIUS_IGNORED) for f in pr.flags] == [False, True]
+    assert pr.ei_nmm2[0] == pr.ei_nmm2[1]  # a point-bar model: the radius changes nothing but the flag
+    with pytest.raises(ValueError, match="bar_radius_mm"):
+        solve("prbm", **geo, bar_radius_mm=-1.0)
 
 
 def test_solve_cli_with_model_hifi() -> None:
@@ -75,15 +128,24 @@ def test_solve_cli_with_model_hifi() -> None:
 
 def test_vectorized_pchip_equals_scipy_regular_grid_pchip() -> None:
     # the table's fast path must give RegularGridInterpolator(method="pchip")'s values (same sequence
-    # of 1-D PCHIPs), nodes included
+    # of 1-D PCHIPs), nodes included, and the lone stem's slice must be the lone stem everywhere
+    from scipy.interpolate import RegularGridInterpolator
+
     table = exact_table.shipped_table()
     rng = np.random.default_rng(3)
-    h = np.concatenate([rng.uniform(0.5, 0.88, 40), table.height_ratios[[0, 7, -1]]])
-    s = np.concatenate([rng.uniform(table.spacing_ratios[0], table.spacing_ratios[-1], 40),
-                        table.spacing_ratios[[0, 11, -1]]])  # fmt: skip
-    fast = table._log_peaks(h, np.log(s))
-    ifx, if_ = table._interp
-    pts = np.column_stack([h, np.log(s)])
-    np.testing.assert_allclose(fast[0], ifx(pts), rtol=0, atol=1e-13)
-    np.testing.assert_allclose(fast[1], if_(pts), rtol=0, atol=1e-13)
-    np.testing.assert_allclose(np.exp(fast[0][-3:]), table.fx_peak_hat[[0, 7, -1], [0, 11, -1]], rtol=1e-13)
+    h = np.concatenate([rng.uniform(0.45, 0.95, 40), table.height_ratios[[0, 7, -1]]])
+    s = np.concatenate([np.exp(rng.uniform(np.log(0.01), 0.0, 40)), table.spacing_ratios[[0, 6, -1]]])
+    lone = table.lone_log(h)  # the peaks are interpolated relative to the lone stem's at the same h/l
+    for t in (1, 5, 12):
+        fx, f, _ = table.peaks_hat(h, s, t)
+        axes = (table.height_ratios, np.log(table.spacing_ratios))
+        pts = np.column_stack([h, np.log(s)])
+        for which, (mine, values) in enumerate(((fx, table.fx_peak_hat), (f, table.f_peak_hat))):
+            rel = table.relative_log(values[:, :, t - 1], which)
+            ref = RegularGridInterpolator(axes, rel, method="pchip")(pts) + lone[which]
+            np.testing.assert_allclose(np.log(mine), ref, rtol=0, atol=1e-13)
+        nodes = table.fx_peak_hat[[0, 7, -1], [0, 6, -1], t - 1]
+        np.testing.assert_allclose(fx[-3:], nodes, rtol=1e-13)
+    np.testing.assert_allclose(table.fx_peak_hat[:, :, 0], table.fx_peak_hat[:, :1, 0], rtol=1e-12)
+    lone_nodes = np.isin(table.lone[0], table.height_ratios)
+    np.testing.assert_allclose(table.lone[1][lone_nodes], table.fx_peak_hat[:, 0, 0], rtol=1e-12)

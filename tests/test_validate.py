@@ -71,4 +71,9 @@ def test_shipped_grid_and_table_are_what_the_current_code_computes() -> None:
     for i, j in ((9, 9), (7, 6)):
         tr = run_row(grid.height_ratios[i], grid.spacing_ratios[j], grid.stems, first_only=True)
         assert tr.peak_fx[0] == pytest.approx(grid.fx_peak_hat[i, j], rel=1e-9)
-        assert table.fx_peak_hat[2 * i, 2 * j] == pytest.approx(grid.fx_peak_hat[i, j], rel=1e-12)
+    # a table node (h/l 0.85, s/l 0.17, 3 stems), rerun with the table's run settings
+    from stemflex.solver.table_build import MAX_STEP
+
+    i, j, t = 8, 5, 3
+    tr = run_row(table.height_ratios[i], table.spacing_ratios[j], t, first_only=True, max_step=MAX_STEP)
+    assert table.fx_peak_hat[i, j, t - 1] == pytest.approx(tr.peak_fx[0], rel=1e-9)

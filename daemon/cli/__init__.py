@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "curve": "curve",
     "simulate": "simulate",
     "validate": "validate",
+    "table": "table",
     "acquire": "acquire",
     "info": "info",
     "emulate": "emulate",

@@ -1,0 +1,169 @@
+"""Accuracy and speed of the exact-mode tables and of the whole-trace fit, against direct reference runs.
+
+Prints figures, asserts nothing. Run: .venv/bin/python benchmarks/bench_exact_tables.py [--only PART]
+- table: exact-mode EI error off the table's nodes: the paper's 100-run validation grid (8 stems,
+  shipped reference peaks) and direct runs at cell centres for rows of 1..12 stems (target 1 %).
+- chain: the argument that stems beyond the chain do not matter, from the table's own runs (at every
+  saturated node the runs of t - 1 and t stems, both computed, agree) and direct 12-stem runs.
+- radius: the round-bar correction against direct runs off its nodes (target 1 %).
+- trace: the whole-trace fit on reference traces (simulate_row) with noise, both models (EI and
+  offset error, residual), and its time for a 40-stem plot of 10^4 samples beside a baseline measured
+  in the same run (one np.interp of the model over the samples); ratios, since the machine is shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from stemflex.solver import exact_table
+from stemflex.solver.hifi_row import run_row, simulate_row
+from stemflex.solver.parallel import map_runs
+from stemflex.solver.trace_fit import fit_trace, hifi_unit_curve
+
+# cell centres of the table (h/l, s/l, stems): deep to shallow bars, dense to sparse rows, short rows
+# below their chain and rows of 12 stems; the Fig. 9 row of the paper last
+TABLE_POINTS = (
+    (0.475, 0.0133, 2), (0.525, 0.0234, 5), (0.575, 0.0412, 12), (0.625, 0.0727, 3), (0.675, 0.128, 7),
+    (0.725, 0.226, 12), (0.775, 0.0133, 9), (0.825, 0.0412, 4), (0.875, 0.0727, 12), (0.925, 0.128, 1),
+    (0.775, 0.37, 2), (0.625, 0.56, 3), (165 / 180, 24.9 / 180, 6),
+)  # fmt: skip
+# (h/l, s/l, R/l, stems) off the radius table's nodes
+RADIUS_POINTS = (
+    (0.52, 0.018, 0.015, 6), (0.66, 0.06, 0.015, 8), (0.78, 0.17, 0.042, 6), (0.9, 0.05, 0.008, 12),
+    (0.6, 0.5, 0.03, 3),
+)  # fmt: skip
+# (h mm, s mm, stems) at l = 180 mm for the trace fit
+TRACE_GEOMETRIES = (
+    (90.0, 18.0, 5), (108.0, 9.0, 5), (99.0, 36.0, 4), (126.0, 14.0, 6), (144.0, 30.0, 6),
+    (158.4, 5.4, 5), (162.0, 27.0, 6), (165.0, 24.9, 6),
+)  # fmt: skip
+L, EI = 180.0, 63_000.0
+
+
+def _peak(job: tuple[float, float, int, float]) -> float:
+    h, s, t, r = job
+    return float(run_row(h, s, t, first_only=True, bar_radius=r).peak_fx[0])
+
+
+def bench_table(jobs: int) -> None:
+    from stemflex.daemon.cli.validate import _load_grid
+
+    grid, _ = _load_grid(None)
+    hh, ss = np.meshgrid(grid.height_ratios, grid.spacing_ratios, indexing="ij")
+    res = exact_table.solve(1.0, hh.ravel(), ss.ravel(), beams=grid.stems, fx_peak_n=grid.fx_peak_hat.ravel(),
+                            errors="mark")  # fmt: skip
+    e = 100 * np.abs(res.ei_nmm2 - 1.0)
+    ok = np.isfinite(e)
+    print(f"table: validation grid ({grid.stems} stems, {e.size} runs, off the nodes): solved {ok.sum()}, "
+          f"max |EI error| {e[ok].max():.3f} %, mean {e[ok].mean():.3f} %")  # fmt: skip
+    t0 = time.perf_counter()
+    direct = map_runs(_peak, [(h, s, t, 0.0) for h, s, t in TABLE_POINTS], jobs)
+    wall = time.perf_counter() - t0
+    errs = []
+    for (h, s, t), p in zip(TABLE_POINTS, direct, strict=True):
+        r = exact_table.solve(1.0, h, s, beams=t, fx_peak_n=p, errors="mark")
+        errs.append(100 * (float(r.ei_nmm2[0]) - 1.0))
+        print(f"table: h/l={h:.3f} s/l={s:.4f} t={t:2d}: EI error {errs[-1]:+.3f} %  {r.error[0]}")
+    a = np.abs(np.array(errs))
+    print(f"table: {a.size} cell centres: max |EI error| {np.nanmax(a):.3f} %, mean {np.nanmean(a):.3f} % "
+          f"({wall:.0f} s of direct runs)")  # fmt: skip
+
+
+def bench_chain(jobs: int) -> None:
+    tab = exact_table.shipped_table()
+    T = tab.max_stems
+    sat = tab.saturated
+    diffs = []
+    for i, j in np.argwhere((sat >= 2) & (sat <= T)):
+        t = int(sat[i, j])
+        a, b = tab.fx_peak_hat[i, j, t - 2], tab.fx_peak_hat[i, j, t - 1]
+        diffs.append(abs(b / a - 1))
+    print(f"chain: {len(diffs)} of {sat.size} nodes saturate by {T} stems; at each, the runs of t - 1 and "
+          f"t stems (t the first whose last stem is never touched): max relative difference {max(diffs):.1e}")
+    counts = {int(k): int((sat == k).sum()) for k in np.unique(sat)}
+    print(f"chain: nodes by saturating row length (13 = still growing at 12): {counts}")
+    mid = np.argwhere((sat >= 3) & (sat <= 8))
+    picks = [tuple(p) for p in mid[:: max(1, len(mid) // 4)][:4]]
+    jobs_ = [(float(tab.height_ratios[i]), float(tab.spacing_ratios[j]), T, 0.0) for i, j in picks]
+    direct = map_runs(_peak, jobs_, jobs)
+    for (i, j), p in zip(picks, direct, strict=True):
+        t = int(sat[i, j])
+        where = f"h/l={tab.height_ratios[i]:.2f} s/l={tab.spacing_ratios[j]:.4f}"
+        print(f"chain: {where}: saturated at {t} stems, "
+              f"direct {T}-stem run / table {p / tab.fx_peak_hat[i, j, t - 1] - 1:+.1e}")  # fmt: skip
+
+
+def bench_radius(jobs: int) -> None:
+    direct = map_runs(_peak, [(h, s, t, r) for h, s, r, t in RADIUS_POINTS], jobs)
+    errs = []
+    for (h, s, r, t), p in zip(RADIUS_POINTS, direct, strict=True):
+        res = exact_table.solve(1.0, h, s, beams=t, bar_radius_mm=r, fx_peak_n=p, errors="mark")
+        point = exact_table.solve(1.0, h, s, beams=t, ei_nmm2=1.0, errors="mark").fx_peak_n[0]
+        errs.append(100 * (float(res.ei_nmm2[0]) - 1.0))
+        print(f"radius: h/l={h:.2f} s/l={s:.3f} R/l={r:.3f} t={t:2d}: peak/point bar {p / point:.4f}, "
+              f"EI error {errs[-1]:+.3f} %")  # fmt: skip
+    a = np.abs(np.array(errs))
+    print(f"radius: {a.size} points: max |EI error| {np.nanmax(a):.3f} %, mean {np.nanmean(a):.3f} %")
+
+
+def _sim(job: tuple[float, float, int]) -> tuple[np.ndarray, np.ndarray]:
+    h, s, t = job
+    r = simulate_row(L, h, s, t, EI)
+    return r.x_mm, r.fx_n
+
+
+def _field(x: np.ndarray, fx: np.ndarray, shift: float, noise: float, rng: np.random.Generator) -> tuple:
+    xr = np.concatenate([np.linspace(x[0] - 5, 0.4 * x[-1], 2500), np.full(800, 0.4 * x[-1]),
+                         np.linspace(0.4 * x[-1], x[-1] + 10, 4000)])  # fmt: skip
+    f = np.interp(xr, x, fx, left=0.0, right=0.0)
+    return xr + shift, f + rng.normal(0, noise * fx.max(), xr.size)
+
+
+def bench_trace(jobs: int) -> None:
+    sims = map_runs(_sim, list(TRACE_GEOMETRIES), jobs)
+    rng = np.random.default_rng(11)
+    print("trace: model  h/l    s/l    t  noise  EI error %  offset error mm  residual/max  flags")
+    for (h, s, t), (x, fx) in zip(TRACE_GEOMETRIES, sims, strict=True):
+        for noise in (0.0, 0.05):
+            xs, fs = _field(x, fx, 23.0, noise, rng)
+            for model in ("hifi", "prbm"):
+                f = fit_trace(xs, fs, length_mm=L, height_mm=h, spacing_mm=s, beams=t, model=model)
+                e = 100 * (f.ei_nmm2 / EI - 1)
+                print(f"trace: {model:5s} {h / L:.3f} {s / L:.4f} {t:2d}  {noise:.2f}  {e:+9.3f}"
+                      f"  {f.offset_mm - 23.0:+9.3f}  {f.residual_fraction:10.4f}  {f.flags} {f.error}")
+    # speed: a 40-stem plot of 10^4 samples (sparse enough that rows of 12 stems have saturated)
+    h, s, t = 153.0, 27.0, 40
+    curve = hifi_unit_curve(h / L, s / L, t)
+    assert not isinstance(curve, str), curve
+    x = np.linspace(-10.0, (t - 1) * s + 0.6 * L, 10_000)
+    fx = EI / L**2 * np.interp(x / L, curve.y, curve.f, left=0, right=0) + rng.normal(0, 0.05, x.size)
+    for model in ("hifi", "prbm"):
+        fit_trace(x, fx, length_mm=L, height_mm=h, spacing_mm=s, beams=t, model=model)  # warm-up
+        n = 20
+        t0 = time.perf_counter()
+        for _ in range(n):
+            f = fit_trace(x, fx, length_mm=L, height_mm=h, spacing_mm=s, beams=t, model=model)
+        dt = (time.perf_counter() - t0) / n
+        t0 = time.perf_counter()
+        for _ in range(n):
+            np.interp(x / L, curve.y, curve.f)
+        base = (time.perf_counter() - t0) / n
+        print(f"trace speed: {model} fit of {t} stems, {x.size} samples: {dt * 1e3:.1f} ms (target < 50 ms), "
+              f"{dt / base:.0f}x one np.interp of the model ({base * 1e3:.3f} ms); EI error "
+              f"{100 * (f.ei_nmm2 / EI - 1):+.2f} %")  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--only", choices=("table", "chain", "radius", "trace"))
+    args = parser.parse_args()
+    parts = {"table": bench_table, "chain": bench_chain, "radius": bench_radius, "trace": bench_trace}
+    for name in [args.only] if args.only else list(parts):
+        parts[name](args.jobs)
+
+
+if __name__ == "__main__":
+    main()

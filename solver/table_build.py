@@ -1,0 +1,276 @@
+"""Reference runs behind the exact-mode tables: per (h/l, s/l) node, rows of t = 1, 2, ... stems.
+
+Why per node and t: the first peak of a row depends on how many stems it has until the row is longer
+than the chain the front stem pushes. A run whose last stem is never touched during the whole first
+cycle is the same run as any longer row (the stems beyond stand upright in every state of it, and the
+quasi-static frictionless path is fixed by the bar position), so the runs of a node stop at the first
+such t ("saturated") and the longer rows take its values; a node still growing at `max_stems` covers
+rows up to that many stems only. Each run also gives the first cycle's trace Fx(x) from contact to
+the slip (or fold), stored normalized for the whole-trace fit (`trace_fit`): cycle k of a row of t
+stems is the first cycle of a row of t - k + 1 stems shifted by (k - 1) s, so these first cycles make
+any row's whole trace. Dimensionless throughout: lengths / l, forces * l^2 / EI.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.interpolate import PchipInterpolator
+from stemflex.solver.hifi_row import DEFAULT_SEGMENTS, RowSolveError, RowTrace, run_row
+from stemflex.solver.parallel import map_runs
+
+Array = NDArray[np.float64]
+
+MAX_STEMS = 12
+# the row lengths run at a node that still grows; the others are interpolated in t (below)
+RUN_STEMS = (1, 2, 3, 4, 6, 8, 12)
+TRACE_SAMPLES = 81  # per first cycle, uniform in travel from contact to the slip: steps of 0.004-0.01 l
+MAX_STEP = 0.02  # the runs' largest bar step (l): traces between its states by PCHIP, 0.04 % rms vs 0.01
+
+
+@dataclass(frozen=True)
+class NodeJob:
+    height: float  # h/l
+    spacing: float  # s/l
+    max_stems: int = MAX_STEMS
+    segments: int = DEFAULT_SEGMENTS
+    samples: int = TRACE_SAMPLES
+
+
+@dataclass(frozen=True)
+class NodeRuns:
+    """Arrays (max_stems,) over t = 1..max_stems (index t - 1); NaN where a run failed.
+
+    saturated: the t from which the values repeat (its run never touched its last stem; rows of t and
+    more stems are the same), max_stems + 1 when the chain still grew at max_stems. trace: (max_stems,
+    samples) Fx / fx_peak of the first cycle at travel y = end_y * j / (samples - 1).
+    """
+
+    fx_peak: Array
+    f_peak: Array
+    peak_y: Array
+    end_y: Array
+    in_contact: NDArray[np.int64]  # chain at the first peak
+    chain_max: NDArray[np.int64]  # longest chain during the first cycle
+    folded: NDArray[np.bool_]
+    trace: Array
+    saturated: int
+    cpu_s: float
+    computed: NDArray[np.bool_] | None = None  # (max_stems,) True where a run of t stems gave the values
+
+
+def _chain_max(tr: RowTrace) -> int:
+    """Longest contact chain from the front stem over the recorded states of the first cycle."""
+    best = 1
+    for front, contacts in zip(tr.front, tr.in_contact, strict=True):
+        if front != 0:
+            continue
+        n = 1
+        for c in contacts:
+            if not c:
+                break
+            n += 1
+        best = max(best, n)
+    return best
+
+
+def _resampled(tr: RowTrace, end: float, samples: int) -> Array:
+    """The first cycle's Fx at `samples` uniform travels 0..end (PCHIP through the recorded states)."""
+    x = np.asarray(tr.xb)
+    fx = np.asarray(tr.fx)
+    keep = x <= end + 1e-12
+    x, fx = x[keep], fx[keep]
+    x, first = np.unique(x, return_index=True)
+    fx = fx[first]
+    return PchipInterpolator(x, fx)(np.linspace(0.0, end, samples))
+
+
+def node_runs(job: NodeJob) -> NodeRuns:
+    """Rows of t = 1, 2, 3, 4, 6, 8, 12 stems at one node until saturated or max_stems (first cycle each).
+
+    Row lengths between those run are exact where a run saturates (a run of t stems whose last stem is
+    never touched is also the run of t - 1 stems), else interpolated in t: PCHIP of ln(Fx_peak / t)
+    (dense rows push the chain as a bundle: the peak per stem changes by < 3 % from 1 to 12 stems),
+    and linear in t for the other values and the normalized trace; `computed` says which."""
+    t0 = time.process_time()
+    n = job.max_stems
+    fx = np.full(n, np.nan)
+    f = np.full(n, np.nan)
+    py = np.full(n, np.nan)
+    ey = np.full(n, np.nan)
+    u = np.zeros(n, dtype=np.int64)
+    cm = np.zeros(n, dtype=np.int64)
+    fold = np.zeros(n, dtype=bool)
+    trace = np.full((n, job.samples), np.nan)
+    computed = np.zeros(n, dtype=bool)
+    saturated = n + 1
+    plan = [t for t in RUN_STEMS if t < n] + [n]
+    for t in plan:
+        try:
+            tr = run_row(job.height, job.spacing, t, segments=job.segments, first_only=True,
+                         max_step=MAX_STEP)  # fmt: skip
+        except RowSolveError:
+            break
+        k = t - 1
+        fx[k], f[k], py[k] = tr.peak_fx[0], tr.peak_f[0], tr.peak_xb[0]
+        ey[k] = tr.slip_xb[0]
+        u[k] = tr.peak_in_contact[0]
+        cm[k] = _chain_max(tr)
+        fold[k] = 0 in tr.fold_slips
+        trace[k] = _resampled(tr, ey[k], job.samples) / fx[k]
+        computed[k] = True
+        if t > 1 and cm[k] < t:  # the last stem was never touched: rows of cm[k] or more stems are this one
+            saturated = int(cm[k])
+            for arr in (fx, f, py, ey, u, cm, fold, trace):
+                arr[saturated - 1 :] = arr[k]
+            computed[saturated - 1 :] = True
+            break
+    _fill_in_t(fx, f, py, ey, u, cm, fold, trace, computed)
+    return NodeRuns(fx, f, py, ey, u, cm, fold, trace, saturated, time.process_time() - t0, computed)
+
+
+def _fill_in_t(fx: Array, f: Array, py: Array, ey: Array, u: NDArray[np.int64], cm: NDArray[np.int64],
+               fold: NDArray[np.bool_], trace: Array, computed: NDArray[np.bool_]) -> None:  # fmt: skip
+    """Interpolate in t the row lengths not run, between the runs (in place; NaN beyond the last run)."""
+    ts = np.arange(1, fx.size + 1)
+    have = computed & np.isfinite(fx)
+    miss = ~computed & (ts < ts[have].max()) if have.any() else np.zeros(fx.size, dtype=bool)
+    if not miss.any() or have.sum() < 2:
+        return
+    th, tm = ts[have], ts[miss]
+    fx[miss] = tm * np.exp(PchipInterpolator(th, np.log(fx[have] / th))(tm))
+    f[miss] = tm * np.exp(PchipInterpolator(th, np.log(f[have] / th))(tm))
+    for arr in (py, ey):
+        arr[miss] = np.interp(tm, th, arr[have])
+    u[miss] = np.minimum(tm, np.ceil(np.interp(tm, th, u[have]))).astype(np.int64)
+    cm[miss] = np.minimum(tm, np.ceil(np.interp(tm, th, cm[have]))).astype(np.int64)
+    fold[miss] = np.interp(tm, th, fold[have].astype(float)) > 0.5
+    for j in range(trace.shape[1]):
+        trace[miss, j] = np.interp(tm, th, trace[have, j])
+
+
+def run_nodes(
+    height_ratios: Array,
+    spacing_ratios: Array,
+    *,
+    max_stems: int = MAX_STEMS,
+    segments: int = DEFAULT_SEGMENTS,
+    samples: int = TRACE_SAMPLES,
+    jobs: int = 1,
+    runner: Callable[[NodeJob], NodeRuns] = node_runs,
+) -> list[NodeRuns]:
+    """runner (node_runs) at every (h/l, s/l) pair, row-major; longest first (low bar, close spacing)."""
+    items = [
+        NodeJob(float(h), float(s), max_stems, segments, samples)
+        for h in height_ratios
+        for s in spacing_ratios
+    ]
+    order = sorted(range(len(items)), key=lambda k: (items[k].height + 2.0 * np.log10(items[k].spacing), k))
+    done = map_runs(runner, [items[k] for k in order], jobs)
+    out: list[NodeRuns | None] = [None] * len(items)
+    for k, r in zip(order, done, strict=True):
+        out[k] = r
+    return [r for r in out if r is not None]
+
+
+def lone_run(height: float) -> tuple[float, float, float]:
+    """(Fx peak, F peak, slip travel) of a lone stem at bar height h/l, dimensionless."""
+    tr = run_row(height, 1.0, 1, first_only=True, max_step=MAX_STEP)
+    return float(tr.peak_fx[0]), float(tr.peak_f[0]), float(tr.slip_xb[0])
+
+
+def run_lone(height_ratios: Array, jobs: int = 1) -> dict[str, Array]:
+    """The lone-stem arrays of the table (`lone_*`) at the given h/l."""
+    out = np.array(map_runs(lone_run, [float(h) for h in height_ratios], jobs))
+    return {"lone_height_ratios": np.asarray(height_ratios, float), "lone_fx_peak_hat": out[:, 0],
+            "lone_f_peak_hat": out[:, 1], "lone_end_y": out[:, 2]}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class RadiusJob:
+    height: float
+    spacing: float
+    stems: int
+    radii: tuple[float, ...]  # bar radius / l, 0 included
+    segments: int = DEFAULT_SEGMENTS
+
+
+def radius_runs(job: RadiusJob) -> Array:
+    """First-stem Fx peaks (dimensionless) of one row for every bar radius; NaN where a run failed."""
+    out = np.full(len(job.radii), np.nan)
+    for i, r in enumerate(job.radii):
+        try:
+            tr = run_row(job.height, job.spacing, job.stems, segments=job.segments, first_only=True,
+                         max_step=MAX_STEP, bar_radius=r)  # fmt: skip
+        except RowSolveError:
+            continue
+        out[i] = tr.peak_fx[0]
+    return out
+
+
+def run_radius_nodes(
+    height_ratios: Array,
+    spacing_ratios: Array,
+    radii: Array,
+    *,
+    stems: int = MAX_STEMS,
+    segments: int = DEFAULT_SEGMENTS,
+    jobs: int = 1,
+) -> Array:
+    """(n_h, n_s, n_r) first-stem Fx peaks for rows of `stems` stems, radii / l as given (0 first)."""
+    rs = tuple(float(r) for r in radii)
+    items = [
+        RadiusJob(float(h), float(s), stems, rs, segments) for h in height_ratios for s in spacing_ratios
+    ]
+    order = sorted(range(len(items)), key=lambda k: (items[k].height + 2.0 * np.log10(items[k].spacing), k))
+    done = map_runs(radius_runs, [items[k] for k in order], jobs)
+    out = np.empty((len(items), len(rs)))
+    for k, r in zip(order, done, strict=True):
+        out[k] = r
+    return out.reshape(len(height_ratios), len(spacing_ratios), len(rs))
+
+
+# the shipped table's nodes: h/l 0.45..0.95 in steps of 0.05; s/l 0.01..0.3 log-spaced (x1.76), then
+# towards the lone-stem limit (s/l >= 1: stems of length l cannot reach the next one)
+TABLE_HEIGHT_RATIOS: Array = np.round(np.linspace(0.45, 0.95, 11), 4)
+TABLE_SPACING_RATIOS: Array = np.concatenate([np.geomspace(0.01, 0.3, 7), [0.45, 0.7, 1.0]])
+# lone stems on a fine h/l grid (every fourth node is a table node): the table interpolates the peaks
+# and slip travels relative to the lone stem's at the same h/l, which carries most of their change
+LONE_HEIGHT_RATIOS: Array = np.round(np.linspace(0.45, 0.95, 41), 5)
+# the bar-radius correction: a coarser (h/l, s/l) grid of table nodes, radius / l up to 0.05
+RADIUS_HEIGHT_RATIOS: Array = np.round(np.linspace(0.45, 0.95, 4), 4)
+RADIUS_SPACING_RATIOS: Array = np.round(np.geomspace(0.01, 1.0, 4), 4)
+RADIUS_RATIOS: Array = np.array([0.0, 0.005, 0.01, 0.02, 0.035, 0.05])
+RADIUS_STEMS = 6
+
+
+def table_arrays(
+    runs: list[NodeRuns], height_ratios: Array, spacing_ratios: Array, segments: int
+) -> dict[str, Array]:
+    """The peak and trace table as named arrays (n_h, n_s, max_stems[, samples]) for `exact_table`."""
+    shape = (len(height_ratios), len(spacing_ratios))
+
+    def stack(name: str) -> Array:
+        return np.stack([getattr(r, name) for r in runs]).reshape(*shape, *np.shape(getattr(runs[0], name)))
+
+    return {
+        "height_ratios": np.asarray(height_ratios, float),
+        "spacing_ratios": np.asarray(spacing_ratios, float),
+        "segments": np.asarray(segments),
+        "fx_peak_hat": stack("fx_peak"),
+        "f_peak_hat": stack("f_peak"),
+        "peak_y": stack("peak_y"),
+        "end_y": stack("end_y"),
+        "in_contact": stack("in_contact"),
+        "chain_max": stack("chain_max"),
+        "folded": stack("folded"),
+        "trace_shape": stack("trace").astype(np.float32),
+        "saturated": stack("saturated").astype(np.int64),
+        "computed": np.stack([np.ones(r.fx_peak.size, bool) if r.computed is None else r.computed
+                              for r in runs]).reshape(*shape, -1),
+        "cpu_s": stack("cpu_s"),
+    }
