@@ -76,7 +76,7 @@ class RadiusTable:
                 for k in range(self.radius_ratios.size)]  # fmt: skip
 
     def inside(self, h: Array, s: Array, r: Array) -> NDArray[np.bool_]:
-        fin = np.isfinite(self.factor).all(axis=2)
+        fin: NDArray[np.bool_] = np.asarray(np.isfinite(self.factor).all(axis=2), dtype=bool)
         ok = (h >= self.height_ratios[0]) & (h <= self.height_ratios[-1]) & (s >= self.spacing_ratios[0])
         ok &= (r >= 0) & (r <= self.radius_ratios[-1])
         sc = np.minimum(s, self.spacing_ratios[-1])
@@ -97,8 +97,8 @@ class RadiusTable:
     @classmethod
     def from_arrays(cls, d: Mapping[str, NDArray]) -> RadiusTable:
         peaks = np.asarray(d["fx_peak_hat"], float)
-        axes = [np.asarray(d[k], float) for k in ("height_ratios", "spacing_ratios", "radius_ratios")]
-        return cls(*axes, peaks / peaks[:, :, :1], int(d["stems"]))
+        hs, ss, rs = (np.asarray(d[k], float) for k in ("height_ratios", "spacing_ratios", "radius_ratios"))
+        return cls(hs, ss, rs, peaks / peaks[:, :, :1], int(d["stems"]))
 
 
 @dataclass(frozen=True)
@@ -159,7 +159,7 @@ class ExactTable:
         ]
 
     def stems_slice(
-        self, height_ratio: Array, spacing_ratio: Array, beams: Array
+        self, height_ratio: ArrayLike, spacing_ratio: ArrayLike, beams: ArrayLike
     ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """(slice index t - 1 or -1, reason) per point: 0 inside, 1 h/l or s/l outside, 2 a row longer
         than max_stems whose chain did not saturate, 3 a failed reference run at a surrounding node."""
@@ -218,8 +218,15 @@ class ExactTable:
             folded=np.asarray(d["folded"]).astype(bool),
             trace_shape=np.asarray(d["trace_shape"], np.float32),
             radius=radius,
-            lone=tuple(np.asarray(d[k], float) for k in LONE_KEYS) if "lone_height_ratios" in d else None,
+            lone=_lone_arrays(d),
         )
+
+
+def _lone_arrays(d: Mapping[str, NDArray]) -> tuple[Array, Array, Array, Array] | None:
+    if "lone_height_ratios" not in d:
+        return None
+    a, b, c, e = (np.asarray(d[k], float) for k in LONE_KEYS)
+    return a, b, c, e
 
 
 def _package_arrays(name: str) -> dict[str, NDArray]:
@@ -307,9 +314,10 @@ def solve(
             fx_hat[sel] *= c
             f_hat[sel] *= c  # the bar force's direction is taken as the point bar's
     flags = np.zeros(n, dtype=np.uint32)
-    off = (reason > 0) & ~np.isin(np.arange(n), list(msgs))
-    for i in np.nonzero(off)[0]:
-        msgs[int(i)] = _outside_text(int(reason[i]), h_ratio[i], s_ratio[i], int(t[i]), r_ratio[i], tab)
+    off = np.asarray((reason > 0) & ~np.isin(np.arange(n), list(msgs)), dtype=bool)
+    for row in np.nonzero(off)[0]:
+        k = int(row)
+        msgs[k] = _outside_text(int(reason[k]), h_ratio[k], s_ratio[k], int(t[k]), r_ratio[k], tab)
     flags[off] = int(Flag.OUTSIDE_HIFI_TABLE)
     raise_first(msgs, n, errors)
     if inp.load_name == "ei_nmm2":

@@ -306,11 +306,10 @@ def fit_trace(
     if not height_mm < length_mm:
         why = f"height_mm must be below length_mm (height_mm={height_mm:g}, length_mm={length_mm:g})"
         return _failed(why, model, spacing_mm)
-    for name, v in (("beams", beams), ("max_stems", max_stems)):
-        if v is not None and not (isinstance(v, int | np.integer) and 1 <= v <= MAX_ROW):
-            return _failed(
-                f"{name} must be a whole number 1..{MAX_ROW} or None ({name}={v!r})", model, spacing_mm
-            )
+    for name, count in (("beams", beams), ("max_stems", max_stems)):
+        if count is not None and not (isinstance(count, int | np.integer) and 1 <= count <= MAX_ROW):
+            why = f"{name} must be a whole number 1..{MAX_ROW} or None ({name}={count!r})"
+            return _failed(why, model, spacing_mm)
     try:
         x = np.asarray(x_mm, dtype=float).ravel()
         fx = np.asarray(fx_n, dtype=float).ravel()

@@ -76,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
         arrays = tb.table_arrays(runs, hs, ss, DEFAULT_SEGMENTS)
         arrays |= tb.run_lone(tb.LONE_HEIGHT_RATIOS, args.jobs)
         wall = time.perf_counter() - t0
-        np.savez_compressed(args.out, **arrays, wall_s=wall, jobs=args.jobs)
+        payload: dict[str, Any] = {**arrays, "wall_s": wall, "jobs": args.jobs}
+        np.savez_compressed(args.out, **payload)
         n_runs = int(sum(min(r.saturated, args.max_stems) for r in runs))
         cpu = float(arrays["cpu_s"].sum())
         print(f"{len(runs)} nodes, {n_runs} reference runs in {wall:.1f} s on {args.jobs} processes "
