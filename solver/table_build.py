@@ -237,7 +237,11 @@ def run_radius_nodes(
 # the shipped table's nodes: h/l 0.45..0.95 in steps of 0.05; s/l 0.01..0.3 log-spaced (x1.76), then
 # towards the lone-stem limit (s/l >= 1: stems of length l cannot reach the next one)
 TABLE_HEIGHT_RATIOS: Array = np.round(np.linspace(0.45, 0.95, 11), 4)
-TABLE_SPACING_RATIOS: Array = np.concatenate([np.geomspace(0.01, 0.3, 7), [0.45, 0.7, 1.0]])
+_LOG_SPACINGS = np.geomspace(0.01, 0.3, 7)
+# and a node between each pair from 0.055 to 0.3, where the chain of short rows ends (measured: up to
+# 3.5 % off-node error on the validation grid without them)
+TABLE_SPACING_RATIOS: Array = np.sort(np.concatenate([
+    _LOG_SPACINGS, np.sqrt(_LOG_SPACINGS[3:-1] * _LOG_SPACINGS[4:]), [0.45, 0.7, 1.0]]))
 # lone stems on a fine h/l grid (every fourth node is a table node): the table interpolates the peaks
 # and slip travels relative to the lone stem's at the same h/l, which carries most of their change
 LONE_HEIGHT_RATIOS: Array = np.round(np.linspace(0.45, 0.95, 41), 5)
