@@ -3,8 +3,8 @@
 Prints figures, asserts nothing. Run: .venv/bin/python benchmarks/bench_exact_tables.py [--only PART]
 - table: exact-mode EI error off the table's nodes: the paper's 100-run validation grid (8 stems,
   shipped reference peaks) and direct runs at cell centres for rows of 1..12 stems (target 1 %).
-- chain: the argument that stems beyond the chain do not matter, from the table's own runs (at every
-  saturated node the runs of t - 1 and t stems, both computed, agree) and direct 12-stem runs.
+- chain: the argument that stems beyond the chain do not matter: at saturated nodes, direct runs of
+  16 stems against the table's value (from the first run whose last stem stayed untouched).
 - radius: the round-bar correction against direct runs off its nodes (target 1 %).
 - trace: the whole-trace fit on reference traces (simulate_row) with noise, both models (EI and
   offset error, residual), and its time for a 40-stem plot of 10^4 samples beside a baseline measured
@@ -75,37 +75,36 @@ def bench_chain(jobs: int) -> None:
     tab = exact_table.shipped_table()
     T = tab.max_stems
     sat = tab.saturated
-    diffs = []
-    for i, j in np.argwhere((sat >= 2) & (sat <= T)):
-        t = int(sat[i, j])
-        a, b = tab.fx_peak_hat[i, j, t - 2], tab.fx_peak_hat[i, j, t - 1]
-        diffs.append(abs(b / a - 1))
-    print(f"chain: {len(diffs)} of {sat.size} nodes saturate by {T} stems; at each, the runs of t - 1 and "
-          f"t stems (t the first whose last stem is never touched): max relative difference {max(diffs):.1e}")
     counts = {int(k): int((sat == k).sum()) for k in np.unique(sat)}
-    print(f"chain: nodes by saturating row length (13 = still growing at 12): {counts}")
-    mid = np.argwhere((sat >= 3) & (sat <= 8))
+    print(f"chain: nodes by the row length from which rows are the same ({T + 1} = still growing at {T}): "
+          f"{counts}")  # fmt: skip
+    mid = np.argwhere((sat >= 2) & (sat <= 8))
     picks = [tuple(p) for p in mid[:: max(1, len(mid) // 4)][:4]]
-    jobs_ = [(float(tab.height_ratios[i]), float(tab.spacing_ratios[j]), T, 0.0) for i, j in picks]
+    jobs_ = [(float(tab.height_ratios[i]), float(tab.spacing_ratios[j]), T + 4, 0.0) for i, j in picks]
     direct = map_runs(_peak, jobs_, jobs)
     for (i, j), p in zip(picks, direct, strict=True):
         t = int(sat[i, j])
         where = f"h/l={tab.height_ratios[i]:.2f} s/l={tab.spacing_ratios[j]:.4f}"
-        print(f"chain: {where}: saturated at {t} stems, "
-              f"direct {T}-stem run / table {p / tab.fx_peak_hat[i, j, t - 1] - 1:+.1e}")  # fmt: skip
+        print(f"chain: {where}: the same from {t} stems; a direct {T + 4}-stem run / the table's "
+              f"{t}-stem value - 1 = {p / tab.fx_peak_hat[i, j, t - 1] - 1:+.1e}")  # fmt: skip
 
 
 def bench_radius(jobs: int) -> None:
-    direct = map_runs(_peak, [(h, s, t, r) for h, s, r, t in RADIUS_POINTS], jobs)
-    errs = []
-    for (h, s, r, t), p in zip(RADIUS_POINTS, direct, strict=True):
+    tab = exact_table.shipped_table()
+    assert tab.radius is not None
+    runs = [(h, s, t, rr) for h, s, r, t in RADIUS_POINTS for rr in (0.0, r)]
+    direct = np.array(map_runs(_peak, runs, jobs)).reshape(-1, 2)
+    errs, ferrs = [], []
+    for (h, s, r, t), (p0, p) in zip(RADIUS_POINTS, direct, strict=True):
         res = exact_table.solve(1.0, h, s, beams=t, bar_radius_mm=r, fx_peak_n=p, errors="mark")
-        point = exact_table.solve(1.0, h, s, beams=t, ei_nmm2=1.0, errors="mark").fx_peak_n[0]
+        factor = float(tab.radius.correction(np.array([h]), np.array([s]), np.array([r]))[0])
         errs.append(100 * (float(res.ei_nmm2[0]) - 1.0))
-        print(f"radius: h/l={h:.2f} s/l={s:.3f} R/l={r:.3f} t={t:2d}: peak/point bar {p / point:.4f}, "
-              f"EI error {errs[-1]:+.3f} %")  # fmt: skip
-    a = np.abs(np.array(errs))
-    print(f"radius: {a.size} points: max |EI error| {np.nanmax(a):.3f} %, mean {np.nanmean(a):.3f} %")
+        ferrs.append(100 * (factor / (p / p0) - 1))
+        print(f"radius: h/l={h:.2f} s/l={s:.3f} R/l={r:.3f} t={t:2d}: peak(R)/peak(0) direct {p / p0:.4f}, "
+              f"table {factor:.4f} ({ferrs[-1]:+.3f} %); exact-mode EI error {errs[-1]:+.3f} %")  # fmt: skip
+    a, b = np.abs(np.array(errs)), np.abs(np.array(ferrs))
+    print(f"radius: {a.size} points: factor max |error| {np.nanmax(b):.3f} %; exact-mode EI max |error| "
+          f"{np.nanmax(a):.3f} %, mean {np.nanmean(a):.3f} %")  # fmt: skip
 
 
 def _sim(job: tuple[float, float, int]) -> tuple[np.ndarray, np.ndarray]:

@@ -35,6 +35,10 @@ Array = NDArray[np.float64]
 TABLE_FILE = "hifi_table.npz"
 RADIUS_FILE = "hifi_radius.npz"
 INTERPOLATION = "pchip"
+# beyond this s/l the table has only a few nodes towards the lone stem (s/l 0.45, 0.7, 1.0): there a
+# configuration is answered only where the stems of every surrounding node never touch (a lone stem,
+# exact), since the kink where they stop touching lies inside those wide cells (up to 7 % off-node)
+DENSE_SPACING_MAX = 0.3
 LONE_KEYS = ("lone_height_ratios", "lone_fx_peak_hat", "lone_f_peak_hat", "lone_end_y")
 
 
@@ -174,7 +178,10 @@ class ExactTable:
         k = np.where(long_row, self.max_stems, t).astype(np.int64) - 1
         k = np.clip(k, 0, self.max_stems - 1)
         fin = np.logical_and.reduce([np.isfinite(self.fx_peak_hat[c][np.arange(k.size), k]) for c in corners])
+        lone_cell = np.maximum.reduce([self.saturated[c] for c in corners]) <= 1
+        gap = (s > DENSE_SPACING_MAX + 1e-12) & (s < ss[-1]) & ~lone_cell
         reason = np.where(~inside, 1, np.where(long_row & (sat > self.max_stems), 2, np.where(~fin, 3, 0)))
+        reason = np.where((reason == 0) & gap, 5, reason)
         return np.where(reason == 0, k, -1), reason
 
     def peaks_hat(
@@ -253,6 +260,9 @@ def _outside_text(reason: int, h: float, s: float, t: int, r: float, tab: ExactT
                 f"grows at the table's {tab.max_stems} stems")  # fmt: skip
     if reason == 3:
         return f"outside the hifi table: no reference result near h/l = {h:.4g}, s/l = {s:.4g}"
+    if reason == 5:
+        return (f"outside the hifi table: s/l = {s:.4g} lies between {DENSE_SPACING_MAX:g} and the lone-stem "
+                f"limit at h/l = {h:.4g}, where the stems still touch")  # fmt: skip
     rt = tab.radius
     top = rt.radius_ratios[-1] if rt is not None else 0.0
     return f"outside the hifi table: bar radius / l = {r:.4g} (table 0..{top:g})"

@@ -100,7 +100,7 @@ def _first_cycles(h: float, s: float) -> tuple[Array, Array, Array, NDArray[np.i
     T = tab.max_stems
     ns = np.arange(1, T + 1)
     k, reason = tab.stems_slice(np.full(T, h), np.full(T, s), ns)
-    if np.any(reason == 1):
+    if np.any((reason == 1) | (reason == 5)):
         return None
     peaks = tab.peaks_hat(np.full(T, h), np.full(T, s), ns)[0]
     log_s = np.log(tab.spacing_ratios)

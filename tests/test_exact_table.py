@@ -134,7 +134,7 @@ def test_vectorized_pchip_equals_scipy_regular_grid_pchip() -> None:
     table = exact_table.shipped_table()
     rng = np.random.default_rng(3)
     h = np.concatenate([rng.uniform(0.45, 0.95, 40), table.height_ratios[[0, 7, -1]]])
-    s = np.concatenate([np.exp(rng.uniform(np.log(0.01), 0.0, 40)), table.spacing_ratios[[0, 6, -1]]])
+    s = np.concatenate([np.exp(rng.uniform(np.log(0.01), np.log(0.3), 40)), table.spacing_ratios[[0, 6, -1]]])
     lone = table.lone_log(h)  # the peaks are interpolated relative to the lone stem's at the same h/l
     for t in (1, 5, 12):
         fx, f, _ = table.peaks_hat(h, s, t)
@@ -146,6 +146,7 @@ def test_vectorized_pchip_equals_scipy_regular_grid_pchip() -> None:
             np.testing.assert_allclose(np.log(mine), ref, rtol=0, atol=1e-13)
         nodes = table.fx_peak_hat[[0, 7, -1], [0, 6, -1], t - 1]
         np.testing.assert_allclose(fx[-3:], nodes, rtol=1e-13)
-    np.testing.assert_allclose(table.fx_peak_hat[:, :, 0], table.fx_peak_hat[:, :1, 0], rtol=1e-12)
+    lone_slice = table.fx_peak_hat[:, :, 0]
+    np.testing.assert_allclose(lone_slice, np.broadcast_to(lone_slice[:, :1], lone_slice.shape), rtol=1e-12)
     lone_nodes = np.isin(table.lone[0], table.height_ratios)
     np.testing.assert_allclose(table.lone[1][lone_nodes], table.fx_peak_hat[:, 0, 0], rtol=1e-12)

@@ -61,12 +61,12 @@ def test_row_columns_formats_and_plan_columns() -> None:
 
 
 def test_a_model_that_cannot_solve_the_plot_says_why_in_the_flags() -> None:
-    """Exact mode outside its table (h/l = 0.9 > 0.88): solver_error plus the model's own flag and
+    """Exact mode outside its table (h/l = 0.972 > 0.95): solver_error plus the model's own flag and
     text; the peaks are still in the row."""
-    curve = force_curve(180.0, 162.0, 30.0, 8, 40000.0)
+    curve = force_curve(180.0, 175.0, 30.0, 8, 40000.0)
     x = np.arange(0.0, curve.x_mm[-1] + 10.0, 0.25)
     plot = finished(x, curve.value_at(x))
-    plot.geometry = PlotGeometry(180.0, 162.0, 30.0, 8)
+    plot.geometry = PlotGeometry(180.0, 175.0, 30.0, 8)
     settings = ProcessingSettings.model_validate({"solver": {"model": "hifi"}})
     result = compute_plot_result(plot, settings)
     assert {"solver_error", "outside_hifi_table"} <= set(result.flags)
