@@ -16,12 +16,16 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import PchipInterpolator
 from stemflex.solver.hifi_row import DEFAULT_SEGMENTS, RowSolveError, RowTrace, run_row
 from stemflex.solver.parallel import map_runs
+
+# runs fn over items, results in the order of items (default: the solver's process pool with `jobs`)
+MapRuns = Callable[[Callable[[Any], Any], list[Any]], list[Any]]
 
 Array = NDArray[np.float64]
 
@@ -162,6 +166,7 @@ def run_nodes(
     samples: int = TRACE_SAMPLES,
     jobs: int = 1,
     runner: Callable[[NodeJob], NodeRuns] = node_runs,
+    mapper: MapRuns | None = None,
 ) -> list[NodeRuns]:
     """runner (node_runs) at every (h/l, s/l) pair, row-major; longest first (low bar, close spacing)."""
     items = [
@@ -170,7 +175,8 @@ def run_nodes(
         for s in spacing_ratios
     ]
     order = sorted(range(len(items)), key=lambda k: (items[k].height + 2.0 * np.log10(items[k].spacing), k))
-    done = map_runs(runner, [items[k] for k in order], jobs)
+    ordered = [items[k] for k in order]
+    done = mapper(runner, ordered) if mapper is not None else map_runs(runner, ordered, jobs)
     out: list[NodeRuns | None] = [None] * len(items)
     for k, r in zip(order, done, strict=True):
         out[k] = r
@@ -183,9 +189,10 @@ def lone_run(height: float) -> tuple[float, float, float]:
     return float(tr.peak_fx[0]), float(tr.peak_f[0]), float(tr.slip_xb[0])
 
 
-def run_lone(height_ratios: Array, jobs: int = 1) -> dict[str, Array]:
+def run_lone(height_ratios: Array, jobs: int = 1, mapper: MapRuns | None = None) -> dict[str, Array]:
     """The lone-stem arrays of the table (`lone_*`) at the given h/l."""
-    out = np.array(map_runs(lone_run, [float(h) for h in height_ratios], jobs))
+    hs = [float(h) for h in height_ratios]
+    out = np.array(mapper(lone_run, hs) if mapper is not None else map_runs(lone_run, hs, jobs))
     return {"lone_height_ratios": np.asarray(height_ratios, float), "lone_fx_peak_hat": out[:, 0],
             "lone_f_peak_hat": out[:, 1], "lone_end_y": out[:, 2]}  # fmt: skip
 
@@ -220,6 +227,7 @@ def run_radius_nodes(
     stems: int = MAX_STEMS,
     segments: int = DEFAULT_SEGMENTS,
     jobs: int = 1,
+    mapper: MapRuns | None = None,
 ) -> Array:
     """(n_h, n_s, n_r) first-stem Fx peaks for rows of `stems` stems, radii / l as given (0 first)."""
     rs = tuple(float(r) for r in radii)
@@ -227,7 +235,8 @@ def run_radius_nodes(
         RadiusJob(float(h), float(s), stems, rs, segments) for h in height_ratios for s in spacing_ratios
     ]
     order = sorted(range(len(items)), key=lambda k: (items[k].height + 2.0 * np.log10(items[k].spacing), k))
-    done = map_runs(radius_runs, [items[k] for k in order], jobs)
+    ordered = [items[k] for k in order]
+    done = mapper(radius_runs, ordered) if mapper is not None else map_runs(radius_runs, ordered, jobs)
     out = np.empty((len(items), len(rs)))
     for k, r in zip(order, done, strict=True):
         out[k] = r

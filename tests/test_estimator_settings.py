@@ -41,7 +41,7 @@ def test_defaults_and_command_line_values(tmp_path: Path) -> None:
 
 def test_auto_is_exact_mode_inside_its_table_and_the_closed_form_outside() -> None:
     inside = compute_plot_result(_plot(150.0), ProcessingSettings())  # h/l 0.83
-    outside = compute_plot_result(_plot(165.0), ProcessingSettings())  # h/l 0.917: beyond 0.88
+    outside = compute_plot_result(_plot(175.0), ProcessingSettings())  # h/l 0.972: beyond 0.95
     assert (inside.model, inside.quantity) == ("hifi", "max")
     assert (outside.model, outside.quantity) == ("prbm", "release")
     assert np.isfinite(inside.ei_n_mm2) and np.isfinite(outside.ei_n_mm2)
@@ -76,7 +76,8 @@ def test_an_older_plots_csv_is_widened_with_the_new_columns(tmp_path: Path) -> N
     )
     path.write_text(old)
     plots = PlotsCsv(path)
-    assert plots.append(compute_plot_result(_plot(165.0), ProcessingSettings()).row("x.mcap"))
+    closed_form = ProcessingSettings(solver=SolverSettings(model="prbm"))
+    assert plots.append(compute_plot_result(_plot(165.0), closed_form).row("x.mcap"))
     with open(path, newline="") as f:
         header = next(csv.reader(f))
     assert set(COLUMNS) <= set(header) and header[: len(FIRST_COLUMNS)] == list(FIRST_COLUMNS)
@@ -85,18 +86,13 @@ def test_an_older_plots_csv_is_widened_with_the_new_columns(tmp_path: Path) -> N
     assert rows[1]["estimator"] == "peaks" and rows[1]["model"] == "prbm"
 
 
-def test_the_trace_estimator_reports_its_fit_or_says_why_not() -> None:
-    import importlib.util
-
+def test_the_trace_estimator_reports_its_fit() -> None:
     plot = _plot(165.0)
     result = compute_plot_result(
         plot, ProcessingSettings(solver=SolverSettings(model="prbm", estimator="trace"))
     )
     assert result.estimator == "trace" and result.row("x.mcap").estimator == "trace"
-    if importlib.util.find_spec("stemflex.solver.trace_fit") is None:
-        assert "solver_error" in result.flags and "trace_fit" in result.error
-        assert np.isnan(result.ei_n_mm2)
-    else:  # the closed form's own trace: the closed form's fit explains it
-        assert abs(result.ei_n_mm2 / 2.0e5 - 1) < 0.01 and 0 <= result.fit_residual < 0.05
-        assert "trace_unexplained" not in result.flags
+    # the closed form's own trace: the closed form's fit explains it
+    assert abs(result.ei_n_mm2 / 2.0e5 - 1) < 0.01 and 0 <= result.fit_residual < 0.05
+    assert "trace_unexplained" not in result.flags
     assert len(result.peaks) == 8  # the stems are read whatever the estimator

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from stemflex.config.processing import ProcessingSettings
+from stemflex.config.processing import ProcessingSettings, SolverSettings
 from stemflex.daemon.pipeline.plot_result import PlotResult, compute_plot_result
 from stemflex.daemon.pipeline.tracker import FinishedPlot, PlotGeometry
 from stemflex.daemon.results import plots_csv
@@ -28,7 +28,8 @@ def finished(x: np.ndarray | None, fx: np.ndarray, extra: dict[str, str] | None 
 def test_noiseless_model_curve_gives_back_its_ei() -> None:
     curve = force_curve(180.0, 160.0, 30.0, 6, 40000.0)
     x = np.arange(0.0, curve.x_mm[-1] + 10.0, 0.05)
-    result = compute_plot_result(finished(x, curve.value_at(x)), ProcessingSettings())
+    closed_form = ProcessingSettings(solver=SolverSettings(model="prbm"))  # the model's own curve
+    result = compute_plot_result(finished(x, curve.value_at(x)), closed_form)
     assert (result.u, result.m, result.peaks_found) == (curve.u, curve.m, 6)
     # sampled every 0.05 mm: the flank read half a sample past the last is within slope * dx / 2
     assert abs(result.fx_peak_n / curve.fx_peak_n - 1) < 1e-3

@@ -23,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--heights", type=float, nargs="+", metavar="H", help="h/l nodes (default: the shipped)"
     )
+    parser.add_argument(
+        "--cluster", metavar="tcp://HOST:PORT", help="run on a Dask cluster (default: local processes)"
+    )
     parser.add_argument("--cache", type=Path, metavar="DIR", help="keep each node's runs here and reuse them")
 
 
@@ -64,6 +67,13 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(
             f"--jobs must be >= 1 and --max-stems 1..40 (jobs={args.jobs}, max-stems={args.max_stems})"
         )
+    from stemflex.daemon.compute.executor import map_ordered
+    from stemflex.solver.parallel import ONE_BLAS_THREAD
+
+    def mapper(fn: Any, items: list[Any]) -> list[Any]:
+        """The executor that replays and the validation grid run on (local processes or a cluster)."""
+        return map_ordered(fn, items, jobs=args.jobs, cluster=args.cluster, worker_env=ONE_BLAS_THREAD)
+
     if args.out is not None:
         t0 = time.perf_counter()
         hs = tb.TABLE_HEIGHT_RATIOS if args.heights is None else np.asarray(args.heights, float)
@@ -72,9 +82,9 @@ def run(args: argparse.Namespace) -> int:
         if args.cache is not None:
             args.cache.mkdir(parents=True, exist_ok=True)
             runner = _CachedNodeRuns(args.cache)
-        runs = tb.run_nodes(hs, ss, max_stems=args.max_stems, jobs=args.jobs, runner=runner)
+        runs = tb.run_nodes(hs, ss, max_stems=args.max_stems, runner=runner, mapper=mapper)
         arrays = tb.table_arrays(runs, hs, ss, DEFAULT_SEGMENTS)
-        arrays |= tb.run_lone(tb.LONE_HEIGHT_RATIOS, args.jobs)
+        arrays |= tb.run_lone(tb.LONE_HEIGHT_RATIOS, mapper=mapper)
         wall = time.perf_counter() - t0
         payload: dict[str, Any] = {**arrays, "wall_s": wall, "jobs": args.jobs}
         np.savez_compressed(args.out, **payload)
@@ -85,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     if args.radius_out is not None:
         t0 = time.perf_counter()
         hs, ss, rs = tb.RADIUS_HEIGHT_RATIOS, tb.RADIUS_SPACING_RATIOS, tb.RADIUS_RATIOS
-        peaks = tb.run_radius_nodes(hs, ss, rs, stems=tb.RADIUS_STEMS, jobs=args.jobs)
+        peaks = tb.run_radius_nodes(hs, ss, rs, stems=tb.RADIUS_STEMS, mapper=mapper)
         wall = time.perf_counter() - t0
         np.savez_compressed(args.radius_out, height_ratios=hs, spacing_ratios=ss, radius_ratios=rs,
                             fx_peak_hat=peaks, stems=tb.RADIUS_STEMS, segments=DEFAULT_SEGMENTS,
