@@ -10,7 +10,6 @@ a field setting must never be silently ignored.
 from __future__ import annotations
 
 import difflib
-import ipaddress
 import json
 import os
 import tomllib
@@ -25,6 +24,7 @@ from pydantic_settings import SettingsError as PydanticSettingsError
 from stemflex.config.base import StrictModel
 from stemflex.config.bounds import NonEmptyPath
 from stemflex.config.errors import StemflexError
+from stemflex.config.network import is_loopback
 from stemflex.config.paths import default_socket_path
 from stemflex.config.processing import (
     PeakSettings,
@@ -43,15 +43,6 @@ DEFAULT_PROFILE = ("socem", "/dev/ttyACM0")
 TOKEN_MIN_CHARS = 16
 MAX_SETTINGS_BYTES = 1024 * 1024
 TOKEN_MAX_CHARS = 256
-
-
-def _loopback(host: str) -> bool:
-    if host.strip().lower() == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
 
 
 class ControlSettings(StrictModel):
@@ -82,7 +73,7 @@ class ControlSettings(StrictModel):
 
     @model_validator(mode="after")
     def _token_off_loopback(self) -> ControlSettings:
-        if self.tcp_enabled and self.token is None and not _loopback(self.tcp_host):
+        if self.tcp_enabled and self.token is None and not is_loopback(self.tcp_host):
             raise ValueError(
                 f"tcp_host {self.tcp_host!r} is not a loopback address: set control.token "
                 "(STEMFLEX_CONTROL__TOKEN) so that only clients with the token can steer the cart"

@@ -7,9 +7,10 @@ each) can be swapped for another (a Dask cluster) without touching the callers.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from typing import TypeVar
@@ -22,11 +23,10 @@ ONE_BLAS_THREAD = dict.fromkeys(_BLAS_THREAD_VARS, "1")  # the environment of wo
 
 
 @contextmanager
-def one_blas_thread_per_process() -> Iterator[None]:
-    """Environment for spawned workers: one BLAS thread each (two 2-thread BLAS pools on 2 cores make
-    the reference's small solves 15-20x slower). Workers read these variables when importing numpy."""
-    saved = {k: os.environ.get(k) for k in _BLAS_THREAD_VARS}
-    os.environ.update(dict.fromkeys(_BLAS_THREAD_VARS, "1"))
+def temporary_environment(values: dict[str, str] | Mapping[str, str]) -> Iterator[None]:
+    """os.environ with `values` set for the block, restored after (what spawned workers inherit)."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
     try:
         yield
     finally:
@@ -35,6 +35,12 @@ def one_blas_thread_per_process() -> Iterator[None]:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def one_blas_thread_per_process() -> contextlib.AbstractContextManager[None]:
+    """Environment for spawned workers: one BLAS thread each (two 2-thread BLAS pools on 2 cores make
+    the reference's small solves 15-20x slower). Workers read these variables when importing numpy."""
+    return temporary_environment(ONE_BLAS_THREAD)
 
 
 def map_runs(fn: Callable[[T], R], items: Sequence[T], jobs: int = 1) -> list[R]:

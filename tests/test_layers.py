@@ -22,7 +22,7 @@ ALLOWED = {
     "daemon.service": {"solver", "config", "drivers", "daemon.log", "daemon.pipeline", "daemon.results"},
     # the real-time replay drives a live service through its control socket
     # the executor that runs replays and reference runs on local processes or a Dask cluster
-    "daemon.compute": {"config"},
+    "daemon.compute": {"config", "solver"},
     "daemon.replay": {"solver", "config", "drivers", "daemon.log", "daemon.pipeline", "daemon.results",
                       "daemon.service", "daemon.compute"},
     # the virtual field plays reference rows into a live daemon and scores its replays

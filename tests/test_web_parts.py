@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from stemflex.config.network import is_loopback
 from stemflex.config.processing import PeakSettings
 from stemflex.config.settings import SettingsError, cli_overrides, load_settings
-from stemflex.daemon.web.access import Access, is_loopback
+from stemflex.daemon.web.access import Access
 from stemflex.daemon.web.live_hub import Event, LiveHub
 from stemflex.daemon.web.live_trace import LiveTrace, verdict
 

@@ -13,12 +13,12 @@ Replay (``stemflex replay``) and the reference grids (``stemflex validate --reco
 
 from __future__ import annotations
 
-import contextlib
 import os
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, TypeVar
 
 from stemflex.config.errors import StemflexError
+from stemflex.solver.parallel import temporary_environment as _environment
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -73,20 +73,6 @@ def map_ordered(
     """``[fn(item) for item in items]``, run as ``completed`` runs them."""
     out: dict[int, R] = dict(completed(fn, items, jobs=jobs, cluster=cluster, worker_env=worker_env))
     return [out[i] for i in range(len(items))]
-
-
-@contextlib.contextmanager
-def _environment(values: Mapping[str, str]) -> Iterator[None]:
-    saved = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def _in_pool(

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import hmac
-import ipaddress
 import json
 import logging
 import os
@@ -33,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from stemflex.config.errors import StemflexError
+from stemflex.config.network import is_loopback
 from stemflex.daemon.service.commands import CommandRefused, parse_command
 
 log = logging.getLogger(__name__)
@@ -201,16 +201,6 @@ class _UnixServer(_Limited, socketserver.UnixStreamServer):
 class _TcpServer(_Limited, socketserver.TCPServer):
     request_queue_size = 64
     allow_reuse_address = True
-
-
-def is_loopback(host: str) -> bool:
-    """True for 127.0.0.0/8, ::1 and "localhost"; every other host is reachable from elsewhere."""
-    if host.strip().lower() == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
 
 
 class ControlServer:

@@ -19,29 +19,11 @@ import hmac
 import ipaddress
 import logging
 import secrets
-import socket
 from urllib.parse import urlsplit
 
+from stemflex.config.network import LOOPBACK_NAMES, is_loopback
+
 log = logging.getLogger(__name__)
-
-LOOPBACK_NAMES = frozenset({"localhost", "localhost.localdomain", "ip6-localhost"})
-
-
-def is_loopback(host: str) -> bool:
-    """True for 127.0.0.0/8, ::1 and names that resolve only to those."""
-    host = host.strip("[]")
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        pass
-    if host.lower() in LOOPBACK_NAMES:
-        return True
-    try:
-        infos = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)
-    except OSError:
-        return False
-    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
-
 
 class Access:
     """The token policy of one listener. ``token`` None: no token is asked (loopback only)."""
