@@ -38,6 +38,7 @@ from stemflex.daemon.results.plots_csv import read_rows
 from stemflex.daemon.service.control_socket import request
 from stemflex.drivers.emulators.player import PlayerConfig
 from stemflex.drivers.emulators.trace import PlotRun, Trace
+from stemflex.solver import models
 
 REFERENCE = Path(__file__).parent / "data" / "reference_row_6stems.csv"  # l 180, h 160, s 25, EI 2e5
 SETTINGS = "[plots]\nlength_mm = 180.0\nheight_mm = 160.0\nspacing_mm = 25.0\nidle_end_s = 0\n"
@@ -247,7 +248,11 @@ def test_hostile_client_never_costs_a_measurement(live) -> None:
     counts = Counter(r["plot_id"] for r in rows)
     assert counts == Counter({"BASE": 1, "AFTER": 1, **started}), "one row per accepted plot start"
     base, after = (next(r for r in rows if r["plot_id"] == p) for p in ("BASE", "AFTER"))
-    assert (base["u"], base["m"]) == (after["u"], after["m"]) == ("4", "3"), (base, after)
+    # the default model (auto) solves this row in exact mode: its u and m are the table's chain
+    table = models.solve("hifi", length_mm=180.0, height_mm=160.0, spacing_mm=25.0, beams=6, fx_peak_n=15.0)
+    expected = (str(int(table.u[0])), str(int(table.m[0])))
+    assert (base["u"], base["m"]) == (after["u"], after["m"]) == expected, (base, after)
+    assert base["model"] == after["model"] == "hifi"
     for row in (base, after):  # shape flags may come and go on the reference's row (see the docstring)
         assert not set(filter(None, row["flags"].split(";"))) & BROKEN, row
     assert abs(float(after["ei_n_mm2"]) / float(base["ei_n_mm2"]) - 1) < EI_AGREEMENT
