@@ -31,6 +31,9 @@ from stemflex.solver.curve import force_curve
 
 NOISE_N = 0.02
 FIRST_PAUSE_S = 4.0  # the daemon starts (about 1 s here) while the bar stands still before the first plot
+# between plots the test ends one plot and starts the next with two CLI processes (up to ~1 s each
+# on a busy machine) while the bar stands still
+BETWEEN_PAUSE_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -137,7 +140,7 @@ def test_socem_session_end_to_end(tmp_path: Path) -> None:
 
     speed, rate = 200.0, 1000.0
     cases = [*GOOD, TOO_FEW, DROPOUT]
-    plots = [PlotRun(_trace(c), pause_before_s=FIRST_PAUSE_S if i == 0 else 1.5) for i, c in enumerate(cases)]
+    plots = [PlotRun(_trace(c), pause_before_s=FIRST_PAUSE_S if i == 0 else BETWEEN_PAUSE_S) for i, c in enumerate(cases)]
     emulator = SocemEmulator(plots, PlayerConfig(rate_hz=rate, speed_mm_s=speed, noise_n=NOISE_N, seed=7))
     port = emulator.start()
     config = tmp_path / "stemflex.toml"
@@ -186,7 +189,7 @@ def test_slcan_session_end_to_end(tmp_path: Path) -> None:
 
     speed, rate = 200.0, 1000.0
     cases = [GOOD[0], GOOD[1], TOO_FEW]
-    plots = [PlotRun(_trace(c), pause_before_s=FIRST_PAUSE_S if i == 0 else 1.5) for i, c in enumerate(cases)]
+    plots = [PlotRun(_trace(c), pause_before_s=FIRST_PAUSE_S if i == 0 else BETWEEN_PAUSE_S) for i, c in enumerate(cases)]
     emulator = SlcanEmulator(plots, PlayerConfig(rate_hz=rate, speed_mm_s=speed, noise_n=NOISE_N, seed=11))
     port = emulator.start()
     config = tmp_path / "stemflex.toml"
