@@ -140,7 +140,10 @@ def test_socem_session_end_to_end(tmp_path: Path) -> None:
 
     speed, rate = 200.0, 1000.0
     cases = [*GOOD, TOO_FEW, DROPOUT]
-    plots = [PlotRun(_trace(c), pause_before_s=FIRST_PAUSE_S if i == 0 else BETWEEN_PAUSE_S) for i, c in enumerate(cases)]
+    plots = [
+        PlotRun(_trace(c), pause_before_s=FIRST_PAUSE_S if i == 0 else BETWEEN_PAUSE_S)
+        for i, c in enumerate(cases)
+    ]
     emulator = SocemEmulator(plots, PlayerConfig(rate_hz=rate, speed_mm_s=speed, noise_n=NOISE_N, seed=7))
     port = emulator.start()
     config = tmp_path / "stemflex.toml"
@@ -189,7 +192,10 @@ def test_slcan_session_end_to_end(tmp_path: Path) -> None:
 
     speed, rate = 200.0, 1000.0
     cases = [GOOD[0], GOOD[1], TOO_FEW]
-    plots = [PlotRun(_trace(c), pause_before_s=FIRST_PAUSE_S if i == 0 else BETWEEN_PAUSE_S) for i, c in enumerate(cases)]
+    plots = [
+        PlotRun(_trace(c), pause_before_s=FIRST_PAUSE_S if i == 0 else BETWEEN_PAUSE_S)
+        for i, c in enumerate(cases)
+    ]
     emulator = SlcanEmulator(plots, PlayerConfig(rate_hz=rate, speed_mm_s=speed, noise_n=NOISE_N, seed=11))
     port = emulator.start()
     config = tmp_path / "stemflex.toml"
