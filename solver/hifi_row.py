@@ -278,6 +278,44 @@ class RowModel:
             d2x_dy2=lc.d2x_dy2 / lam,
         )
 
+    def body_crossing(self, theta: Array, i: int, y: float) -> LevelCrossing:
+        """Where stem i's contact surface (no bar radius) crosses height y, in units of l."""
+        lam = float(self.lam[i])
+        lc = level_crossing(theta, 0.0, y / lam, curve=self.curve)
+        return LevelCrossing(
+            x=self.base_x(i) + lam * lc.x,
+            segment=lc.segment,
+            grad=lam * lc.grad,
+            hess=lam * lc.hess,
+            dx_dy=lc.dx_dy,
+            d2x_dtheta_dy=lc.d2x_dtheta_dy,
+            d2x_dy2=lc.d2x_dy2 / lam,
+        )
+
+    def tip_contacts(self, th: Array, front: int) -> list[tuple[int, float, LevelCrossing]]:
+        """The tips of block stems that lie below the top of the stem behind them, near its body.
+
+        Stem-stem contact is node-to-body: the nodes of stem A against the body of stem B ahead. Where
+        B is shorter than A reaches, A leans on B's tip, which no node of A meets (A's nodes above B's
+        tip see no body): without this term A passes through B's tip and loses the row's support.
+        Returns (b, gap, crossing of A at B's tip height) per pair b (A = front + b); the gap is B's tip
+        ahead of A's surface there (horizontal, in l). None in rows of equal lengths.
+        """
+        nb = th.shape[0]
+        if self.uniform_length or nb < 2:
+            return []
+        x, y = self.nodes(th, front)
+        out = []
+        for b in range(nb - 1):
+            y_tip = float(y[b + 1, -1])
+            if y[b, -1] <= y_tip:
+                continue  # stem A ends below B's tip: its nodes cover the contact
+            lc = self.body_crossing(th[b], front + b, y_tip)
+            gap = float(x[b + 1, -1]) - lc.x
+            if gap < 0.05 * self.ds:
+                out.append((b, gap, lc))
+        return out
+
     def node_gaps(self, theta: Array, i: int) -> Array:
         """Horizontal gaps (n,) between nodes 1..n of stem i and the body of stem i + 1 (inf above it)."""
         return self.block_gaps(theta[i : i + 2], i)
@@ -288,6 +326,8 @@ class RowModel:
         gaps, pb, node, cr = self._candidates(th, x, y, front)
         if cr is not None:  # the nodes near the next stem (pb not empty)
             gaps[pb, node - 1] = cr.x - x[pb, node]
+        for b, gap, _ in self.tip_contacts(th, front):  # the next stem's tip on this one's body
+            gaps[b, -1] = min(gaps[b, -1], gap)
         return gaps
 
     def _candidates(
@@ -377,6 +417,7 @@ class RowModel:
                 jac[nt, -1] = -1.0
         if nb < 2:
             return r, jac
+        self._tip_terms(th, front, r, jac)
         x, y = self.nodes(th, front)
         _, pb, node, cr = self._candidates(th, x, y, front)
         if cr is None:
@@ -422,6 +463,29 @@ class RowModel:
             block[np.diag_indices(2 * n)] += f[c0:c1] @ diag[c0:c1]
             jac[sl, sl] -= block
         return r, jac
+
+    def _tip_terms(self, th: Array, front: int, r: Array, jac: Array) -> None:
+        """Add the tip contacts (`tip_contacts`) to the residual and its Jacobian, in place.
+
+        gap = x_tip(B) - X_A(theta_A, y_tip(B)): its gradient and Hessian in (theta_A, theta_B).
+        """
+        n = self.n
+        for b, gap, lc in self.tip_contacts(th, front):
+            th_b = th[b + 1]
+            ds_b = float(self.dsv[front + b + 1])
+            dxt, dyt = ds_b * np.cos(th_b), -ds_b * np.sin(th_b)
+            g = np.concatenate([-lc.grad, dxt - lc.dx_dy * dyt])
+            hess = np.zeros((2 * n, 2 * n))
+            hess[:n, :n] = -lc.hess
+            cross = -np.outer(lc.d2x_dtheta_dy, dyt)
+            hess[:n, n:] = cross
+            hess[n:, :n] = cross.T
+            hess[n:, n:] = np.diag(-ds_b * np.sin(th_b) + lc.dx_dy * ds_b * np.cos(th_b))
+            hess[n:, n:] -= lc.d2x_dy2 * np.outer(dyt, dyt)
+            f, df = self._contact_law(np.array([gap]))
+            sl = slice(b * n, (b + 2) * n)
+            r[sl] -= f[0] * g
+            jac[sl, sl] -= df[0] * np.outer(g, g) + f[0] * hess
 
     def _contact_law(self, gap: Array) -> tuple[Array, Array]:
         """Penalty force f(gap) = kappa (sqrt(gap^2 + eps^2) - gap) / 2 and df/dgap.

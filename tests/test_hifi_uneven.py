@@ -136,3 +136,41 @@ def test_simulate_row_file_errors_name_the_line_and_column(
     err = capsys.readouterr().err
     assert err.startswith("stemflex simulate: error:") and err.count("\n") == 1
     assert message in err, err
+
+
+def test_a_front_stem_leans_on_the_tip_of_a_shorter_neighbour() -> None:
+    # neighbours 3 % shorter than the front stem: the front stem's top reaches above their tips and
+    # leans on them (node-to-body contact alone let it pass through the tip and lose the row's support:
+    # its peak fell to 1.09, the lone stem's, 59 % below the row's). At h/l 0.85 a lone stem's peak does
+    # not depend on its length, and the neighbours' support moves by their tips' 3 %: within 3 % of the
+    # row of equal stems, the whole chain of 3 carrying it
+    uniform = run_row(0.85, 0.15, 3, segments=SEG, first_only=True)
+    row = UnevenRow(np.arange(3) * 0.15, np.array([1.0, 0.97, 0.97]), np.ones(3))
+    shorter = run_row(0.85, 0.15, 3, segments=SEG, first_only=True, row=row)
+    lone = run_row(0.85, 5.0, 1, segments=SEG).peak_fx[0]
+    assert uniform.peak_fx[0] > 2.0 * lone
+    assert shorter.peak_fx[0] == pytest.approx(uniform.peak_fx[0], rel=0.03)
+    assert shorter.peak_in_contact[0] == 3
+
+
+def test_tip_contact_jacobian_matches_finite_differences() -> None:
+    row = UnevenRow(np.array([0.0, 0.15]), np.array([1.0, 0.97]), np.array([1.0, 1.2]))
+    model = RowModel(0.85, 0.15, 2, SEG, row=row)
+    st, xb = model.initial_state(), 0.0
+    st.bar_active = True
+    while not model.tip_contacts(st.theta, 0):  # follow the bar until the front stem meets the tip
+        step = 0.01
+        while (res := model.equilibrium(st, xb + step)) is None:
+            step *= 0.5
+            assert step > 1e-6
+        st, xb = res[0], xb + step
+        assert xb < 0.5
+    z = np.concatenate([st.theta.ravel(), [st.mu_bar]])
+    _, jac = model._residual(z, 0, 1, xb, False)
+    fd = np.zeros_like(jac)
+    for j in range(z.size):
+        dz = np.zeros_like(z)
+        dz[j] = 1e-7
+        up, down = model._residual(z + dz, 0, 1, xb, False)[0], model._residual(z - dz, 0, 1, xb, False)[0]
+        fd[:, j] = (up - down) / 2e-7
+    np.testing.assert_allclose(jac, fd, atol=1e-5 * np.max(np.abs(jac)))
