@@ -23,6 +23,14 @@ DEFAULT_SEGMENTS = 24  # half the reference default: peaks within 0.03 % of 48 s
 DEFAULT_STEP_MM = 1.8  # largest bar increment; the peaks are located exactly whatever the step
 LEAD_MM = 20.0  # zero force before the bar meets the first stem
 TAIL_MM = 30.0  # and after the last stem went under it
+# the reference's version in the cache's file names: traces of an older reference are not reused
+# ("tip": a stem leans on the tip of a shorter stem ahead, solver/hifi_row.RowModel.tip_contacts)
+REFERENCE_VERSION = "tip"
+
+
+def trace_path(cache_dir: Path, plot: FieldPlot, segments: int, step_mm: float) -> Path:
+    """The cache file of ``plot``'s trace."""
+    return cache_dir / f"{plot.key(segments, step_mm)}-{REFERENCE_VERSION}.npz"
 
 
 @dataclass(frozen=True)
@@ -151,7 +159,7 @@ def submit_traces(
     cache_dir.mkdir(parents=True, exist_ok=True)
     out: dict[str, Future[PlotTrace] | PlotTrace] = {}
     for p in sorted(plots, key=lambda q: -q.stems):
-        path = cache_dir / f"{p.key(segments, step_mm)}.npz"
+        path = trace_path(cache_dir, p, segments, step_mm)
         if path.exists():
             out[p.plot_id] = PlotTrace.load(path)
         else:
@@ -174,7 +182,7 @@ def field_traces(
     out: dict[str, PlotTrace] = {}
     jobs = []
     for p in plots:
-        path = cache_dir / f"{p.key(segments, step_mm)}.npz"
+        path = trace_path(cache_dir, p, segments, step_mm)
         if path.exists():
             out[p.plot_id] = PlotTrace.load(path)
         else:
