@@ -259,7 +259,9 @@ def test_browser_live_trace_controls_result_and_history(session: Session) -> Non
         (row,) = [r for r in read_rows(session.csv) if r["plot_id"] == "W2"]
         card = driver.find_element(By.ID, "result-card")
         assert card.get_attribute("data-verdict") == ("good" if not row["flags"] else "doubtful")
-        assert driver.find_element(By.ID, "ei").text == f"{round(float(row['ei_n_mm2'])):,}"
+        # the card rounds /result's EI to whole N*mm^2, the CSV keeps one decimal of it: within 0.55
+        shown = float(driver.find_element(By.ID, "ei").text.replace(",", ""))
+        assert abs(shown - float(row["ei_n_mm2"])) <= 0.55, (shown, row["ei_n_mm2"])
         assert driver.find_element(By.ID, "r-model").text == row["model"]
         wait.until(lambda d: d.find_element(By.ID, "trace").get_attribute("data-model") == "1")
         assert int(canvas.get_attribute("data-peaks")) == len(row["fx_peaks_n"].split(";"))
