@@ -34,8 +34,29 @@ def _trace():
 def record_live(name: str, seconds: float, work: Path = DEFAULT_WORK, seed: int = 1) -> Path:
     """``<work>/<name>.mcap``: a ``seconds`` long CAN session recorded by the live daemon (cached)."""
     out = work / f"{name}.mcap"
-    if out.is_file():
-        return out
+    if not out.is_file():
+        tmp = _record(name, seconds, work, seed, rotate_s=None)
+        [mcap] = sorted(tmp.glob("*.mcap"))
+        mcap.replace(out)
+        shutil.rmtree(tmp)
+    return out
+
+
+def record_rotated(
+    name: str, seconds: float, rotate_s: float, work: Path = DEFAULT_WORK, seed: int = 1
+) -> Path:
+    """``<work>/<name>/``: the files of one ``seconds`` long live session whose writer started a new
+    file every ``rotate_s`` seconds (the daemon's hourly rotation, shortened) and the daemon's own
+    plots.csv, as it wrote them (cached)."""
+    out = work / name
+    if not out.is_dir():
+        _record(name, seconds, work, seed, rotate_s=rotate_s).replace(out)
+    return out
+
+
+def _record(name: str, seconds: float, work: Path, seed: int, rotate_s: float | None) -> Path:
+    """Run the live daemon for one session: a new folder in ``work`` with the MCAP files it wrote
+    and its plots.csv."""
     sys.path.insert(0, str(ROOT / "tests"))
     from daemon_harness import Daemon
     from stemflex.drivers.emulators.player import PlayerConfig
@@ -49,12 +70,14 @@ def record_live(name: str, seconds: float, work: Path = DEFAULT_WORK, seed: int 
     config = PlayerConfig(rate_hz=RATE_HZ, speed_mm_s=SPEED_MM_S, noise_n=NOISE_N, seed=seed)
     emulator = SlcanEmulator(runs, config, keep_log=False)
     work.mkdir(parents=True, exist_ok=True)
+    out = Path(tempfile.mkdtemp(dir=work, prefix=f"{name}.recorded."))
     with tempfile.TemporaryDirectory(dir=work) as tmp:
         folder = Path(tmp)
         settings = folder / "stemflex.toml"
-        settings.write_text(
-            "[plots]\nlength_mm = 180.0\nheight_mm = 160.0\nspacing_mm = 25.0\nidle_end_s = 0\n"
-        )
+        text = "[plots]\nlength_mm = 180.0\nheight_mm = 160.0\nspacing_mm = 25.0\nidle_end_s = 0\n"
+        if rotate_s is not None:
+            text += f"[recording]\nrotate_s = {rotate_s}\nfile_prefix = \"{name}\"\n"
+        settings.write_text(text)
         port = emulator.start()
         try:
             with Daemon(folder, ["--config", str(settings), "--profile", "can", "--port", port]) as daemon:
@@ -62,20 +85,27 @@ def record_live(name: str, seconds: float, work: Path = DEFAULT_WORK, seed: int 
                 motion = emulator.frames.player.motion
                 for k, start_s in enumerate(motion.start_s):
                     _sleep_until(emulator.t0 + start_s - 0.5)
-                    daemon.cli("plot", "start", f"{name}-P{k + 1:03d}", "--beams", "8")
+                    _command(daemon, "plot", "start", f"{name}-P{k + 1:03d}", "--beams", "8")
                     _sleep_until(emulator.t0 + start_s + travel_s + 0.3)
-                    daemon.cli("plot", "end")
+                    _command(daemon, "plot", "end")
                 _sleep_until(emulator.t0 + seconds)
                 rc, _ = daemon.terminate()
                 if rc != 0:
                     raise RuntimeError(f"daemon exited {rc}:\n{daemon.output()}")
         finally:
             emulator.stop()
-        [mcap] = sorted(daemon.data_dir.glob("*.mcap"))
-        tmp_out = out.with_suffix(".mcap.tmp")
-        shutil.copyfile(mcap, tmp_out)
-        tmp_out.replace(out)
+        shutil.copytree(daemon.data_dir, out, dirs_exist_ok=True)
     return out
+
+
+def _command(daemon, *args: str) -> None:
+    """A control command; tried once more if the daemon's loop was too busy to answer in time (a
+    loaded machine: the live daemon records the command when it takes it, which the replay follows)."""
+    for attempt in range(2):
+        proc = daemon.cli(*args, check=attempt == 1)
+        if proc.returncode == 0:
+            return
+        print(f"  {' '.join(args)}: {proc.stderr.strip()}; again", file=sys.stderr)
 
 
 def _sleep_until(t_mono: float) -> None:

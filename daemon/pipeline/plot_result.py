@@ -200,19 +200,45 @@ def _solve(
 ) -> Any:
     g = plot.geometry
     s = settings.solver
-    radius = settings.plots.bar_radius_mm
+    rows = (beams.dtype.str, *beams.tolist()) if isinstance(beams, np.ndarray) else beams
+    key = (
+        model or s.model, g.length_mm, g.height_mm, g.spacing_mm, rows, s.force_direction, s.height_factor,
+        settings.plots.bar_radius_mm,
+    )  # fmt: skip
+    if load == {"ei_nmm2": 1.0}:  # geometry only: the same for every plot of a session
+        return _unit_solve(key, beams)
+    return _solve_key(key, beams, load)
+
+
+def _solve_key(key: tuple[Any, ...], beams: int | np.ndarray | None, load: dict[str, float]) -> Any:
+    model, length_mm, height_mm, spacing_mm, _, force_direction, height_factor, radius = key
     return models.solve(
-        model or s.model,
-        length_mm=g.length_mm,
-        height_mm=g.height_mm,
-        spacing_mm=g.spacing_mm,
+        model,
+        length_mm=length_mm,
+        height_mm=height_mm,
+        spacing_mm=spacing_mm,
         beams=beams,
-        force_direction=s.force_direction,
-        height_factor=s.height_factor,
+        force_direction=force_direction,
+        height_factor=height_factor,
         errors="mark",
         **({"bar_radius_mm": radius} if radius else {}),
         **load,
     )
+
+
+_UNIT_SOLVES: dict[tuple[Any, ...], Any] = {}
+_UNIT_SOLVES_MAX = 256
+
+
+def _unit_solve(key: tuple[Any, ...], beams: int | np.ndarray | None) -> Any:
+    """The solve at EI = 1 of one geometry, kept: a session's plots share their geometry, and a
+    model's answer depends on nothing else (each kept result is only read, never changed)."""
+    solved = _UNIT_SOLVES.get(key)
+    if solved is None:
+        if len(_UNIT_SOLVES) >= _UNIT_SOLVES_MAX:
+            _UNIT_SOLVES.clear()
+        solved = _UNIT_SOLVES[key] = _solve_key(key, beams, {"ei_nmm2": 1.0})
+    return solved
 
 
 def expected_pattern(
