@@ -75,7 +75,7 @@ def test_damaged_copies_read_the_same(damage: str, tmp_path: Path) -> None:
 
 
 def test_a_file_without_chunks_reads_the_same(tmp_path: Path) -> None:
-    """MCAP allows messages outside chunks; each raw one comes as a batch of one."""
+    """MCAP allows messages outside chunks; their raw records are batched as those of chunks."""
     from mcap.writer import Writer
     from stemflex.daemon.log import topics as topics
     from stemflex.daemon.log.control_events import ControlEvent

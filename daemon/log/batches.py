@@ -1,17 +1,20 @@
 """The recorded pipeline inputs of a log with the raw records in batches, for fast replay.
 
 The same inputs, in the same order, as ``mcap_reader.decode_inputs``, except that each run of
-consecutive raw records (of any sources) comes as one ``("raw", log time of its last record, "",
-RecordBatch)``; control events and gaps come one by one between the runs. A chunk is read through
-its message indexes where they describe it completely (every byte of the chunk is a message they
-list): the messages' headers are then gathered with numpy and the records of the sample topics are
-never touched. Other chunks (the first ones, which define the channels; damaged indexes) are walked
-record by record. Damage is handled and reported by the scan exactly as for ``decode_inputs``.
+consecutive raw records (of any sources, across chunks, up to ``BATCH_RECORDS`` of them) comes as
+one ``("raw", log time of its last record, "", RecordBatch)``; control events and gaps come one by
+one between the runs. Long runs matter: the chain's and the pipeline's cost is per batch.
+
+A chunk is read through its message indexes where they describe it completely (every byte of the
+chunk is a message they list): the messages' headers are then gathered with numpy and the records
+of the sample topics are never touched. Other chunks (the first ones, which define the channels;
+damaged indexes) are walked record by record. Damage is handled and reported by the scan exactly
+as for ``decode_inputs``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import numpy as np
@@ -41,6 +44,10 @@ _GATHERED = np.dtype(
 _PUBLISH = np.dtype("<u8")
 _OP_MESSAGE = Opcode.MESSAGE
 _RAW = object()  # marks a raw record found by the record-by-record walk
+_RUN = object()  # marks raw records of one chunk, gathered: (_RUN, records (n, size) uint8, codes, last log)
+
+
+BATCH_RECORDS = 1 << 16  # raw records of one batch at most (about 4 MB of columns)
 
 
 def input_batches(scan: McapScan, chunks: dict[str, int] | None = None) -> Iterator[Input]:
@@ -51,9 +58,17 @@ def input_batches(scan: McapScan, chunks: dict[str, int] | None = None) -> Itera
     for item in scan.messages(convert=reader.converter):
         if item[0] is _RAW:  # a message outside any chunk
             _, code, buf, start, end, log_time = item
-            yield from reader.batches(buf, [(code, start, end, log_time)])
+            items: Iterable[Any] = reader.batches(buf, [(code, start, end, log_time)])
         else:
-            yield item
+            items = (item,)
+        for one in items:
+            if one[0] is _RUN:  # raw records: held until their run ends
+                yield from reader.hold(one)
+            else:
+                if one[0] != "raw":
+                    yield from reader.flush()
+                yield one
+    yield from reader.flush()
 
 
 class _BatchReader:
@@ -65,6 +80,9 @@ class _BatchReader:
         # by channel id (MCAP ids are 16-bit): index into names (-1: not raw), an input at all
         self.code_of = np.full(65536, -1, np.int64)
         self.is_input = np.zeros(65536, bool)
+        self._held: list[tuple[np.ndarray, np.ndarray]] = []  # runs of raw records waiting (see hold)
+        self._held_n = 0
+        self._held_last = 0
 
     def converter(self, info: ChannelInfo) -> Converter | None:
         """Raw channels: a marker that the chunk reader collects; others: the usual converter.
@@ -203,6 +221,46 @@ class _BatchReader:
         yield from self._batch(buf, cols[:, 0], cols[:, 1], cols[:, 2] - cols[:, 1], int(cols[-1, 3]))
 
     def _batch(
+        self, buf: bytes, codes: np.ndarray, starts: np.ndarray, sizes: np.ndarray, last_log: int
+    ) -> Iterator[Any]:
+        """Raw records of ``buf``: records of one size (CAN frames) are copied out of the chunk and
+        come as a run to hold (``_RUN``); others as a batch of their own, after the held ones."""
+        if sizes.size and int(sizes.min()) == int(sizes.max()):
+            records = rows_at(np.frombuffer(buf, np.uint8), starts, int(sizes[0]))
+            yield (_RUN, records, codes, last_log)
+            return
+        yield from self.flush()
+        yield from self._decoded(buf, codes, starts, sizes, last_log)
+
+    def hold(self, run: tuple[Any, ...]) -> Iterator[Input]:
+        """Keep a run of raw records to join the next ones; the held records come out as one
+        batch when a run of another record size comes, or there would be more than BATCH_RECORDS."""
+        _, records, codes, last_log = run
+        held = self._held
+        if held and (held[0][0].shape[1] != records.shape[1] or self._held_n + len(records) > BATCH_RECORDS):
+            yield from self.flush()
+        held.append((records, codes))
+        self._held_n += len(records)
+        self._held_last = last_log
+
+    def flush(self) -> Iterator[Input]:
+        """The held raw records as one batch (nothing if none are held)."""
+        held = self._held
+        if not held:
+            return
+        size = held[0][0].shape[1]
+        if len(held) == 1:
+            records, codes = held[0]
+        else:
+            records = np.concatenate([r for r, _ in held])
+            codes = np.concatenate([c for _, c in held])
+        held.clear()
+        n, self._held_n = self._held_n, 0
+        starts = np.arange(n, dtype=np.int64) * size
+        sizes = np.full(n, size, np.int64)
+        yield from self._decoded(records.tobytes(), codes, starts, sizes, self._held_last)
+
+    def _decoded(
         self, buf: bytes, codes: np.ndarray, starts: np.ndarray, sizes: np.ndarray, last_log: int
     ) -> Iterator[Input]:
         present, local = np.unique(codes, return_inverse=True)
