@@ -449,7 +449,9 @@ def replay_many(
     if local:  # in this process: progress as the bytes are read
         runs: Any = ((k, run_job(item, progress)) for k, item in enumerate(items))
     else:
-        runs = completed(run_job, items, jobs=jobs, cluster=cluster)
+        from stemflex.solver.parallel import ONE_BLAS_THREAD
+
+        runs = completed(run_job, items, jobs=jobs, cluster=cluster, worker_env=ONE_BLAS_THREAD)
     for k, result in runs:
         out[todo[k]] = result
         if done is not None:
