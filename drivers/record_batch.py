@@ -23,6 +23,7 @@ HEADER_DTYPE = np.dtype(
 )  # fmt: skip
 HEADER_BYTES = HEADER_DTYPE.itemsize  # 25
 _KINDS = {int(k): k for k in RecordKind}
+_VALID_KIND = np.isin(np.arange(256), list(_KINDS))  # by kind byte
 _FLAGS: dict[int, CanFlags] = {}
 
 
@@ -42,6 +43,9 @@ class RecordBatch:
     data_start: np.ndarray  # int64 offsets into buffer
     data_length: np.ndarray  # int64
     buffer: bytes | memoryview
+    # > 0: the records lie back to back in buffer, each of this many bytes (record i's data at
+    # HEADER_BYTES + i * record_bytes), which lets data_matrix slice instead of gathering
+    record_bytes: int = 0
 
     def __len__(self) -> int:
         return int(self.kind.size)
@@ -83,6 +87,10 @@ class RecordBatch:
         offsets = np.asarray(offsets, np.int64)
         sizes = np.asarray(sizes, np.int64)
         raw = np.frombuffer(buffer, np.uint8)
+        size = int(sizes[0]) if sizes.size else 0
+        back_to_back = size >= HEADER_BYTES and raw.size == sizes.size * size and bool(np.all(sizes == size))
+        if back_to_back and np.array_equal(offsets, np.arange(sizes.size) * size):
+            return cls._back_to_back(buffer, raw, size, source, names)
         ok = sizes >= HEADER_BYTES
         head = rows_at(raw, np.where(ok, offsets, 0), HEADER_BYTES)
         h = head.view(HEADER_DTYPE)[:, 0] if head.size else np.zeros(0, HEADER_DTYPE)
@@ -101,6 +109,42 @@ class RecordBatch:
             offsets[ok] + HEADER_BYTES,
             length[ok],
             buffer,
+        )
+        return batch, ~ok
+
+    @classmethod
+    def _back_to_back(
+        cls, buffer: bytes, raw: np.ndarray, size: int, source: np.ndarray, names: tuple[str, ...]
+    ) -> tuple[RecordBatch, np.ndarray]:
+        """``from_encoded`` of records of ``size`` bytes each filling ``buffer``: the header fields
+        are read through a strided view, and the batch keeps the layout for ``data_matrix``."""
+        n = raw.size // size
+        fields = HEADER_DTYPE.fields
+        assert fields is not None
+        layout = np.dtype(
+            {"names": list(fields), "formats": [f[0] for f in fields.values()],
+             "offsets": [f[1] for f in fields.values()], "itemsize": size}
+        )  # fmt: skip
+        h = raw.view(layout)
+        length = h["length"].astype(np.int64)
+        ok = (length == size - HEADER_BYTES) & _VALID_KIND[h["kind"]]
+        starts = np.arange(n, dtype=np.int64) * size + HEADER_BYTES
+        every = bool(ok.all())
+        if not every:
+            h, starts = h[ok], starts[ok]
+        batch = cls(
+            names,
+            np.asarray(source, np.intp)[ok],
+            h["kind"].copy(),
+            h["host_mono_ns"].astype(np.int64),
+            h["host_wall_ns"].astype(np.int64),
+            h["can_id"].astype(np.int64),
+            h["dlc"].astype(np.int64),
+            h["flags"].astype(np.int64),
+            starts,
+            length[ok],
+            buffer,
+            size if every else 0,
         )
         return batch, ~ok
 
@@ -128,6 +172,8 @@ class RecordBatch:
         """The first ``width`` data bytes of ``rows`` as a (len(rows), width) uint8 array (every
         row must have at least ``width`` bytes)."""
         raw = np.frombuffer(self.buffer, np.uint8)
+        if self.record_bytes:
+            return raw.reshape(-1, self.record_bytes)[rows, HEADER_BYTES : HEADER_BYTES + width]
         return raw[self.data_start[rows][:, None] + np.arange(width)]
 
 

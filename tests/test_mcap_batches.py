@@ -98,3 +98,39 @@ def test_a_file_without_chunks_reads_the_same(tmp_path: Path) -> None:
     want, want_report = _reference(path)
     assert got == want and report == want_report
     assert [item[2] for item in got if item[0] == "raw"] == records
+
+
+@pytest.mark.parametrize("bad", [None, "kind", "length"])
+def test_records_back_to_back_decode_as_one_by_one(bad: str | None) -> None:
+    """Records of one size filling a buffer (how replay joins a run of CAN frames) give the batch
+    RawRecord.decode gives record by record, a refused record refused as it refuses it."""
+    import numpy as np
+    from stemflex.drivers.record_batch import RecordBatch
+    from stemflex.drivers.records import RawRecord, RecordKind
+
+    kind = RecordKind.CAN_FRAME
+    t0 = 10**9
+    records = [RawRecord(kind, t0 + i, 2 * t0 + i, bytes(range(i, i + 8)), 257 + i % 2, 8) for i in range(6)]
+    blobs = [bytearray(r.encode()) for r in records]
+    if bad == "kind":
+        blobs[3][0] = 9  # no such RecordKind
+    elif bad == "length":
+        blobs[3][-10] = 7  # the header's data length (little-endian u16 at byte 23) says 7, not 8
+        blobs[3][-9] = 0
+    buffer = b"".join(bytes(b) for b in blobs)
+    size = len(blobs[0])
+    batch, refused = RecordBatch.from_encoded(
+        buffer, np.arange(6) * size, np.full(6, size), np.zeros(6, np.intp), ("can",)
+    )
+    want = []
+    for blob in blobs:
+        try:
+            want.append(RawRecord.decode(bytes(blob)))
+        except ValueError:
+            want.append(None)
+    assert refused.tolist() == [w is None for w in want]
+    kept = [w for w in want if w is not None]
+    assert [batch.record(i) for i in range(len(batch))] == kept
+    rows = np.arange(len(batch))
+    assert batch.data_matrix(rows, 8).tolist() == [list(r.data) for r in kept]
+    assert batch.data_matrix(rows[::-2], 5).tolist() == [list(r.data[:5]) for r in kept[::-2]]
