@@ -155,21 +155,35 @@ def json_schema_of(message_type: type, title: str) -> dict[str, Any]:
 @dataclass(frozen=True)
 class JsonTopic:
     """A JSON topic, the type of its messages and their JSON schema (Foxglove opens channels with
-    ``jsonschema`` schemas)."""
+    ``jsonschema`` schemas). A derived schema is made when first asked for: only a writer needs it,
+    and deriving every topic's costs a process that only reads (a replay) a noticeable part of its
+    start-up."""
 
     name: str
     schema_name: str
-    schema: dict[str, Any] = field(hash=False, compare=False)
+    given_schema: dict[str, Any] | None = field(default=None, hash=False, compare=False, repr=False)
     message_type: type | None = field(default=None, hash=False, compare=False)
+    title: str = field(default="", hash=False, compare=False)
 
     def __post_init__(self) -> None:
         if not self.name.startswith("/"):
             raise ValueError(f"topic name must start with '/': {self.name!r}")
+        if self.given_schema is None and self.message_type is None:
+            raise ValueError(f"topic {self.name}: a schema or a message type is needed")
 
     @classmethod
     def of(cls, name: str, schema_name: str, message_type: type, title: str) -> JsonTopic:
         """The topic whose schema is derived from ``message_type`` (never written by hand)."""
-        return cls(name, schema_name, json_schema_of(message_type, title), message_type)
+        return cls(name, schema_name, None, message_type, title)
+
+    @property
+    def schema(self) -> dict[str, Any]:
+        """The JSON schema of the topic's messages (derived once, on first use)."""
+        if self.given_schema is None:
+            assert self.message_type is not None
+            object.__setattr__(self, "given_schema", json_schema_of(self.message_type, self.title))
+        assert self.given_schema is not None
+        return self.given_schema
 
     def schema_bytes(self) -> bytes:
         return json.dumps(self.schema, separators=(",", ":")).encode()
