@@ -12,16 +12,19 @@ against the SLCAN emulator on a pty at 2 kHz force + 2 kHz encoder frames, a plo
    (user + system of the process; the machine is shared, so wall clock is disturbed by other work);
 2. ``--hour``: one hour made of the live minute (its recorded frames repeated, re-timed, written by
    the LogWriter: every frame in it is one the live daemon received), replayed by one process;
-3. ``--archive N``: N copies of the 20 s session in a folder, replayed on 1 and 2 local processes
-   and on a 2-worker Dask LocalCluster (worker processes), with the scaling efficiency
-   T1 / (2 T2); the CSVs of the three runs are checked equal byte for byte.
+3. ``--archive``: live sessions of 30 s (seeds 1, 2, ...) recorded with the writer's rotation
+   shortened to 6 s, until they hold at least 50 files (distinct recordings, each chained across
+   its files), replayed on 1 and 2 local processes and on a 2-worker Dask LocalCluster (worker
+   processes), with the scaling efficiency T1 / (2 T2); the CSVs of the three runs are checked
+   equal byte for byte, and their rows equal to those the live daemon wrote to its plots.csv.
 
-Run: ``.venv/bin/python benchmarks/bench_replay.py [--hour] [--archive 50]``.
+Run: ``.venv/bin/python benchmarks/bench_replay.py [--hour] [--archive]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
 import shutil
@@ -31,7 +34,7 @@ import time
 from pathlib import Path
 
 import can
-from live_sessions import DEFAULT_WORK, hour_from_live, record_live
+from live_sessions import DEFAULT_WORK, hour_from_live, record_archive, record_live
 
 CLI = [sys.executable, "-m", "stemflex.daemon.cli"]
 
@@ -92,10 +95,13 @@ def bench_eight(work: Path) -> None:
     code = f"import can\nfor _ in range(8):\n    sum(1 for _ in can.BLFReader({str(blf)!r}))"
     blf_cmd = [sys.executable, "-c", code]
     replay_cmd = [*CLI, "replay", str(eight), "--jobs", "1", "-o", str(work / "eight.csv"), "--no-progress"]
-    runs: dict[str, list[tuple[float, float]]] = {"replay": [], "blf_process": [], "blf_bare": []}
+    one_cmd = [*CLI, "replay", str(next(eight.glob("*.mcap"))), "--jobs", "1", "-o", str(work / "one.csv"),
+               "--no-progress"]  # fmt: skip
+    runs: dict[str, list[tuple[float, float]]] = {"replay": [], "blf_process": [], "blf_bare": [], "one": []}
     for _ in range(3):
         wall, cpu, _err = timed(replay_cmd)
         runs["replay"].append((wall, cpu))
+        runs["one"].append(timed(one_cmd)[:2])
         wall, cpu, _err = timed(blf_cmd)
         runs["blf_process"].append((wall, cpu))
         t0, c0 = time.perf_counter(), time.process_time()
@@ -116,6 +122,10 @@ def bench_eight(work: Path) -> None:
     for key in ("blf_process", "blf_bare"):
         bw, bc = best[key]
         print(f"  replay / {key:<12}: {bw / rw:5.2f}x by wall clock, {bc / rc:5.2f}x by CPU time")
+    ow, oc = best["one"]
+    per_file = (rc - oc) / 7
+    print(f"  by CPU time: {per_file:.2f} s a file once started ({frames / per_file:,.0f} records/s), "
+          f"start-up {oc - per_file:.2f} s once per process (one file: {oc:.2f} s CPU, {ow:.2f} s wall)")
 
 
 def bench_hour(work: Path) -> None:
@@ -127,16 +137,22 @@ def bench_hour(work: Path) -> None:
     wall, cpu, err = timed(cmd)
     last = err.strip().splitlines()[-1]
     mark = "ok" if wall < 30 else "OVER 30 s"
+    quiet = "ok" if cpu < 30 else "OVER 30 s"
     print(f"one hour from the live minute: {hour.stat().st_size / 1e6:.0f} MB (made in {made:.0f} s): "
-          f"replayed in {wall:.1f} s wall [{mark}], {cpu:.1f} s CPU, whole process\n  {last}")
+          f"replayed in {wall:.1f} s wall [{mark}], {cpu:.1f} s CPU [{quiet}], whole process, one core\n"
+          f"  (on a quiet machine the process has its core to itself: its wall time is about its CPU time)\n"
+          f"  {last}")
 
 
-def bench_archive(work: Path, n: int) -> None:
-    live = record_live("live20", 20.0, work, seed=2)
-    folder = copies(live, work / f"archive{n}", n)
-    size = sum(p.stat().st_size for p in folder.glob("*.mcap")) / 1e6
+def bench_archive(work: Path, files: int) -> None:
     import distributed
+    from stemflex.daemon.results.plots_csv import read_rows
 
+    archive = record_archive(files, work=work)
+    mcaps = sorted(archive.rglob("*.mcap"))
+    sessions = sorted(p.parent for p in archive.glob("*/plots.csv"))
+    size = sum(p.stat().st_size for p in mcaps) / 1e6
+    records = 0
     outs = {}
     times = {}
     with distributed.LocalCluster(
@@ -146,22 +162,35 @@ def bench_archive(work: Path, n: int) -> None:
         for label, extra in (("1 process", ["--jobs", "1"]), ("2 processes", ["--jobs", "2"]),
                              ("Dask, 2 workers", ["--cluster", address])):  # fmt: skip
             out = work / f"archive-{label.split()[0]}.csv"
-            wall, _cpu, _err = timed([*CLI, "replay", str(folder), *extra, "-o", str(out), "--no-progress"])
-            times[label], outs[label] = wall, out.read_bytes()
+            summary = work / "archive-summary.json"
+            cmd = [*CLI, "replay", str(archive), *extra, "-o", str(out), "--no-progress", "--no-resume",
+                   "--summary-json", str(summary)]  # fmt: skip
+            times[label] = timed(cmd)[:2]
+            outs[label] = out.read_bytes()
+            records = json.loads(summary.read_text())["raw_records"]
     assert len(set(outs.values())) == 1, "the three runs wrote different CSVs"
-    print(f"archive: {n} live-recorded files ({size:.0f} MB, copies of {live.name}); whole processes:")
-    t1 = times["1 process"]
-    for label, wall in times.items():
+    live_rows = [row for folder in sessions for row in read_rows(folder / "plots.csv")]
+    assert read_rows(work / "archive-1.csv") == live_rows, "replay rows differ from the live plots.csv"
+    print(f"archive: {len(mcaps)} live-recorded files ({size:.0f} MB, {records} raw records) of "
+          f"{len(sessions)} sessions (each one recording chained over its files); whole processes:")
+    t1 = times["1 process"][0]
+    for label, (wall, cpu) in times.items():
         eff = "" if label == "1 process" else f", scaling efficiency {t1 / (2 * wall) * 100:.0f} %"
-        print(f"  {label:<16} {wall:6.1f} s{eff}")
-    print("  (the three CSVs are identical byte for byte)")
+        whose = "the client's only" if label.startswith("Dask") else "with its workers"
+        print(f"  {label:<16} {wall:6.1f} s wall ({records / wall:,.0f} records/s), {cpu:5.1f} s CPU "
+              f"({whose}){eff}")
+    print(f"  (the three CSVs are identical byte for byte; their {len(live_rows)} rows are those of the "
+          "live daemon's plots.csv files)")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", type=Path, default=DEFAULT_WORK, help="recordings cache (benchmarks/.work)")
     parser.add_argument("--hour", action="store_true", help="also replay one hour made of the live minute")
-    parser.add_argument("--archive", type=int, default=0, metavar="N", help="also an archive of N files")
+    parser.add_argument(
+        "--archive", type=int, nargs="?", const=50, default=0, metavar="N",
+        help="also an archive of at least N live-recorded files (default 50)",
+    )
     parser.add_argument("--skip-eight", action="store_true", help="leave out the 8-file comparison")
     args = parser.parse_args()
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start")

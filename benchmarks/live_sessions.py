@@ -13,6 +13,7 @@ every frame in it is one the live daemon received.
 
 from __future__ import annotations
 
+import json
 import shutil
 import sys
 import tempfile
@@ -51,6 +52,23 @@ def record_rotated(
     out = work / name
     if not out.is_dir():
         _record(name, seconds, work, seed, rotate_s=rotate_s).replace(out)
+    return out
+
+
+def record_archive(
+    files: int = 50, session_s: float = 30.0, rotate_s: float = 6.0, work: Path = DEFAULT_WORK
+) -> Path:
+    """``<work>/archive-live/``: live sessions of ``session_s`` seconds (seed 1, 2, ...), each in its
+    own folder, cut by the writer's rotation every ``rotate_s`` seconds, until they hold at least
+    ``files`` MCAP files: distinct recordings, as a season's archive holds them (cached)."""
+    out = work / "archive-live"
+    out.mkdir(parents=True, exist_ok=True)
+    seed = 1
+    while len(list(out.rglob("*.mcap"))) < files:
+        folder = out / f"session{seed:02d}"
+        if not folder.is_dir():
+            record_rotated(f"s{seed:02d}", session_s, rotate_s, out, seed=seed).replace(folder)
+        seed += 1
     return out
 
 
@@ -99,13 +117,27 @@ def _record(name: str, seconds: float, work: Path, seed: int, rotate_s: float | 
 
 
 def _command(daemon, *args: str) -> None:
-    """A control command; tried once more if the daemon's loop was too busy to answer in time (a
-    loaded machine: the live daemon records the command when it takes it, which the replay follows)."""
-    for attempt in range(2):
-        proc = daemon.cli(*args, check=attempt == 1)
-        if proc.returncode == 0:
-            return
-        print(f"  {' '.join(args)}: {proc.stderr.strip()}; again", file=sys.stderr)
+    """A plot command (``plot start ID ...`` or ``plot end``). On a loaded machine the daemon's loop
+    can be too busy to answer within the CLI's 5 s (its first solve loads the solver's tables): the
+    command is still queued there, so wait until the daemon's status shows it taken, and send it
+    again only if it never is."""
+    proc = daemon.cli(*args, check=False)
+    if proc.returncode == 0:
+        return
+    if "no answer" not in proc.stderr:
+        raise RuntimeError(f"{' '.join(args)}: {proc.stderr.strip()}")
+    print(f"  {' '.join(args)}: {proc.stderr.strip()}; waiting for the daemon", file=sys.stderr)
+    started = args[1] == "start"
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        status = daemon.cli("status", "--json", check=False)
+        if status.returncode == 0:
+            plot = (json.loads(status.stdout).get("pipeline") or {}).get("plot")
+            open_id = plot.get("plot_id") if isinstance(plot, dict) else None
+            if (open_id == args[2]) if started else (open_id is None):
+                return
+        time.sleep(0.5)
+    daemon.cli(*args)
 
 
 def _sleep_until(t_mono: float) -> None:
@@ -187,5 +219,8 @@ def hour_from_live(source: Path, out_dir: Path, hours_s: float = 3600.0) -> Path
 
 
 if __name__ == "__main__":
-    for path in (record_live("live60", 60.0), record_live("live20", 20.0, seed=2)):
-        print(path, f"{path.stat().st_size / 1e6:.1f} MB")
+    path = record_live("live60", 60.0)
+    print(path, f"{path.stat().st_size / 1e6:.1f} MB")
+    archive = record_archive()
+    mcaps = list(archive.rglob("*.mcap"))
+    print(archive, f"{len(mcaps)} files, {sum(p.stat().st_size for p in mcaps) / 1e6:.0f} MB")
