@@ -163,8 +163,9 @@ class _BatchReader:
         list is a record that is not a message (the schema and channel definitions, read here)."""
         if not indexes:
             return None
-        entries = np.concatenate([np.frombuffer(e, "<u8").reshape(-1, 2) for _, e in indexes])
-        channels = np.concatenate([np.full(len(e) // 16, ch, np.int64) for ch, e in indexes])
+        entries = np.frombuffer(b"".join(e for _, e in indexes), "<u8").reshape(-1, 2)
+        counts = [len(e) // 16 for _, e in indexes]
+        channels = np.repeat(np.array([ch for ch, _ in indexes], np.int64), counts)
         if entries.size == 0:
             return None
         order = np.argsort(entries[:, 1], kind="stable")
