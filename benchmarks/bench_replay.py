@@ -13,8 +13,9 @@ against the SLCAN emulator on a pty at 2 kHz force + 2 kHz encoder frames, a plo
 2. ``--hour``: one hour made of the live minute (its recorded frames repeated, re-timed, written by
    the LogWriter: every frame in it is one the live daemon received), replayed by one process;
 3. ``--archive``: live sessions of 30 s (seeds 1, 2, ...) recorded with the writer's rotation
-   shortened to 6 s, until they hold at least 50 files (distinct recordings, each chained across
-   its files), replayed on 1 and 2 local processes and on a 2-worker Dask LocalCluster (worker
+   shortened to 6 s, until they hold at least 50 files, and sessions of 120 s (seeds 11, 12, ...)
+   rotated every 12 s until they hold 40 more (distinct recordings, each chained across its
+   files), replayed on 1 and 2 local processes and on a 2-worker Dask LocalCluster (worker
    processes), with the scaling efficiency T1 / (2 T2); the CSVs of the three runs are checked
    equal byte for byte, and their rows equal to those the live daemon wrote to its plots.csv.
 
@@ -148,9 +149,9 @@ def bench_archive(work: Path, files: int) -> None:
     import distributed
     from stemflex.daemon.results.plots_csv import read_rows
 
-    archive = record_archive(files, work=work)
-    mcaps = sorted(archive.rglob("*.mcap"))
-    sessions = sorted(p.parent for p in archive.glob("*/plots.csv"))
+    folders = [record_archive(files, 30.0, 6.0, work), record_archive(40, 120.0, 12.0, work, first_seed=11)]
+    mcaps = sorted(p for folder in folders for p in folder.rglob("*.mcap"))
+    sessions = [p.parent for folder in folders for p in sorted(folder.glob("*/plots.csv"))]
     size = sum(p.stat().st_size for p in mcaps) / 1e6
     records = 0
     outs = {}
@@ -163,7 +164,7 @@ def bench_archive(work: Path, files: int) -> None:
                              ("Dask, 2 workers", ["--cluster", address])):  # fmt: skip
             out = work / f"archive-{label.split()[0]}.csv"
             summary = work / "archive-summary.json"
-            cmd = [*CLI, "replay", str(archive), *extra, "-o", str(out), "--no-progress", "--no-resume",
+            cmd = [*CLI, "replay", *map(str, folders), *extra, "-o", str(out), "--no-progress", "--no-resume",
                    "--summary-json", str(summary)]  # fmt: skip
             times[label] = timed(cmd)[:2]
             outs[label] = out.read_bytes()

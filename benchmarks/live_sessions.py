@@ -56,14 +56,16 @@ def record_rotated(
 
 
 def record_archive(
-    files: int = 50, session_s: float = 30.0, rotate_s: float = 6.0, work: Path = DEFAULT_WORK
+    files: int = 50, session_s: float = 30.0, rotate_s: float = 6.0, work: Path = DEFAULT_WORK,
+    first_seed: int = 1,
 ) -> Path:
-    """``<work>/archive-live/``: live sessions of ``session_s`` seconds (seed 1, 2, ...), each in its
-    own folder, cut by the writer's rotation every ``rotate_s`` seconds, until they hold at least
-    ``files`` MCAP files: distinct recordings, as a season's archive holds them (cached)."""
-    out = work / "archive-live"
+    """``<work>/archive-live-<session_s>s/``: live sessions of ``session_s`` seconds (seeds
+    ``first_seed``, ``first_seed + 1``, ...), each in its own folder, cut by the writer's rotation
+    every ``rotate_s`` seconds, until they hold at least ``files`` MCAP files: distinct recordings,
+    as a season's archive holds them (cached)."""
+    out = work / f"archive-live-{session_s:g}s"
     out.mkdir(parents=True, exist_ok=True)
-    seed = 1
+    seed = first_seed
     while len(list(out.rglob("*.mcap"))) < files:
         folder = out / f"session{seed:02d}"
         if not folder.is_dir():
@@ -221,6 +223,6 @@ def hour_from_live(source: Path, out_dir: Path, hours_s: float = 3600.0) -> Path
 if __name__ == "__main__":
     path = record_live("live60", 60.0)
     print(path, f"{path.stat().st_size / 1e6:.1f} MB")
-    archive = record_archive()
-    mcaps = list(archive.rglob("*.mcap"))
-    print(archive, f"{len(mcaps)} files, {sum(p.stat().st_size for p in mcaps) / 1e6:.0f} MB")
+    for archive in (record_archive(50, 30.0, 6.0), record_archive(40, 120.0, 12.0, first_seed=11)):
+        mcaps = list(archive.rglob("*.mcap"))
+        print(archive, f"{len(mcaps)} files, {sum(p.stat().st_size for p in mcaps) / 1e6:.0f} MB")
