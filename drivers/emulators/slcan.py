@@ -13,7 +13,7 @@ from pathlib import Path
 
 from stemflex.drivers.emulators.can_frames import CAN_GARBAGE, Frame
 from stemflex.drivers.emulators.can_player import CanFramePlayer, CanLog
-from stemflex.drivers.emulators.player import PlayerConfig
+from stemflex.drivers.emulators.player import Player, PlayerConfig
 from stemflex.drivers.emulators.pty_device import PtyDevice
 from stemflex.drivers.emulators.trace import PlotRun, Trace
 
@@ -54,6 +54,11 @@ class SlcanEmulator(PtyDevice):
     @property
     def log(self) -> CanLog:
         return self.frames.log
+
+    @property
+    def player(self) -> Player:
+        """The samples' source (its gate: ``release()``, ``wait_travelled()``)."""
+        return self.frames.player
 
     @property
     def injected(self) -> Counter[str]:

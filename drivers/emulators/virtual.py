@@ -10,7 +10,7 @@ from collections.abc import Sequence
 import can
 from stemflex.drivers.emulators.can_frames import VIRTUAL_GARBAGE, Frame
 from stemflex.drivers.emulators.can_player import CanFramePlayer, CanLog
-from stemflex.drivers.emulators.player import PlayerConfig
+from stemflex.drivers.emulators.player import Player, PlayerConfig
 from stemflex.drivers.emulators.trace import PlotRun, Trace
 
 
@@ -41,6 +41,11 @@ class VirtualCanEmulator:
     @property
     def log(self) -> CanLog:
         return self.frames.log
+
+    @property
+    def player(self) -> Player:
+        """The samples' source (its gate: ``release()``, ``wait_travelled()``)."""
+        return self.frames.player
 
     @property
     def injected(self) -> Counter[str]:
