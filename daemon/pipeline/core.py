@@ -240,6 +240,7 @@ class Pipeline:
             "last_result": None if self.last_result is None else self.last_result.result_message().to_json(),
             "records": self.records,
             "samples": dict(self.samples),
+            "position_mm": None if self._last_position is None else self._last_position[1],  # bar, last seen
             "rejected": dict(self.rejected),
             "ignored_events": dict(self.ignored_events),
             "gaps": self.gaps,

@@ -188,3 +188,8 @@ class SocemEmulator(PtyDevice):
     @property
     def running(self) -> bool:
         return self._running
+
+    @property
+    def encoder_zero_mm(self) -> float:
+        """The bar position (mm) at which the encoder count is 0 (moved by ``x`` and a replug)."""
+        return self._encoder_zero_mm
