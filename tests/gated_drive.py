@@ -70,16 +70,17 @@ def plot_end_mm(emulator: Any, plot: int) -> float:
 def wait_held(socket: Path | str, emulator: Any, plot: int, resolution_mm: float) -> None:
     """Until the daemon sees the bar standing at plot ``plot``'s start (its records flow)."""
     at = device_position_mm(emulator, plot_start_mm(emulator, plot))
-    wait_daemon_sees(socket, at, resolution_mm / 2 + 1e-6)
+    wait_daemon_sees(socket, at, resolution_mm + 1e-6)
 
 
 def travel(
     socket: Path | str, emulator: Any, plot: int, resolution_mm: float, timeout_s: float = HUNG_S
 ) -> None:
     """Release the bar into plot ``plot``, wait until it has travelled it and until the daemon has
-    seen it standing at the plot's end (``resolution_mm``: the device's position step)."""
+    seen it standing at the plot's end (``resolution_mm``: the device's position step, by which its
+    report may differ from the bar: rounded or cut)."""
     player = emulator.player
     player.release()
     player.wait_travelled(plot, timeout_s)
     end = device_position_mm(emulator, plot_end_mm(emulator, plot))
-    wait_daemon_sees(socket, end, resolution_mm / 2 + 1e-6, timeout_s)
+    wait_daemon_sees(socket, end, resolution_mm + 1e-6, timeout_s)

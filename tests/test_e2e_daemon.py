@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import json
 import subprocess
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 from daemon_harness import CLI, Daemon
+from gated_drive import HUNG_S, device_position_mm, plot_end_mm, travel, wait_daemon_sees, wait_held
 from stemflex.daemon.log.reader import read_metadata
 from stemflex.daemon.results.plots_csv import read_rows
 from stemflex.drivers.emulators.player import PlayerConfig
@@ -30,10 +30,7 @@ from stemflex.solver import prbm
 from stemflex.solver.curve import force_curve
 
 NOISE_N = 0.02
-FIRST_PAUSE_S = 4.0  # the daemon starts (about 1 s here) while the bar stands still before the first plot
-# between plots the test ends one plot and starts the next with two CLI processes (up to ~1 s each
-# on a busy machine) while the bar stands still
-BETWEEN_PAUSE_S = 3.0
+PAUSE_S = 0.5  # the bar stands still before each plot, then is held there until the test releases it
 
 
 @dataclass(frozen=True)
@@ -78,31 +75,29 @@ def _tolerance_n(case: PlotCase, step_mm: float, resolution_mm: float) -> float:
     return 3 * NOISE_N + slope * (step_mm + resolution_mm)
 
 
-def _drive(daemon: Daemon, emulator, motion, cases: list[PlotCase], speed_mm_s: float) -> None:
-    """Start each plot in the pause before its travel and end it in the pause after (control CLI)."""
-    for case, start_s, run in zip(cases, motion.start_s, motion.plots, strict=True):
-        late = time.monotonic() - (emulator.t0 + start_s - 0.3)
-        assert late < 0, f"the test fell {late:.2f} s behind the emulator before plot {case.plot_id}"
-        _wait_until(emulator.t0 + start_s - 0.6)
+def _drive(daemon: Daemon, emulator, cases: list[PlotCase], resolution_mm: float) -> None:
+    """Start each plot while the bar is held at its start, release it, end the plot once the daemon
+    has seen the bar stand at its end (control CLI; the gated bar keeps no timetable)."""
+    player = emulator.player
+    for i, case in enumerate(cases):
+        wait_held(daemon.socket, emulator, i, resolution_mm)
         args = ["plot", "start", case.plot_id]
         args += ["--length", str(case.length_mm), "--height", str(case.height_mm)]
         args += ["--spacing", str(case.spacing_mm), "--beams", str(case.declared_beams or case.stems)]
         out = daemon.cli(*args).stdout
         assert f"started plot {case.plot_id}" in out
-        travel_s = run.trace.length_mm / speed_mm_s
-        if case.dropout:
-            _wait_until(emulator.t0 + start_s + travel_s * 0.4)
+        if case.dropout:  # away from 40 % to 60 % of the plot's travel (the bar goes on)
+            player.release()
+            player.wait_travelled(i, HUNG_S, fraction=0.4)
             emulator.unplug()
-            time.sleep(0.4)
+            player.wait_travelled(i, HUNG_S, fraction=0.6)
             emulator.replug()
-        _wait_until(emulator.t0 + start_s + travel_s + 0.4)
+            player.wait_travelled(i, HUNG_S)
+            end = device_position_mm(emulator, plot_end_mm(emulator, i))  # the encoder restarted at 0
+            wait_daemon_sees(daemon.socket, end, resolution_mm + 1e-6)
+        else:
+            travel(daemon.socket, emulator, i, resolution_mm)
         assert daemon.cli("plot", "end").stdout.strip() == f"ended plot {case.plot_id}"
-
-
-def _wait_until(t_mono: float) -> None:
-    delay = t_mono - time.monotonic()
-    if delay > 0:
-        time.sleep(delay)
 
 
 def _check_rows(rows: dict[str, dict[str, str]], step_mm: float, resolution_mm: float) -> None:
@@ -122,14 +117,32 @@ def _check_rows(rows: dict[str, dict[str, str]], step_mm: float, resolution_mm: 
         assert row["mcap_file"].endswith(".mcap")
 
 
-def _check_service_contract(daemon: Daemon, started: float, stopped: float) -> None:
+def _pings_keep_up(daemon: Daemon) -> None:
+    """Between READY and STOPPING the daemon pings the watchdog on at least every other healthy
+    status tick (its rule: a tick every >= 1/4 WATCHDOG_USEC, a ping once 0.45 of it has passed
+    since the last one); judged in the order of its messages, not by host time, so a busy machine
+    cannot break it (systemd's own deadline is a wall-clock matter the service's unit sets)."""
+    notify = daemon.notify
+    assert notify is not None
+    run, pings, ticks = 0, 0, 0
+    for _, fields in notify.messages:
+        if "READY" in fields or "STOPPING" in fields:
+            run = 0
+            continue
+        if "WATCHDOG" in fields:
+            run, pings = 0, pings + 1
+        elif "STATUS" in fields:
+            ticks += 1
+            run = 0 if "UNHEALTHY" in fields["STATUS"] else run + 1
+            assert run <= 2, f"two healthy status ticks without a watchdog ping: {fields}"
+    assert pings >= 4 and ticks >= pings
+
+
+def _check_service_contract(daemon: Daemon) -> None:
     notify = daemon.notify
     assert notify is not None
     assert notify.seen("READY", "1")
-    pings = [t for t in notify.seen("WATCHDOG", "1") if started <= t <= stopped]
-    # WATCHDOG_USEC = 1 s: a ping every 0.5 s while healthy; systemd would kill us after 1 s without
-    assert len(pings) >= (stopped - started) / 0.5 * 0.7
-    assert max(np.diff([started, *pings, stopped])) < 1.0
+    _pings_keep_up(daemon)
     assert notify.seen("STOPPING", "1")
     assert any(s.startswith("plot ") for s in notify.statuses())
     assert any("last P1: EI" in s for s in notify.statuses())
@@ -140,23 +153,19 @@ def test_socem_session_end_to_end(tmp_path: Path) -> None:
 
     speed, rate = 200.0, 1000.0
     cases = [*GOOD, TOO_FEW, DROPOUT]
-    plots = [
-        PlotRun(_trace(c), pause_before_s=FIRST_PAUSE_S if i == 0 else BETWEEN_PAUSE_S)
-        for i, c in enumerate(cases)
-    ]
-    emulator = SocemEmulator(plots, PlayerConfig(rate_hz=rate, speed_mm_s=speed, noise_n=NOISE_N, seed=7))
+    plots = [PlotRun(_trace(c), pause_before_s=PAUSE_S) for c in cases]
+    player_config = PlayerConfig(rate_hz=rate, speed_mm_s=speed, noise_n=NOISE_N, seed=7, gated=True)
+    emulator = SocemEmulator(plots, player_config)
     port = emulator.start()
     config = tmp_path / "stemflex.toml"
     config.write_text(SETTINGS)
     try:
         with Daemon(tmp_path, ["--config", str(config), "--profile", "socem", "--port", port]) as daemon:
-            started = daemon.start()
-            _drive(daemon, emulator, emulator.player.motion, cases, speed)
+            daemon.start()
+            _drive(daemon, emulator, cases, 0.254)
             status = daemon.cli("status", "--json").stdout
-            stopped = time.monotonic()
-            rc, took = daemon.terminate()
-            assert rc == 0, daemon.output()
-            assert took < 5.0
+            rc, _ = daemon.terminate(timeout_s=HUNG_S)
+            assert rc == 0, daemon.output()  # an orderly stop (its own stop_timeout_s exits non-zero)
     finally:
         emulator.stop()
     rows = {r["plot_id"]: r for r in read_rows(daemon.data_dir / "plots.csv")}
@@ -164,7 +173,7 @@ def test_socem_session_end_to_end(tmp_path: Path) -> None:
     _check_rows(rows, speed / rate, 0.254)
     assert "too_few_peaks" in rows["BAD-FEW"]["flags"].split(";")
     assert "dropout" in rows["BAD-DROP"]["flags"].split(";")
-    _check_service_contract(daemon, started, stopped)
+    _check_service_contract(daemon)
     assert '"state": "running"' in status
     _check_log_replays_to_the_same_rows(daemon, port)
 
@@ -192,19 +201,16 @@ def test_slcan_session_end_to_end(tmp_path: Path) -> None:
 
     speed, rate = 200.0, 1000.0
     cases = [GOOD[0], GOOD[1], TOO_FEW]
-    plots = [
-        PlotRun(_trace(c), pause_before_s=FIRST_PAUSE_S if i == 0 else BETWEEN_PAUSE_S)
-        for i, c in enumerate(cases)
-    ]
-    emulator = SlcanEmulator(plots, PlayerConfig(rate_hz=rate, speed_mm_s=speed, noise_n=NOISE_N, seed=11))
+    plots = [PlotRun(_trace(c), pause_before_s=PAUSE_S) for c in cases]
+    player_config = PlayerConfig(rate_hz=rate, speed_mm_s=speed, noise_n=NOISE_N, seed=11, gated=True)
+    emulator = SlcanEmulator(plots, player_config)
     port = emulator.start()
     config = tmp_path / "stemflex.toml"
     config.write_text(SETTINGS)
     try:
         with Daemon(tmp_path, ["--config", str(config), "--profile", "can", "--port", port]) as daemon:
-            started = daemon.start()
-            _drive(daemon, emulator, emulator.frames.player.motion, cases, speed)
-            stopped = time.monotonic()
+            daemon.start()
+            _drive(daemon, emulator, cases, 1 / 40)
             rc, _ = daemon.terminate()
             assert rc == 0, daemon.output()
     finally:
@@ -223,4 +229,4 @@ def test_slcan_session_end_to_end(tmp_path: Path) -> None:
     assert "too_few_peaks" in rows["BAD-FEW"]["flags"].split(";")
     notify = daemon.notify
     assert notify is not None and notify.seen("READY", "1") and notify.seen("STOPPING", "1")
-    assert len([t for t in notify.seen("WATCHDOG", "1") if started <= t <= stopped]) >= 4
+    _pings_keep_up(daemon)
