@@ -99,6 +99,7 @@ def test_wait_travelled_from_another_thread() -> None:
         return stop, thread
 
     stop, thread = run()
+    assert player.wait_held(60.0) == 0
     with pytest.raises(TimeoutError):
         player.wait_travelled(0, timeout_s=0.1, fraction=0.01)  # held: the bar never gets there
     player.release()
@@ -111,6 +112,11 @@ def test_wait_travelled_from_another_thread() -> None:
     stop.set()
     thread.join(5.0)
     assert last[-1] == pytest.approx(100.0, abs=1e-9)  # at the end (up to the time shift's rounding)
+    stop, thread = run()
+    assert player.wait_held(60.0) == 1  # and then held at plot 1's start
+    stop.set()
+    thread.join(5.0)
+    assert last[-1] == 100.0
     with pytest.raises(ValueError):
         player.wait_travelled(2, timeout_s=1.0)
 

@@ -18,19 +18,23 @@ a 15 N peak each, 3 % between two measurements.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import os
 import socket
 import subprocess
+import threading
 import time
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 from daemon_harness import CLI, Daemon
+from gated_drive import HUNG_S, travel, wait_held
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from stemflex.daemon.results.csv_cells import FORMULA_TRIGGERS
@@ -43,7 +47,8 @@ from stemflex.solver import models
 REFERENCE = Path(__file__).parent / "data" / "reference_row_6stems.csv"  # l 180, h 160, s 25, EI 2e5
 SETTINGS = "[plots]\nlength_mm = 180.0\nheight_mm = 160.0\nspacing_mm = 25.0\nidle_end_s = 0\n"
 SPEED_MM_S, RATE_HZ, NOISE_N = 200.0, 1000.0, 0.02
-PLOTS = 60  # the emulator plays the row every 3.3 s (2 s standing still between two), for 200 s
+PLOTS = 60  # the row, again and again (the bar stands still 0.5 s before each, then is held)
+RESOLUTION_MM = 0.254  # the SOCEM prints 0.01 in
 EI_AGREEMENT = 0.03
 # flags that say a plot's data was cut, lost or disturbed (the hostile client must cause none); the
 # shape flags (peak_pattern_mismatch, peak_spread_high) are not among them: the reference's row is not
@@ -133,40 +138,61 @@ def live(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("hostile")
     trace = _reference_trace()
-    plots = [PlotRun(trace, 2.0) for _ in range(PLOTS)]
-    player = PlayerConfig(rate_hz=RATE_HZ, speed_mm_s=SPEED_MM_S, noise_n=NOISE_N, seed=3)
+    plots = [PlotRun(trace, 0.5) for _ in range(PLOTS)]
+    player = PlayerConfig(rate_hz=RATE_HZ, speed_mm_s=SPEED_MM_S, noise_n=NOISE_N, seed=3, gated=True)
     emulator = SocemEmulator(plots, player)
     port = emulator.start()
     (tmp / "stemflex.toml").write_text(SETTINGS)
     daemon = Daemon(tmp, ["--config", str(tmp / "stemflex.toml"), "--profile", "socem", "--port", port])
     try:
         daemon.start()
-        yield daemon, emulator, trace
+        yield daemon, emulator
     finally:
         if daemon.proc is not None and daemon.proc.poll() is None:
             daemon.terminate()
         emulator.stop()
 
 
-def _measure(daemon: Daemon, emulator, trace: Trace, plot_id: str) -> None:
-    """Measure the next plot the emulator plays (started while the bar stands still, ended after;
-    straight on the socket: a CLI process may take a second to start on a busy machine)."""
-    later = emulator.t0 + emulator.player.motion.start_s > time.monotonic() + 1.0
-    assert later.any(), "the emulator has played all its plots"
-    start = emulator.t0 + emulator.player.motion.start_s[int(np.argmax(later))]
-    time.sleep(max(start - 0.6 - time.monotonic(), 0))
+def _measure(daemon: Daemon, emulator, plot_id: str) -> None:
+    """Measure the next plot the emulator plays: tared and started while the gated bar is held at its
+    start, released, ended once the daemon has seen the bar stand at its end (straight on the socket)."""
+    k = emulator.player.wait_held(HUNG_S)
+    assert k < PLOTS - 1, "the emulator has played all its plots"
+    wait_held(daemon.socket, emulator, k, RESOLUTION_MM)
     request(daemon.socket, "tare")  # zero the load cell (the fuzz sent tares at any moment)
     request(daemon.socket, "plot_start", plot_id=plot_id, overrides={"beams": 6})
-    assert time.monotonic() < start, f"late for the start of {plot_id}"
-    time.sleep(max(start + trace.length_mm / SPEED_MM_S + 0.4 - time.monotonic(), 0))
+    travel(daemon.socket, emulator, k, RESOLUTION_MM)
     assert request(daemon.socket, "plot_end") == {"ended": plot_id}
-    assert time.monotonic() < start + trace.length_mm / SPEED_MM_S + 1.9, f"late for the end of {plot_id}"
+
+
+@contextlib.contextmanager
+def _playing(player) -> Iterator[None]:
+    """The bar goes on through the plots (released whenever it is held), leaving the last two."""
+    stop = threading.Event()
+
+    def release_held() -> None:
+        k = player.holding()
+        if k is not None and k < PLOTS - 2:
+            player.release()
+
+    def release() -> None:
+        while not stop.wait(0.05):
+            release_held()
+
+    release_held()  # the bar stands at a plot's start (after a measurement): it goes at once
+    thread = threading.Thread(target=release, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(5.0)
 
 
 def test_hostile_client_never_costs_a_measurement(live) -> None:
-    daemon, emulator, trace = live
+    daemon, emulator = live
     sock = daemon.socket
-    _measure(daemon, emulator, trace, "BASE")
+    _measure(daemon, emulator, "BASE")
     started: Counter[str] = Counter()
 
     def accepted(reply: dict) -> None:
@@ -225,7 +251,10 @@ def test_hostile_client_never_costs_a_measurement(live) -> None:
     def fuzz(payload: bytes) -> None:
         accepted(_send(sock, payload))
 
-    fuzz()
+    released = emulator.player.released
+    with _playing(emulator.player):
+        fuzz()
+    assert emulator.player.released > released  # the bar travelled while the fuzz ran
     status = request(sock, "status")
     assert status["state"] == "running" and status["healthy"], status
     records = status["sources"]["socem"]["records"]
@@ -233,7 +262,7 @@ def test_hostile_client_never_costs_a_measurement(live) -> None:
     assert "state      running (healthy)" in text
     if status["pipeline"].get("plot"):
         daemon.cli("plot", "end")
-    _measure(daemon, emulator, trace, "AFTER")
+    _measure(daemon, emulator, "AFTER")
     status = request(sock, "status")
     assert status["sources"]["socem"]["records"] > records + RATE_HZ  # still acquiring
     rss, threads = _rss_threads(daemon.proc.pid)

@@ -102,6 +102,16 @@ class Player:
                 return None
             return k if self._motion_s >= float(self.motion.start_s[k]) else None
 
+    def wait_held(self, timeout_s: float) -> int:
+        """Block until the bar is held at a plot's start; that plot (0-based). TimeoutError after
+        ``timeout_s`` (a bound for a hung run)."""
+        with self._cond:
+            if not self._cond.wait_for(lambda: self.holding() is not None, timeout_s):
+                raise TimeoutError(f"the bar was not held at a plot's start within {timeout_s:g} s")
+            k = self.holding()
+            assert k is not None
+            return k
+
     def wait_travelled(self, plot: int, timeout_s: float, fraction: float = 1.0) -> None:
         """Block until the bar has travelled ``fraction`` of plot ``plot`` (0-based), i.e. a sample
         at or past that point has been computed; TimeoutError after ``timeout_s`` (a bound for a
