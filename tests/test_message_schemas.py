@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 from daemon_harness import Daemon
+from gated_drive import HUNG_S, travel, wait_held
 from jsonschema import Draft202012Validator
 from stemflex.daemon.log import topics
 from stemflex.daemon.log.reader import McapScan
@@ -76,33 +77,28 @@ def test_every_message_of_the_bundled_sessions_fits_its_schema(path: Path) -> No
     assert PIPELINE_TOPICS - {"/rejection"} <= set(_validate(path))
 
 
-def _wait_until(t_mono: float) -> None:
-    delay = t_mono - time.monotonic()
-    if delay > 0:
-        time.sleep(delay)
-
-
 def test_every_message_of_a_live_run_fits_its_schema(tmp_path: Path) -> None:
     trace = Trace.from_curve(force_curve(180.0, 160.0, 25.0, 6, 2.0e5))
     speed = 200.0
-    config = PlayerConfig(rate_hz=500.0, speed_mm_s=speed, noise_n=0.02, seed=5, garbage_rate=0.01)
-    emulator = SocemEmulator([PlotRun(trace, 2.0)], config)
+    config = PlayerConfig(
+        rate_hz=500.0, speed_mm_s=speed, noise_n=0.02, seed=5, garbage_rate=0.01, gated=True
+    )
+    emulator = SocemEmulator([PlotRun(trace, 0.5)], config)
     port = emulator.start()
-    start_s = emulator.player.motion.start_s[0]
     settings = tmp_path / "stemflex.toml"
     settings.write_text("[plots]\nlength_mm = 180.0\nheight_mm = 160.0\nspacing_mm = 25.0\nidle_end_s = 0\n")
     try:
         with Daemon(tmp_path, ["--config", str(settings), "--profile", "socem", "--port", port]) as daemon:
             daemon.start()
+            wait_held(daemon.socket, emulator, 0, 0.254)  # the bar held at A1's start (gated)
             daemon.cli("tare")
-            _wait_until(emulator.t0 + start_s - 0.5)
             assert "started plot A1" in daemon.cli("plot", "start", "A1", "--beams", "6").stdout
-            _wait_until(emulator.t0 + start_s + trace.length_mm / speed + 0.3)
+            travel(daemon.socket, emulator, 0, 0.254)
             assert "ended plot A1" in daemon.cli("plot", "end").stdout
             emulator.unplug()
-            time.sleep(0.4)
+            time.sleep(0.4)  # away for a while (how long does not matter: any time away is a gap)
             emulator.replug()
-            deadline = time.monotonic() + 10.0  # reopened with a 0.2 s backoff, then the gap is logged
+            deadline = time.monotonic() + HUNG_S  # reopened with a 0.2 s backoff, then the gap is logged
             while "source_lost for" not in daemon.output() and time.monotonic() < deadline:
                 time.sleep(0.1)
             rc, _ = daemon.terminate()
