@@ -14,7 +14,6 @@ checks are of what the screen shows and which controls it takes, against plots.c
 
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import shutil
@@ -27,6 +26,7 @@ from pathlib import Path
 import httpx
 import pytest
 from daemon_harness import Daemon
+from gated_drive import HUNG_S, travel, wait_held
 from stemflex.daemon.results.plots_csv import read_rows
 from stemflex.daemon.service.control_socket import ControlError, request
 from stemflex.drivers.emulators.player import PlayerConfig
@@ -37,7 +37,9 @@ TOKEN = "field-cart-7f3a-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 SPEED_MM_S, RATE_HZ = 120.0, 1000.0
 GEOMETRY = {"length_mm": 180.0, "height_mm": 160.0, "spacing_mm": 25.0, "beams": 8}
-FIRST_PAUSE_S, PAUSE_S, PLOTS = 6.0, 3.5, 12  # the tests take the next plot whose pause is still ahead
+PAUSE_S, PLOTS = 0.5, 4  # the gated bar is held at each plot's start until a test releases it
+RESOLUTION_MM = 0.254  # the SOCEM prints 0.01 in
+TRACE_BUCKET_MM = 0.25  # the live trace's default travel bucket (web.trace_resolution_mm)
 SETTINGS = "[plots]\nidle_end_s = 0\n"
 
 
@@ -47,8 +49,8 @@ class Session:
 
         trace = Trace.from_csv(REFERENCE_TRACE)
         self.trace = trace
-        runs = [PlotRun(trace, pause_before_s=FIRST_PAUSE_S if i == 0 else PAUSE_S) for i in range(PLOTS)]
-        player = PlayerConfig(rate_hz=RATE_HZ, speed_mm_s=SPEED_MM_S, noise_n=0.02)
+        runs = [PlotRun(trace, pause_before_s=PAUSE_S) for _ in range(PLOTS)]
+        player = PlayerConfig(rate_hz=RATE_HZ, speed_mm_s=SPEED_MM_S, noise_n=0.02, gated=True)
         self.emulator = SocemEmulator(runs, player)
         port = self.emulator.start()
         (tmp / "stemflex.toml").write_text(SETTINGS)
@@ -63,23 +65,12 @@ class Session:
         self.foxglove_port = screens["foxglove"]["port"]
         self.csv = self.daemon.data_dir / "plots.csv"
 
-    def travel_window(self, i: int) -> tuple[float, float]:
-        """Monotonic start and end of plot i's bar travel."""
-        start = self.emulator.t0 + self.emulator.player.motion.start_s[i]
-        return start, start + self.trace.length_mm / SPEED_MM_S
-
-    def next_travel(self, lead_s: float) -> tuple[float, float]:
-        """The next bar travel that starts at least ``lead_s`` from now, once the bar stands still
-        before it (a plot started now gets that travel whole; the start of `stemflex run` and of a
-        browser take a varying time on a busy machine)."""
-        now = time.monotonic()
-        for i in range(PLOTS):
-            start, end = self.travel_window(i)
-            if start - now >= lead_s:
-                if i:
-                    _wait_until(self.travel_window(i - 1)[1] + 0.3)
-                return start, end
-        raise AssertionError("the emulator has played all its plots")
+    def held(self) -> int:
+        """The plot at whose start the bar stands now (held), once the daemon has seen it there."""
+        k = self.emulator.player.wait_held(HUNG_S)
+        assert k < PLOTS, "the emulator has played all its plots"
+        wait_held(self.daemon.socket, self.emulator, k, RESOLUTION_MM)
+        return k
 
     def close(self) -> None:
         try:
@@ -88,12 +79,6 @@ class Session:
                 assert rc == 0, self.daemon.output()
         finally:
             self.emulator.stop()
-
-
-def _wait_until(t_mono: float) -> None:
-    delay = t_mono - time.monotonic()
-    if delay > 0:
-        time.sleep(delay)
 
 
 @pytest.fixture(scope="module")
@@ -117,6 +102,19 @@ def _sse(url: str, events: list[tuple[float, str, dict]], stop: threading.Event)
                 events.append((time.monotonic(), name, json.loads(line[6:])))
 
 
+def _covered(events: list[tuple[float, str, dict]], plot_id: str) -> float:
+    """How far along the travel (mm) the live trace of ``plot_id`` has reached the screens."""
+    traces = [d for _, n, d in list(events) if n == "trace" and d["plot_id"] == plot_id]
+    return max((x for d in traces for x in d["x"] + d["tail_x"]), default=0.0)
+
+
+def _wait_for(condition, what: str) -> None:
+    deadline = time.monotonic() + HUNG_S
+    while not condition():
+        assert time.monotonic() < deadline, f"no {what} within {HUNG_S} s"
+        time.sleep(0.02)
+
+
 def test_api_status_controls_token_and_plots(session: Session) -> None:
     url, daemon = session.url, session.daemon
     # read-only: the token in a header or in the URL; nothing without it
@@ -127,7 +125,7 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
     assert {"sources", "recording", "open_plot", "plan"} <= set(status)
     (src,) = status["sources"]
     assert src["name"] == "socem" and src["connected"] is True
-    assert abs(src["rate_hz"] / RATE_HZ - 1) < 0.2
+    assert src["rate_hz"] > 0  # how close to the device's rate: host-time figures, bench_web's matter
     assert status["recording"]["file"].endswith(".mcap") and status["recording"]["size_bytes"] > 0
     assert status["plan"] == {"index": 0, "total": 3, "next": "W1", "current": None}
     assert status["open_plot"] is None
@@ -136,7 +134,7 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
     stop = threading.Event()
     reader = threading.Thread(target=_sse, args=(url + f"api/live?token={TOKEN}", events, stop), daemon=True)
     reader.start()
-    t_start, t_end = session.next_travel(1.0)
+    k = session.held()
     # the bar stands still: zero the load cell (the daemon may have come up while the bar moved)
     tared = httpx.post(url + "api/tare", json={}, headers=AUTH)
     assert tared.json() == {"ok": True, "result": {"tared": True}}
@@ -146,10 +144,16 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
     assert reply.json()["result"]["plan"] == {"index": 1, "total": 3, "next": "W2"}
     during = httpx.get(url + "api/status", headers=AUTH).json()
     assert during["open_plot"]["plot_id"] == "W1" and during["plan"]["current"] == "W1"
-    _wait_until(t_end + 0.4)
+    travel(daemon.socket, session.emulator, k, RESOLUTION_MM)
+    travel_mm = session.trace.length_mm
+    # the whole travel reached the screens while the plot was open, and the live peaks after it
+    end_mm = travel_mm - 2 * TRACE_BUCKET_MM
+    _wait_for(lambda: _covered(events, "W1") >= end_mm, "the trace's end on the stream")
+    covered_at = len(events)
+    _wait_for(lambda: any(n == "peaks" for _, n, _ in events[covered_at:]), "live peaks after the travel")
     reply = httpx.post(url + "api/plot/end", json={}, headers=AUTH)
     assert reply.json() == {"ok": True, "result": {"ended": "W1"}}
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + HUNG_S
     while not any(n == "result" for _, n, _ in events) and time.monotonic() < deadline:
         time.sleep(0.05)
     stop.set()
@@ -187,13 +191,11 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
     assert httpx.get(url + "api/plots?day=1999-01-01", headers=AUTH).json() == []
     assert httpx.get(url + "api/plots.csv", headers=AUTH).content == session.csv.read_bytes()
 
-    # the live stream: >= 10 trace updates a second over the travel, then the result card
+    # the live stream: the trace while the plot was open (waited for above; how many updates a
+    # second and how soon after the samples is bench_web's), then the result card
     trace = [(t, d) for t, n, d in events if n == "trace" and d["plot_id"] == "W1"]
-    in_travel = [t for t, _ in trace if t_start + 0.2 <= t <= t_end - 0.2]
-    assert len(in_travel) >= 10 * (t_end - t_start - 0.4), (len(in_travel), t_end - t_start)
     points = sum(len(d["x"]) for _, d in trace)
-    travel_mm = session.trace.length_mm
-    assert 0 < points <= 2 * travel_mm / 0.25 + 50  # decimated: <= 2 points per 0.25 mm bucket
+    assert 0 < points <= 2 * travel_mm / TRACE_BUCKET_MM + 50  # decimated: <= 2 points per bucket
     (card,) = [d for _, n, d in events if n == "result"]
     assert card["result"]["plot_id"] == "W1"
     assert f"{card['result']['ei_n_mm2']:.1f}" == row["ei_n_mm2"]
@@ -205,7 +207,7 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
 
     # a history row opens its trace and peaks (what `stemflex figure` draws)
     got = httpx.get(url + "api/plot/trace", params={"plot_id": "W1", "token": TOKEN}).json()
-    assert got["samples"] > 0.8 * RATE_HZ * (t_end - t_start)
+    assert got["samples"] >= RATE_HZ * travel_mm / SPEED_MM_S - 1  # the travel's samples, held ones besides
     assert [f"{v:.4f}" for v in got["peaks"]["f"]] == row["fx_peaks_n"].split(";")
     assert got["model_curve"] is not None
 
@@ -235,7 +237,7 @@ def test_browser_live_trace_controls_result_and_history(session: Session) -> Non
         wait.until(lambda d: d.find_element(By.ID, "conn").text == "live")
         wait.until(lambda d: d.find_elements(By.CSS_SELECTOR, '#history tbody tr[data-plot-id="W1"]'))
         canvas = driver.find_element(By.ID, "trace")
-        t_start, t_end = session.next_travel(2.5)
+        k = session.held()
         driver.find_element(By.ID, "in-plot-id").send_keys("W2")
         for key, el in (("length_mm", "in-length"), ("height_mm", "in-height"), ("spacing_mm", "in-spacing")):
             driver.find_element(By.ID, el).send_keys(str(GEOMETRY[key]))
@@ -246,14 +248,15 @@ def test_browser_live_trace_controls_result_and_history(session: Session) -> Non
         driver.find_element(By.ID, "btn-tare").click()  # during a plot: the page asks first
         WebDriverWait(driver, 5).until(lambda d: d.switch_to.alert).dismiss()
         assert "started W2" in driver.find_element(By.ID, "message").text  # dismissed: nothing sent
-        seen = []
-        _wait_until(t_start + 0.2)
-        while time.monotonic() < t_end - 0.1:
-            seen.append(int(canvas.get_attribute("data-points")))
-            time.sleep(0.25)
-        grew = [b for a, b in itertools.pairwise(seen) if b > a]
-        assert len(grew) >= 0.6 * len(seen), seen  # the trace grows while the bar moves
-        _wait_until(t_end + 0.4)
+        held = int(canvas.get_attribute("data-points") or 0)  # the bar stands at the start
+        travel(session.daemon.socket, session.emulator, k, RESOLUTION_MM)
+        # the page draws the trace while the plot is open: the travel's points before the end
+        # (a point or two per travel bucket); how smoothly it grows is bench_web's matter
+        full = 0.9 * session.trace.length_mm / TRACE_BUCKET_MM
+        WebDriverWait(driver, HUNG_S, poll_frequency=0.05).until(
+            lambda d: int(canvas.get_attribute("data-points") or 0) >= full
+        )
+        assert held < full
         driver.find_element(By.ID, "btn-end").click()
         wait.until(lambda d: d.find_element(By.ID, "result-plot").text == "W2")
         (row,) = [r for r in read_rows(session.csv) if r["plot_id"] == "W2"]
