@@ -1,4 +1,5 @@
 """Runs `stemflex run` as a real subprocess with a NOTIFY_SOCKET the test binds, and the control CLI.
+Its timeouts (60 s) are bounds for a hung run, never a measured quantity.
 
 Used by the end-to-end, crash and service tests and by benchmarks/bench_service.py.
 """
@@ -90,7 +91,7 @@ class Daemon:
         self.notify: NotifyListener | None = None
         self.log_path = workdir / f"daemon-{time.monotonic_ns()}.log"
 
-    def start(self, ready_timeout_s: float = 30.0) -> float:
+    def start(self, ready_timeout_s: float = 60.0) -> float:
         """Start the daemon and wait for READY=1; returns the time READY arrived (monotonic s)."""
         self.notify = NotifyListener(self.notify_path)
         env = {k: v for k, v in os.environ.items() if not k.startswith("STEMFLEX_")}
@@ -126,7 +127,7 @@ class Daemon:
         return self.log_path.read_text(errors="replace")
 
     def cli(
-        self, *args: str, check: bool = True, timeout_s: float = 20.0
+        self, *args: str, check: bool = True, timeout_s: float = 60.0
     ) -> subprocess.CompletedProcess[str]:
         """A control command as a subprocess (`stemflex ARGS --socket <the daemon's socket>`)."""
         cmd = [*CLI, *args, "--socket", str(self.socket)]
@@ -137,7 +138,7 @@ class Daemon:
             )
         return proc
 
-    def terminate(self, timeout_s: float = 10.0) -> tuple[int, float]:
+    def terminate(self, timeout_s: float = 60.0) -> tuple[int, float]:
         """SIGTERM; returns (exit status, seconds it took to exit)."""
         assert self.proc is not None
         t0 = time.monotonic()

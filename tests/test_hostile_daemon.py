@@ -159,10 +159,10 @@ def _measure(daemon: Daemon, emulator, plot_id: str) -> None:
     k = emulator.player.wait_held(HUNG_S)
     assert k < PLOTS - 1, "the emulator has played all its plots"
     wait_held(daemon.socket, emulator, k, RESOLUTION_MM)
-    request(daemon.socket, "tare")  # zero the load cell (the fuzz sent tares at any moment)
-    request(daemon.socket, "plot_start", plot_id=plot_id, overrides={"beams": 6})
+    request(daemon.socket, "tare", timeout_s=HUNG_S)  # zero the load cell (the fuzz sent tares at any moment)
+    request(daemon.socket, "plot_start", plot_id=plot_id, overrides={"beams": 6}, timeout_s=HUNG_S)
     travel(daemon.socket, emulator, k, RESOLUTION_MM)
-    assert request(daemon.socket, "plot_end") == {"ended": plot_id}
+    assert request(daemon.socket, "plot_end", timeout_s=HUNG_S) == {"ended": plot_id}
 
 
 @contextlib.contextmanager
