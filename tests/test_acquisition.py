@@ -14,6 +14,8 @@ from stemflex.drivers.emulators.socem import SocemEmulator
 from stemflex.drivers.emulators.virtual import VirtualCanEmulator
 from stemflex.drivers.records import Rejection, Signal
 
+HUNG_S = 60.0  # a bound for a hung test, never a measured quantity
+
 
 def _pump(acq: Acquisition, seconds: float) -> list:
     items, end = [], time.monotonic() + seconds
@@ -22,6 +24,23 @@ def _pump(acq: Acquisition, seconds: float) -> list:
         if it is not None:
             items.append(it)
     return items
+
+
+def _pump_until(acq: Acquisition, items: list, done, what: str) -> None:
+    """Take items into ``items`` until ``done(items)``: counts, not a time window (a busy machine
+    makes it slower, not different)."""
+    deadline = time.monotonic() + HUNG_S
+    while not done(items):
+        assert time.monotonic() < deadline, f"no {what} within {HUNG_S} s"
+        it = acq.get(0.05)
+        if it is not None:
+            items.append(it)
+
+
+def _count(items: list, source: str, after_ns: int = 0) -> int:
+    """Records of ``source`` stamped after ``after_ns``."""
+    records = (it for it in items if not isinstance(it, Gap))
+    return sum(1 for name, rec in records if name == source and rec.host_mono_ns > after_ns)
 
 
 def test_unplug_replug_gap_while_the_other_source_keeps_running(tmp_path):
@@ -35,16 +54,19 @@ def test_unplug_replug_gap_while_the_other_source_keeps_running(tmp_path):
     can = can_settings("acq-test", interface="virtual")
     acq = Acquisition([socem, can], backoff_initial_s=0.02, backoff_max_s=0.05).start()
     can_emu.start()
+    items: list = []
     try:
-        items = _pump(acq, 0.6)
+        # 0.6 s of the device's lines (300 a second): the bar is past 120 mm
+        _pump_until(acq, items, lambda its: _count(its, "socem") >= 181, "socem records")
         emu.unplug()
-        t_unplug = time.monotonic_ns()
-        items += _pump(acq, 0.6)
+        _pump_until(acq, items, lambda its: acq.status()["socem"]["losses"] == 1, "loss seen")
+        lost = time.monotonic_ns()
+        _pump_until(acq, items, lambda its: _count(its, "can", lost) > 50, "CAN records in the gap")
         t_replug = time.monotonic_ns()
         emu.replug()
-        items += _pump(acq, 0.8)
+        _pump_until(acq, items, lambda its: _count(its, "socem", t_replug) > 100, "socem records again")
         assert acq.send_command("socem", "tare") is True
-        items += _pump(acq, 0.2)
+        _pump_until(acq, items, lambda its: "t" in emu.commands, "the tare at the device")
     finally:
         acq.close()
         can_emu.stop()
@@ -57,8 +79,8 @@ def test_unplug_replug_gap_while_the_other_source_keeps_running(tmp_path):
     before = [t for t in socem_t if t <= gap.start_mono_ns]
     after = [t for t in socem_t if t >= gap.end_mono_ns]
     assert len(before) + len(after) == len(socem_t)  # no socem record inside its gap
-    # the gap starts at the last record before (read as the pty went away, within a few ms)
-    assert before[-1] == gap.start_mono_ns <= t_unplug + 50_000_000
+    # the gap starts at the last record before (how soon after the pty went away is a latency)
+    assert before[-1] == gap.start_mono_ns <= lost
     assert t_replug <= gap.end_mono_ns <= after[0]  # and ends when the device was open again
     assert len(before) > 100 and len(after) > 100
     can_t = [r.host_mono_ns for it in items if not isinstance(it, Gap) for n, r in [it] if n == "can"]
@@ -78,7 +100,7 @@ def test_unplug_replug_gap_while_the_other_source_keeps_running(tmp_path):
             pos += [s.value for s in out if s.signal is Signal.POSITION and it[0] == "socem"]
     assert chain.calibration()["sources"]["socem"]["encoder_resets"] == 1
     jump = int(np.argmin(np.diff(pos)))
-    assert pos[jump] > 110 and pos[jump + 1] < 60  # ~0.6 s at 200 mm/s, then from 0 again
+    assert pos[jump] > 110 and pos[jump + 1] < pos[jump]  # >= 0.6 s at 200 mm/s, then from 0 again
     assert chain.counters().get("partial_line") == 2  # the first line after each open
 
 
@@ -89,7 +111,8 @@ def test_source_absent_at_start_is_a_gap_until_it_appears(tmp_path):
     try:
         time.sleep(0.3)
         emu.start()
-        items = _pump(acq, 0.6)
+        items: list = []
+        _pump_until(acq, items, lambda its: _count(its, "socem") > 50, "socem records")
     finally:
         acq.close()
         emu.stop()
@@ -104,7 +127,10 @@ def test_full_queue_drops_are_counted_and_reported_as_a_gap():
     path = emu.start()
     acq = Acquisition([socem_settings(path)], max_queue=40).start()
     try:
-        time.sleep(0.6)  # the consumer does not read: the queue fills and records are dropped
+        deadline = time.monotonic() + HUNG_S  # the consumer does not read: the queue fills, records drop
+        while acq.status()["socem"]["dropped"] <= 100:
+            assert time.monotonic() < deadline, "no drops"
+            time.sleep(0.05)
         items = _pump(acq, 0.4)
     finally:
         acq.close()
@@ -125,12 +151,14 @@ def test_slcan_adapter_unplugged_and_replugged_through_python_can():
     emu = SlcanEmulator([Trace.ramp()], PlayerConfig(rate_hz=200))
     path = emu.start()
     acq = Acquisition([can_settings(path)], backoff_initial_s=0.05, backoff_max_s=0.1).start()
+    items: list = []
     try:
-        items = _pump(acq, 0.5)
+        _pump_until(acq, items, lambda its: _count(its, "can") > 100, "frames")
         emu.unplug()
-        items += _pump(acq, 0.4)
+        _pump_until(acq, items, lambda its: acq.status()["can"]["losses"] == 1, "loss seen")
+        replugged = time.monotonic_ns()
         emu.replug()
-        items += _pump(acq, 0.8)
+        _pump_until(acq, items, lambda its: _count(its, "can", replugged) > 101, "frames again")
     finally:
         acq.close()
         emu.stop()

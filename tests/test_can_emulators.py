@@ -136,7 +136,8 @@ def test_buffered_port_serves_bytes_in_order_and_times_out():
         assert first + b"".join(port.read(1) for _ in range(len(frame) - 1)) == frame
         port.timeout = 0.1
         t0 = time.monotonic()
-        assert port.read(1) == b"" and time.monotonic() - t0 >= 0.09  # nothing: the port's timeout
+        # nothing: the port's timeout (a lower bound: a busy machine only makes it later)
+        assert port.read(1) == b"" and time.monotonic() - t0 >= 0.09
     finally:
         port.close()
         os.close(master)

@@ -116,17 +116,34 @@ def test_rotation_by_size_keeps_every_file_complete_and_self_describing(tmp_path
 
 
 def test_rotation_by_age(tmp_path: Path) -> None:
+    """The rule, checked before each message: a new file once the current one is 0.25 s old. Judged
+    against host times taken around each write (before, after), so it holds on a busy machine: a
+    file is opened during the write of its first message (the first file before the loop)."""
     settings = RecordingSettings(rotate_s=0.25, flush_interval_s=0.05)
+    before, after = [], []
+    created = time.monotonic()
     with LogWriter(settings, tmp_path, META) as w:
         started = time.monotonic()
         for i in range(40):
+            before.append(time.monotonic())
             w.write_raw("can0", now_record(i))
-            time.sleep(0.02)
-        elapsed = time.monotonic() - started
-    # a new file with the first message at least 0.25 s after the current one was opened
-    assert len(w.files) >= 2
-    assert elapsed / 0.25 - 1 <= len(w.files) <= elapsed / 0.25 + 1
-    assert sum(_summary(p).statistics.message_count for p in w.files) == 40
+            after.append(time.monotonic())
+            time.sleep(0.02)  # at least 0.8 s in all: at least three rotations
+    assert len(w.files) >= 4
+    firsts = []
+    for path in w.files:
+        got = [int.from_bytes(rec.data, "little") for _k, _t, _s, rec in read_inputs(path)]
+        assert got == list(range(got[0], got[0] + len(got)))
+        firsts.append(got[0])
+    assert firsts[0] == 0 and sum(_summary(p).statistics.message_count for p in w.files) == 40
+    opened_by = [started] + [after[a] for a in firsts[1:]]  # each file open by then ...
+    opened_from = [created] + [before[a] for a in firsts[1:]]  # ... and not before
+    ends = [*firsts[1:], 40]
+    for k, (first, end) in enumerate(zip(firsts, ends, strict=True)):
+        # no message of a file written when the file was surely 0.25 s old ...
+        assert all(before[j] - opened_by[k] < 0.25 for j in range(first + 1, end)), k
+        if k + 1 < len(firsts):  # ... and the next file begun only once it could be
+            assert after[end] - opened_from[k] >= 0.25, k
 
 
 def test_full_disk_stops_cleanly_before_it_is_full(tmp_path: Path) -> None:

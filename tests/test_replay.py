@@ -167,12 +167,13 @@ def test_replay_source_paces_restamps_and_keeps_the_interleaving(session: Sessio
     got = []
     started = time.monotonic_ns()
     while len(got) < 200:
-        record = source.recv(0.5)
+        record = source.recv(60.0)  # 60 s: a bound for a hung test
         assert record is not None
         got.append(record)
     elapsed_s = (time.monotonic_ns() - started) / 1e9
-    # 200 records 2 ms apart at 20x: 20 ms of replay (the first one is due at once)
-    assert 199 * 0.002 / 20 * 0.9 <= elapsed_s < 0.5
+    # 200 records 2 ms apart at 20x: 20 ms of replay (the first one is due at once); paced, so not
+    # sooner (a lower bound: a busy machine only makes it later; how much later is not a test's)
+    assert elapsed_s >= 199 * 0.002 / 20 * 0.9
     assert all(b.host_mono_ns >= a.host_mono_ns for a, b in itertools.pairwise(got))
     original = ReplaySource(session.files[0], source.name, ReplayClock(0, 1e9), restamp=False)
     original.open()

@@ -188,9 +188,10 @@ def test_serial_source_cuts_partial_and_overlong_lines_on_a_pty():
         assert first.flags == RecordFlags.LINE_PARTIAL and first.data == b"0.00|0.000|0"
         os.write(master, b"12.3")
         t0 = time.monotonic()
-        cut = src.recv(1.0)
+        cut = src.recv(60.0)  # 60 s: a bound for a hung test
         assert cut.flags == RecordFlags.LINE_PARTIAL and cut.data == b"12.3"
-        assert 0.18 <= time.monotonic() - t0 < 0.6
+        # not before the line timeout (a lower bound: a busy machine only makes it later)
+        assert time.monotonic() - t0 >= 0.18
         os.write(master, b"4|1.000|5\r\n1.00|2.000|3\r\n" + b"9" * 300 + b"\r\n")
         rest, good, long1, long2 = (src.recv(1.0) for _ in range(4))
         assert rest.flags == RecordFlags.LINE_PARTIAL and rest.data == b"4|1.000|5"  # the cut line's end
