@@ -1,6 +1,9 @@
 """Record a session of the virtual field through the live path: the SOCEM emulator on a pty plays the
 plots' reference traces, `stemflex run` (a real subprocess, its NOTIFY_SOCKET bound here) acquires
 them, and the plots are started, ended and tared over its control socket, as an operator would.
+The emulator's bar is gated: it stands at each plot's start until the plot is open and is then
+released; a plot is ended once the daemon has seen the bar stand at its end. A busy machine makes
+the pauses longer, never the plots different (the device's samples are the same either way).
 
 Kept afterwards: the MCAP log the daemon wrote and its live plots.csv, side by side.
 Units: mm, N, s.
@@ -26,6 +29,9 @@ from stemflex.daemon.field.traces import PlotTrace
 RATE_HZ = 400.0  # the SOCEM prints some hundreds of lines a second (about 2 ms between lines)
 FIRST_PAUSE_S = 7.0  # the bar stands after the device is plugged in: the daemon opens it meanwhile
 PAUSE_S = 2.5  # the bar stands between plots: tare, then the next plot's start
+HUNG_S = 120.0  # a bound for a hung daemon or device, never a measured quantity
+POSITION_STEP_MM = 0.254  # the SOCEM prints its travel in 0.01 in
+STANDING_SAMPLES = 5  # positions the daemon must have taken where the bar stands
 SETTINGS = "[plots]\nidle_end_s = 0\n"
 
 
@@ -111,12 +117,6 @@ def _ask(request: object, control: Path, cmd: str, **fields: object) -> dict[str
     raise AssertionError("unreachable")
 
 
-def _until(t_mono: float) -> None:
-    delay = t_mono - time.monotonic()
-    if delay > 0:
-        time.sleep(delay)
-
-
 def record_session(session: Session, traces: dict[str, PlotTrace], out_dir: Path) -> Recording:
     """Play ``session`` through the emulator into a live daemon; copy its MCAP and plots.csv to out_dir."""
     from stemflex.daemon.service.control_socket import request
@@ -138,6 +138,7 @@ def record_session(session: Session, traces: dict[str, PlotTrace], out_dir: Path
         force_zero_n=session.zero_n,
         force_drift_n_per_s=session.drift_n_per_s,
         seed=session.seed,
+        gated=True,
     )
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="stemflex-field-") as tmp:
@@ -162,7 +163,7 @@ def record_session(session: Session, traces: dict[str, PlotTrace], out_dir: Path
                 try:
                     notify.wait_ready(proc, 60.0)
                     emulator.start()
-                    _wait_open(request, control, proc, emulator.t0 + FIRST_PAUSE_S - 1.0)
+                    _wait_open(request, control, proc, time.monotonic() + HUNG_S)
                     _drive(session, emulator, request, control)
                 except Exception:
                     if os.environ.get("STEMFLEX_FIELD_DEBUG"):
@@ -190,17 +191,35 @@ def record_session(session: Session, traces: dict[str, PlotTrace], out_dir: Path
 
 
 def _drive(session: Session, emulator: object, request: object, control: Path) -> None:
-    motion = emulator.player.motion  # type: ignore[attr-defined]
-    t0 = emulator.t0  # type: ignore[attr-defined]
-    plan = zip(session.plots, motion.start_s, motion.plots, motion.speeds, strict=True)
-    for plot, start_s, run, speed in plan:
-        # tare and open the plot at once in the pause (not just before the bar moves): a busy daemon
-        # that answers late then costs standing time, not the start of the plot's trace
-        if time.monotonic() > t0 + start_s:
-            late = time.monotonic() - (t0 + start_s)
-            raise RuntimeError(f"the bar reached plot {plot.plot_id} {late:+.2f} s before its start command")
+    player = emulator.player  # type: ignore[attr-defined]
+    motion = player.motion
+    for k, plot in enumerate(session.plots):
+        # tare and open the plot while the bar is held at its start, then let it go
+        _wait_seen(emulator, request, control, float(motion.begin_mm[k]))
         _ask(request, control, "tare")
         geometry = declared_geometry(plot)
         _ask(request, control, "plot_start", plot_id=plot.plot_id, overrides=geometry)
-        _until(t0 + start_s + run.trace.length_mm / speed + 0.3)
+        player.release()
+        player.wait_travelled(k, HUNG_S)
+        _wait_seen(emulator, request, control, float(motion.begin_mm[k] + motion.plots[k].trace.length_mm))
         _ask(request, control, "plot_end")
+
+
+def _wait_seen(emulator: object, request: object, control: Path, bar_mm: float) -> None:
+    """Until the daemon has taken STANDING_SAMPLES positions after one at ``bar_mm`` (the bar stands
+    there): every sample the device sent before has then been logged and processed."""
+    at = bar_mm - float(emulator.encoder_zero_mm)  # type: ignore[attr-defined]
+    deadline = time.monotonic() + HUNG_S
+    first: int | None = None
+    while time.monotonic() < deadline:
+        pipeline = _ask(request, control, "status")["pipeline"]
+        assert isinstance(pipeline, dict)
+        seen, count = pipeline.get("position_mm"), int(pipeline["samples"]["position"])
+        if seen is not None and abs(float(seen) - at) <= POSITION_STEP_MM + 1e-6:
+            first = count if first is None else first
+            if count - first >= STANDING_SAMPLES:
+                return
+        else:
+            first = None
+        time.sleep(0.02)
+    raise TimeoutError(f"the daemon did not see the bar at {at:.2f} mm within {HUNG_S:g} s")
