@@ -50,6 +50,11 @@ class NotifyListener:
         with self._lock:
             return [t for t, f in self.messages if key in f and (value is None or f[key] == value)]
 
+    def fields(self) -> list[dict[str, str]]:
+        """Every message so far, in the order they arrived (a datagram socket keeps the sender's)."""
+        with self._lock:
+            return [dict(f) for _, f in self.messages]
+
     def statuses(self) -> list[str]:
         with self._lock:
             return [f["STATUS"] for _, f in self.messages if "STATUS" in f]

@@ -125,7 +125,7 @@ def _pings_keep_up(daemon: Daemon) -> None:
     notify = daemon.notify
     assert notify is not None
     run, pings, ticks = 0, 0, 0
-    for _, fields in notify.messages:
+    for fields in notify.fields():
         if "READY" in fields or "STOPPING" in fields:
             run = 0
             continue

@@ -22,6 +22,16 @@ from stemflex.drivers.emulators.player import PlayerConfig
 from stemflex.drivers.emulators.socem import SocemEmulator
 from stemflex.drivers.emulators.trace import PlotRun, Trace
 
+HUNG_S = 60.0  # a bound for a hung test, never a measured quantity
+
+
+def _until(condition, what: str) -> None:
+    """Until ``condition()`` holds (an order of events, not a time window)."""
+    deadline = time.monotonic() + HUNG_S
+    while not condition():
+        assert time.monotonic() < deadline, f"no {what} within {HUNG_S} s"
+        time.sleep(0.02)
+
 
 @pytest.fixture
 def emulator() -> Iterator[SocemEmulator]:
@@ -38,6 +48,12 @@ def _settings(tmp_path: Path, port: str, **updates: object) -> Settings:
         required=False,
     )
     return settings.model_copy(update={"sources": [socem_settings(port)]})
+
+
+def _records(settings: Settings) -> int:
+    """Records the running service has taken from the SOCEM so far."""
+    sources = request(settings.control.socket_path, "status")["sources"]
+    return int(sources.get("socem", {}).get("records", 0))
 
 
 class _Running:
@@ -61,12 +77,12 @@ class _Running:
 
     def __enter__(self) -> _Running:
         self.thread.start()
-        self.notify.wait_for("READY", "1", timeout_s=10)
+        self.notify.wait_for("READY", "1", timeout_s=HUNG_S)
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.service.stop("test over")
-        self.thread.join(timeout=10)
+        self.thread.join(timeout=HUNG_S)
         self.notify.close()
         assert not self.thread.is_alive()
         assert self.error is None, self.error
@@ -87,7 +103,7 @@ def test_full_disk_stops_recording_not_the_service(
         update={"recording": recording, "service": service}
     )
     with _Running(settings, tmp_path) as running:
-        time.sleep(0.6)
+        _until(lambda: _records(settings) > 100, "records")
         status = request(settings.control.socket_path, "status")
         assert status["recording"]["healthy"] is False
         assert "free" in status["recording"]["stop_reason"]
@@ -97,12 +113,18 @@ def test_full_disk_stops_recording_not_the_service(
         request(settings.control.socket_path, "plot_start", plot_id="F1", overrides={"beams": 6})
         time.sleep(0.3)
         request(settings.control.socket_path, "plot_end")
-        time.sleep(0.3)
-        assert any("RECORDING STOPPED" in s for s in running.notify.statuses())
+        _until(lambda: any("RECORDING STOPPED" in s for s in running.notify.statuses()), "status tick")
         assert any("DISK LOW" in s for s in running.notify.statuses())
         assert status["disk_low"] is True
         assert running.notify.seen("WATCHDOG", "1")  # a clean stop of the writer is not a hang
     assert [r["plot_id"] for r in read_rows(tmp_path / "data" / "plots.csv")] == ["F1"]
+
+
+def _since_unhealthy(notify: NotifyListener) -> list[dict[str, str]]:
+    """The daemon's messages from its first UNHEALTHY status on."""
+    fields = notify.fields()
+    first = next((i for i, f in enumerate(fields) if "UNHEALTHY" in f.get("STATUS", "")), len(fields))
+    return fields[first:]
 
 
 def test_silent_device_is_unhealthy_and_gets_no_watchdog(
@@ -118,14 +140,16 @@ def test_silent_device_is_unhealthy_and_gets_no_watchdog(
         update={"sources": [quiet], "service": ServiceSettings(stale_after_s=0.5)}
     )
     with _Running(settings, tmp_path) as running:
-        time.sleep(1.5)
+        _until(lambda: any("UNHEALTHY" in s for s in running.notify.statuses()), "unhealthy status")
+        _until(lambda: sum("STATUS" in f for f in _since_unhealthy(running.notify)) >= 8, "status ticks")
         status = request(settings.control.socket_path, "status")
         assert status["healthy"] is False
         assert "no record for" in status["health_problem"]
-        pings = running.notify.seen("WATCHDOG", "1")
-        # pings only in the first stale_after_s, then none: systemd would restart the service
-        assert all(t - pings[0] < 0.6 for t in pings)
-        assert any("UNHEALTHY" in s for s in running.notify.statuses())
+        # pings only while the records were not stale yet, then none (in the order of the daemon's
+        # messages, several status ticks on): systemd would restart the service
+        after = _since_unhealthy(running.notify)
+        assert sum("STATUS" in f for f in after) >= 8
+        assert not any("WATCHDOG" in f for f in after)
 
 
 def test_commands_refused_with_reasons_and_stop_interrupts_open_plot(
@@ -212,9 +236,7 @@ def test_row_that_cannot_be_written_is_kept_and_retried(tmp_path: Path, emulator
         assert status["plots_pending"] == 1 and status["plots_written"] == 0
         assert "No such file" in status["csv_error"]
         aside.rename(csv)  # back: the next status tick writes the kept row
-        deadline = time.monotonic() + 3.0
-        while request(path, "status")["plots_pending"] and time.monotonic() < deadline:
-            time.sleep(0.05)
+        _until(lambda: not request(path, "status")["plots_pending"], "the kept row written")
         assert running.sink_rows() == 1
     assert [r["plot_id"] for r in read_rows(csv)] == ["K1"]
 
@@ -234,17 +256,12 @@ def test_device_missing_at_start_ready_anyway_then_opened(
             assert any("waiting for socem" in s for s in running.notify.statuses())
             status = request(settings.control.socket_path, "status")
             assert status["reopening"] == ["socem"] and status["healthy"] is True
-            time.sleep(0.6)
-            assert [
-                t for t in running.notify.seen("WATCHDOG", "1") if t > ready + 0.3
-            ]  # reopening is healthy
+            # reopening is healthy: the watchdog goes on after READY while the device is away
+            _until(lambda: len([t for t in running.notify.seen("WATCHDOG", "1") if t > ready]) >= 2, "pings")
+            assert request(settings.control.socket_path, "status")["reopening"] == ["socem"]
             late.start()  # the device is plugged in
-            deadline = time.monotonic() + 8.0
-            while time.monotonic() < deadline:
-                status = request(settings.control.socket_path, "status")
-                if status["sources"].get("socem", {}).get("records", 0) > 50:
-                    break
-                time.sleep(0.1)
+            _until(lambda: _records(settings) > 50, "records from the device")
+            status = request(settings.control.socket_path, "status")
             assert status["reopening"] == [] and status["sources"]["socem"]["records"] > 50
     finally:
         late.stop()
