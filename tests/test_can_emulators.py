@@ -30,6 +30,17 @@ def _drain(src, seconds: float, until_quiet: bool = False) -> list:
     return out
 
 
+def _take(src, n: int, timeout_s: float = 60.0) -> list:
+    """The next ``n`` records (a count, not a time window; the timeout bounds a hung test)."""
+    out, end = [], time.monotonic() + timeout_s
+    while len(out) < n:
+        assert time.monotonic() < end, f"{len(out)} of {n} records within {timeout_s} s"
+        r = src.recv(0.05)
+        if r is not None:
+            out.append(r)
+    return out
+
+
 def _check_values(chain: SignalChain, name: str, records, log: dict, reasons: dict, injected) -> None:
     samples = []
     for r in records:
@@ -154,10 +165,10 @@ def test_receive_filters_reach_python_can():
         emu = VirtualCanEmulator([Trace.ramp()], PlayerConfig(rate_hz=200), channel="filter-test")
         emu.start()
         try:
-            records = _drain(src, 0.4)
+            records = _take(src, 41)
         finally:
             emu.stop()
-    assert len(records) > 40 and {r.can_id for r in records} == {0x101}  # encoder frames filtered out
+    assert {r.can_id for r in records} == {0x101}  # encoder frames filtered out
 
 
 def test_garbage_text_from_an_slcan_adapter_is_counted_not_fatal():
@@ -166,11 +177,11 @@ def test_garbage_text_from_an_slcan_adapter_is_counted_not_fatal():
     settings = can_settings(path)
     try:
         with make_source(settings) as src:
-            assert len(_drain(src, 0.2)) > 10
+            _take(src, 11)
             emu.write(b"tZZZ8\r" + b"t1018XYZ\r" + b"t1\r")  # lines python-can's slcan cannot parse
-            records = _drain(src, 0.3)
+            records = _take(src, 21)  # the frames after those lines
             assert src.bus_errors == 3
             # (non-UTF-8 bytes make python-can report a read error: the source is then lost and reopened)
     finally:
         emu.stop()
-    assert len(records) > 20 and {r.can_id for r in records} == {0x101, 0x102}  # and it goes on
+    assert {r.can_id for r in records} == {0x101, 0x102}  # and it goes on

@@ -25,6 +25,17 @@ def _collect(src, seconds: float) -> list:
     return out
 
 
+def _take(src, n: int, timeout_s: float = 60.0) -> list:
+    """The next ``n`` records (a count, not a time window; the timeout bounds a hung test)."""
+    out, end = [], time.monotonic() + timeout_s
+    while len(out) < n:
+        assert time.monotonic() < end, f"{len(out)} of {n} records within {timeout_s} s"
+        r = src.recv(0.05)
+        if r is not None:
+            out.append(r)
+    return out
+
+
 def _feed(chain: SignalChain, name: str, records) -> tuple[list[Sample], list[Rejection]]:
     samples, rejections = [], []
     for r in records:
@@ -153,7 +164,7 @@ def test_unplug_raises_source_lost_and_the_same_path_comes_back():
     src = make_source(settings)
     try:
         src.open()
-        assert _collect(src, 0.2)
+        assert _take(src, 1)
         emu.unplug()
         with pytest.raises(SourceLost):
             for _ in range(100):
@@ -163,8 +174,8 @@ def test_unplug_raises_source_lost_and_the_same_path_comes_back():
             src.open()  # the port is gone
         emu.replug()
         src.open()
-        records = _collect(src, 0.3)
-        assert len(records) > 20
+        records = _take(src, 21)  # the replugged device streams again (a hung one fails the take)
+        assert all(r.data == b"Started!" or r.data.count(b"|") == 2 for r in records)
         src.close()
     finally:
         emu.stop()
