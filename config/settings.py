@@ -53,6 +53,9 @@ class ControlSettings(StrictModel):
     tcp_enabled: bool = False
     tcp_host: str = Field("127.0.0.1", min_length=1, max_length=253)
     tcp_port: int = Field(7471, ge=1, le=65535)
+    command_wait_s: float = Field(
+        5.0, gt=0, le=3600, description="a client waits this long for the loop to take and do its command (s)"
+    )
     token: SecretStr | None = Field(
         None, description="shared secret every TCP request (and the web page) carries; needed off loopback"
     )

@@ -1,5 +1,7 @@
 """Runs `stemflex run` as a real subprocess with a NOTIFY_SOCKET the test binds, and the control CLI.
-Its timeouts (60 s) are bounds for a hung run, never a measured quantity.
+Its timeouts (60 s) are bounds for a hung run, never a measured quantity; so is the daemon's own
+wait for its loop to do a command (control.command_wait_s, 60 s here: a plot end computes the plot's
+result before it answers, which a busy machine can make take longer than the 5 s default).
 
 Used by the end-to-end, crash and service tests and by benchmarks/bench_service.py.
 """
@@ -17,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 CLI = [sys.executable, "-m", "stemflex.daemon.cli"]
+HUNG_S = 60.0
 
 
 class NotifyListener:
@@ -100,7 +103,8 @@ class Daemon:
         """Start the daemon and wait for READY=1; returns the time READY arrived (monotonic s)."""
         self.notify = NotifyListener(self.notify_path)
         env = {k: v for k, v in os.environ.items() if not k.startswith("STEMFLEX_")}
-        env.update({"NOTIFY_SOCKET": str(self.notify_path), "PYTHONUNBUFFERED": "1", **self.extra_env})
+        env.update({"NOTIFY_SOCKET": str(self.notify_path), "PYTHONUNBUFFERED": "1"})
+        env.update({"STEMFLEX_CONTROL__COMMAND_WAIT_S": str(HUNG_S), **self.extra_env})
         if self.watchdog_usec:
             env["WATCHDOG_USEC"] = str(self.watchdog_usec)
         cmd = [
@@ -132,10 +136,10 @@ class Daemon:
         return self.log_path.read_text(errors="replace")
 
     def cli(
-        self, *args: str, check: bool = True, timeout_s: float = 60.0
+        self, *args: str, check: bool = True, timeout_s: float = HUNG_S + 30
     ) -> subprocess.CompletedProcess[str]:
         """A control command as a subprocess (`stemflex ARGS --socket <the daemon's socket>`)."""
-        cmd = [*CLI, *args, "--socket", str(self.socket)]
+        cmd = [*CLI, *args, "--socket", str(self.socket), "--timeout", str(HUNG_S + 10)]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
         if check and proc.returncode != 0:
             raise AssertionError(

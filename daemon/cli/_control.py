@@ -23,6 +23,9 @@ def add_socket_argument(parser: argparse.ArgumentParser) -> None:
         default=None,
         help=f"the daemon's control socket, or tcp://HOST:PORT (default: {default_socket()})",
     )
+    parser.add_argument(
+        "--timeout", type=float, metavar="S", default=5.0, help="wait this long for the answer (default: 5 s)"
+    )
 
 
 def ask(args: argparse.Namespace, cmd: str, *, raw: bool = False, **fields: Any) -> dict[str, Any]:
@@ -34,7 +37,7 @@ def ask(args: argparse.Namespace, cmd: str, *, raw: bool = False, **fields: Any)
     from stemflex.daemon.service.control_socket import ControlError, request
 
     try:
-        result = request(args.socket or default_socket(), cmd, **fields)
+        result = request(args.socket or default_socket(), cmd, timeout_s=args.timeout, **fields)
     except ControlError as exc:
         raise CommandError(printable(str(exc))) from None
     return result if raw else printable(result)

@@ -110,7 +110,7 @@ def _ask(request: object, control: Path, cmd: str, **fields: object) -> dict[str
 
     for attempt in range(4):
         try:
-            return request(control, cmd, timeout_s=30.0, **fields)  # type: ignore[operator]
+            return request(control, cmd, timeout_s=HUNG_S + 10, **fields)  # type: ignore[operator]
         except ControlError as exc:
             if "did not take" not in str(exc) or attempt == 3:
                 raise
@@ -153,6 +153,7 @@ def record_session(session: Session, traces: dict[str, PlotTrace], out_dir: Path
         control = work / "control.sock"
         env = {k: v for k, v in os.environ.items() if not k.startswith("STEMFLEX_")}
         env.update({"NOTIFY_SOCKET": str(notify_path), "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"})
+        env["STEMFLEX_CONTROL__COMMAND_WAIT_S"] = str(HUNG_S)  # a busy machine is slow, not wrong
         cmd = [sys.executable, "-m", "stemflex.daemon.cli", "run", "--config", str(work / "stemflex.toml")]
         cmd += ["--profile", "socem", "--port", port, "--data-dir", str(work / "data")]
         cmd += ["--socket", str(control)]

@@ -44,7 +44,6 @@ from stemflex.drivers.record_batch import RecordRun
 log = logging.getLogger(__name__)
 
 PLOTS_CSV_NAME = "plots.csv"
-COMMAND_WAIT_S = 5.0  # a control client waits this long for the loop to take its command
 LOOP_POLL_S = 0.02  # longest a command waits for the loop while no record arrives
 REPAIR_TIME_USEC = 120_000_000  # start time asked of systemd per MCAP file repaired at start
 
@@ -359,8 +358,9 @@ class Service:
             raise ValueError(f"the daemon is {self.state}")
         pending = _Pending(request)
         self._commands.put(pending)
-        if not pending.done.wait(COMMAND_WAIT_S):
-            raise ValueError(f"the acquisition loop did not take the command within {COMMAND_WAIT_S:g} s")
+        wait_s = self.settings.control.command_wait_s
+        if not pending.done.wait(wait_s):
+            raise ValueError(f"the acquisition loop did not take the command within {wait_s:g} s")
         if pending.error is not None:
             raise ValueError(pending.error)
         return pending.result or {}
