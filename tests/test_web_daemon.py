@@ -91,7 +91,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
 
 
 def _sse(url: str, events: list[tuple[float, str, dict]], stop: threading.Event) -> None:
-    with httpx.stream("GET", url, timeout=30) as resp:
+    with httpx.stream("GET", url, timeout=HUNG_S) as resp:
         name = ""
         for line in resp.iter_lines():
             if stop.is_set():
@@ -100,6 +100,9 @@ def _sse(url: str, events: list[tuple[float, str, dict]], stop: threading.Event)
                 name = line[7:]
             elif line.startswith("data: "):
                 events.append((time.monotonic(), name, json.loads(line[6:])))
+
+
+_HTTP = httpx.Client(timeout=HUNG_S)  # a bound for a hung daemon, not a measured quantity
 
 
 def _covered(events: list[tuple[float, str, dict]], plot_id: str) -> float:
@@ -118,10 +121,10 @@ def _wait_for(condition, what: str) -> None:
 def test_api_status_controls_token_and_plots(session: Session) -> None:
     url, daemon = session.url, session.daemon
     # read-only: the token in a header or in the URL; nothing without it
-    assert httpx.get(url + "api/status").status_code == 401
-    assert httpx.get(url + "api/plots").status_code == 401
-    assert httpx.get(url + "api/status", headers={"Authorization": "Bearer wrong"}).status_code == 401
-    status = httpx.get(url + f"api/status?token={TOKEN}").json()
+    assert _HTTP.get(url + "api/status").status_code == 401
+    assert _HTTP.get(url + "api/plots").status_code == 401
+    assert _HTTP.get(url + "api/status", headers={"Authorization": "Bearer wrong"}).status_code == 401
+    status = _HTTP.get(url + f"api/status?token={TOKEN}").json()
     assert {"sources", "recording", "open_plot", "plan"} <= set(status)
     (src,) = status["sources"]
     assert src["name"] == "socem" and src["connected"] is True
@@ -136,13 +139,13 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
     reader.start()
     k = session.held()
     # the bar stands still: zero the load cell (the daemon may have come up while the bar moved)
-    tared = httpx.post(url + "api/tare", json={}, headers=AUTH)
+    tared = _HTTP.post(url + "api/tare", json={}, headers=AUTH)
     assert tared.json() == {"ok": True, "result": {"tared": True}}
-    reply = httpx.post(url + "api/plot/start", json=start, headers=AUTH)
+    reply = _HTTP.post(url + "api/plot/start", json=start, headers=AUTH)
     assert reply.status_code == 200, reply.text
     assert reply.json()["result"]["started"] == "W1"
     assert reply.json()["result"]["plan"] == {"index": 1, "total": 3, "next": "W2"}
-    during = httpx.get(url + "api/status", headers=AUTH).json()
+    during = _HTTP.get(url + "api/status", headers=AUTH).json()
     assert during["open_plot"]["plot_id"] == "W1" and during["plan"]["current"] == "W1"
     travel(daemon.socket, session.emulator, k, RESOLUTION_MM)
     travel_mm = session.trace.length_mm
@@ -151,7 +154,7 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
     _wait_for(lambda: _covered(events, "W1") >= end_mm, "the trace's end on the stream")
     covered_at = len(events)
     _wait_for(lambda: any(n == "peaks" for _, n, _ in events[covered_at:]), "live peaks after the travel")
-    reply = httpx.post(url + "api/plot/end", json={}, headers=AUTH)
+    reply = _HTTP.post(url + "api/plot/end", json={}, headers=AUTH)
     assert reply.json() == {"ok": True, "result": {"ended": "W1"}}
     deadline = time.monotonic() + HUNG_S
     while not any(n == "result" for _, n, _ in events) and time.monotonic() < deadline:
@@ -159,37 +162,37 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
     stop.set()
 
     # controls: POST only, JSON only, bearer token only (the URL's token does not drive the cart)
-    assert httpx.post(url + "api/plot/start", json=start).status_code == 401
-    assert httpx.post(url + f"api/plot/start?token={TOKEN}", json=start).status_code == 401
-    assert httpx.get(url + "api/plot/start", headers=AUTH).status_code == 405
+    assert _HTTP.post(url + "api/plot/start", json=start).status_code == 401
+    assert _HTTP.post(url + f"api/plot/start?token={TOKEN}", json=start).status_code == 401
+    assert _HTTP.get(url + "api/plot/start", headers=AUTH).status_code == 405
     text = {**AUTH, "Content-Type": "text/plain"}
-    plain = httpx.post(url + "api/plot/start", content=json.dumps(start), headers=text)
+    plain = _HTTP.post(url + "api/plot/start", content=json.dumps(start), headers=text)
     assert plain.status_code == 415
-    foreign = httpx.post(url + "api/plot/start", json=start, headers={**AUTH, "Origin": "http://evil.example"})
+    foreign = _HTTP.post(url + "api/plot/start", json=start, headers={**AUTH, "Origin": "http://evil.example"})
     assert foreign.status_code == 403
-    assert httpx.get(url + "api/status", headers=AUTH).json()["open_plot"] is None  # none started one
+    assert _HTTP.get(url + "api/status", headers=AUTH).json()["open_plot"] is None  # none started one
     # the socket's validation, word for word
     bad = {"plot_id": "W1", "overrides": {"length_mm": 180.0, "lenght_mm": 1.0}}
-    reply = httpx.post(url + "api/plot/start", json=bad, headers=AUTH)
+    reply = _HTTP.post(url + "api/plot/start", json=bad, headers=AUTH)
     with pytest.raises(ControlError) as socket_error:
         request(daemon.socket, "plot_start", **bad)
     assert reply.status_code == 400 and reply.json()["error"] == str(socket_error.value)
-    refused = httpx.post(url + "api/plot/end", json={}, headers=AUTH)
+    refused = _HTTP.post(url + "api/plot/end", json={}, headers=AUTH)
     assert refused.status_code == 400 and refused.json() == {"ok": False, "error": "no plot is open"}
 
 
     # the row the API gives is the row in plots.csv
     (row,) = [r for r in read_rows(session.csv) if r["plot_id"] == "W1"]
-    rows = httpx.get(url + "api/plots", headers=AUTH).json()
+    rows = _HTTP.get(url + "api/plots", headers=AUTH).json()
     assert [r for r in rows if r["plot_id"] == "W1"] == [row]
     assert list(rows[0]) == list(read_rows(session.csv)[0])  # same columns, same order
     assert row["beams"] == "8" and row["length_mm"] == "180.00" and row["rep"] == "1"  # plan column kept
     assert row["ei_n_mm2"] and float(row["ei_n_mm2"]) > 0
     assert all(float(v) > 0.5 for v in row["fx_peaks_n"].split(";"))  # tared while the bar stood still
     day = row["start_time"][:10]
-    assert httpx.get(url + f"api/plots?day={day}", headers=AUTH).json() == rows
-    assert httpx.get(url + "api/plots?day=1999-01-01", headers=AUTH).json() == []
-    assert httpx.get(url + "api/plots.csv", headers=AUTH).content == session.csv.read_bytes()
+    assert _HTTP.get(url + f"api/plots?day={day}", headers=AUTH).json() == rows
+    assert _HTTP.get(url + "api/plots?day=1999-01-01", headers=AUTH).json() == []
+    assert _HTTP.get(url + "api/plots.csv", headers=AUTH).content == session.csv.read_bytes()
 
     # the live stream: the trace while the plot was open (waited for above; how many updates a
     # second and how soon after the samples is bench_web's), then the result card
@@ -206,7 +209,7 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
     assert live_peaks and len(live_peaks[-1]["x"]) >= len(card["peaks"]["x"]) - 1  # found as it went
 
     # a history row opens its trace and peaks (what `stemflex figure` draws)
-    got = httpx.get(url + "api/plot/trace", params={"plot_id": "W1", "token": TOKEN}).json()
+    got = _HTTP.get(url + "api/plot/trace", params={"plot_id": "W1", "token": TOKEN}).json()
     assert got["samples"] >= RATE_HZ * travel_mm / SPEED_MM_S - 1  # the travel's samples, held ones besides
     assert [f"{v:.4f}" for v in got["peaks"]["f"]] == row["fx_peaks_n"].split(";")
     assert got["model_curve"] is not None
@@ -233,7 +236,7 @@ def test_browser_live_trace_controls_result_and_history(session: Session) -> Non
     driver = _browser()
     try:
         driver.get(session.url + f"?token={TOKEN}")
-        wait = WebDriverWait(driver, 15, poll_frequency=0.05)
+        wait = WebDriverWait(driver, HUNG_S, poll_frequency=0.05)
         wait.until(lambda d: d.find_element(By.ID, "conn").text == "live")
         wait.until(lambda d: d.find_elements(By.CSS_SELECTOR, '#history tbody tr[data-plot-id="W1"]'))
         canvas = driver.find_element(By.ID, "trace")
@@ -246,7 +249,7 @@ def test_browser_live_trace_controls_result_and_history(session: Session) -> Non
         wait.until(lambda d: d.find_element(By.ID, "plot-id").text == "W2")
         assert "started W2" in driver.find_element(By.ID, "message").text
         driver.find_element(By.ID, "btn-tare").click()  # during a plot: the page asks first
-        WebDriverWait(driver, 5).until(lambda d: d.switch_to.alert).dismiss()
+        WebDriverWait(driver, HUNG_S).until(lambda d: d.switch_to.alert).dismiss()
         assert "started W2" in driver.find_element(By.ID, "message").text  # dismissed: nothing sent
         held = int(canvas.get_attribute("data-points") or 0)  # the bar stands at the start
         travel(session.daemon.socket, session.emulator, k, RESOLUTION_MM)
@@ -296,7 +299,7 @@ def test_foxglove_live_server_speaks_its_protocol(session: Session) -> None:
             assert ws.subprotocol == "foxglove.sdk.v1"
             info, channels = None, {}
             while info is None or "/samples/force" not in channels:
-                msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
+                msg = json.loads(await asyncio.wait_for(ws.recv(), HUNG_S))
                 if msg["op"] == "serverInfo":
                     info = msg
                 elif msg["op"] == "advertise":
@@ -306,7 +309,7 @@ def test_foxglove_live_server_speaks_its_protocol(session: Session) -> None:
             await ws.send(json.dumps(subscribe))
             bodies = []
             while len(bodies) < 20:
-                data = await asyncio.wait_for(ws.recv(), 10)
+                data = await asyncio.wait_for(ws.recv(), HUNG_S)
                 if isinstance(data, bytes) and data[0] == 0x01:  # message data
                     sub_id, log_time_ns = struct.unpack_from("<IQ", data, 1)
                     assert sub_id == 7 and log_time_ns > 0
