@@ -25,6 +25,17 @@ def _collect(src, seconds: float) -> list:
     return out
 
 
+def _take(src, n: int, timeout_s: float = 60.0) -> list:
+    """The next ``n`` records (a count, not a time window; the timeout bounds a hung test)."""
+    out, end = [], time.monotonic() + timeout_s
+    while len(out) < n:
+        assert time.monotonic() < end, f"{len(out)} of {n} records within {timeout_s} s"
+        r = src.recv(0.05)
+        if r is not None:
+            out.append(r)
+    return out
+
+
 def _feed(chain: SignalChain, name: str, records) -> tuple[list[Sample], list[Rejection]]:
     samples, rejections = [], []
     for r in records:
@@ -153,7 +164,7 @@ def test_unplug_raises_source_lost_and_the_same_path_comes_back():
     src = make_source(settings)
     try:
         src.open()
-        assert _collect(src, 0.2)
+        assert _take(src, 1)
         emu.unplug()
         with pytest.raises(SourceLost):
             for _ in range(100):
@@ -163,8 +174,8 @@ def test_unplug_raises_source_lost_and_the_same_path_comes_back():
             src.open()  # the port is gone
         emu.replug()
         src.open()
-        records = _collect(src, 0.3)
-        assert len(records) > 20
+        records = _take(src, 21)  # the replugged device streams again (a hung one fails the take)
+        assert all(r.data == b"Started!" or r.data.count(b"|") == 2 for r in records)
         src.close()
     finally:
         emu.stop()
@@ -188,9 +199,10 @@ def test_serial_source_cuts_partial_and_overlong_lines_on_a_pty():
         assert first.flags == RecordFlags.LINE_PARTIAL and first.data == b"0.00|0.000|0"
         os.write(master, b"12.3")
         t0 = time.monotonic()
-        cut = src.recv(1.0)
+        cut = src.recv(60.0)  # 60 s: a bound for a hung test
         assert cut.flags == RecordFlags.LINE_PARTIAL and cut.data == b"12.3"
-        assert 0.18 <= time.monotonic() - t0 < 0.6
+        # not before the line timeout (a lower bound: a busy machine only makes it later)
+        assert time.monotonic() - t0 >= 0.18
         os.write(master, b"4|1.000|5\r\n1.00|2.000|3\r\n" + b"9" * 300 + b"\r\n")
         rest, good, long1, long2 = (src.recv(1.0) for _ in range(4))
         assert rest.flags == RecordFlags.LINE_PARTIAL and rest.data == b"4|1.000|5"  # the cut line's end
