@@ -5,6 +5,12 @@ records bound the offset from above, so the estimator takes the minimum of (host
 window of device time and fits a line (offset, drift) through the last windows' minima. Everything is
 computed from the records, so the same records give the same times (replay is exact), however
 they are cut into arrays.
+
+A window that lies wholly inside a reception stall (the host busy: SD-card writes, CPU load) has
+a minimum that is the stall's delay, not the latency floor. Such a minimum cannot be the clock: the
+offset of two crystal clocks changes by their drift (<= some 100 ppm) only, so a minimum that lies
+more than ``jitter_s + max_drift * distance`` above another window's minimum is a stall and is left
+out of the fit (``floor_points``). Low minima are never left out: latency is >= 0.
 """
 
 from __future__ import annotations
@@ -19,12 +25,15 @@ class ClockAlignment:
     """Maps device times (s) of one clock to the host monotonic timeline (s)."""
 
     def __init__(self, window_s: float = 1.0, windows: int = 30, reset_back_s: float = 0.5,
-                 reset_jump_s: float = 3600.0) -> None:
+                 reset_jump_s: float = 3600.0, jitter_s: float = 0.02, max_drift: float = 1e-3) -> None:
         self.window_s = window_s
+        self.jitter_s = jitter_s  # s: how far above the latency floor a window's minimum may lie
+        self.max_drift = max_drift  # s/s: how fast the two clocks' offset may change (1000 ppm)
         self.reset_back_s = reset_back_s
         self.reset_jump_s = reset_jump_s
         self._points: deque[tuple[float, float]] = deque(maxlen=windows)  # (device s since epoch, min offset)
         self.resets = 0
+        self.stalled_windows = 0  # window minima left out of the fit as reception stalls
         self._epoch: float | None = None
         self._last_device = 0.0
         self._last_aligned = float("-inf")
@@ -80,7 +89,7 @@ class ClockAlignment:
             if w != self._win and self._win_point is not None:  # the window before is finished
                 self._points.append(self._win_point)
                 self._win_point = None
-                self._sums = _sums(self._points)
+                self._sums = _sums(self._floor_points())
             self._win = w
             run_off = off[a:b]
             n, sx, sy, sxx, sxy = self._sums
@@ -102,13 +111,28 @@ class ClockAlignment:
             if self._win_point is None or run_off[k] < self._win_point[1]:
                 self._win_point = (float(d[a + k]), float(run_off[k]))
 
+    def _floor_points(self) -> list[tuple[float, float]]:
+        """The window minima the fit uses: all but those that lie higher above another one than the
+        clocks' drift and the latency jitter allow (a window inside a reception stall). Compared pair
+        by pair, so it does not depend on a fit (two windows are enough) nor on the order."""
+        pts = list(self._points)
+        xs = np.array([p[0] for p in pts])
+        ys = np.array([p[1] for p in pts])
+        allowed = self.jitter_s + self.max_drift * np.abs(xs[:, None] - xs[None, :])
+        stalled = np.any(ys[:, None] - ys[None, :] > allowed, axis=1)
+        if not stalled.any():
+            return pts
+        if stalled[-1]:
+            self.stalled_windows += 1  # counted once, as the window joins the fit's windows
+        return [p for p, out in zip(pts, stalled.tolist(), strict=True) if not out]
+
     def state(self) -> dict[str, float | int]:
         """JSON-able current estimate: offset (s, host - device at the epoch), drift (ppm), resets."""
         return {"offset_s": self.offset_s, "drift_ppm": self.drift * 1e6, "resets": self.resets,
                 "epoch_device_s": self._epoch if self._epoch is not None else 0.0}
 
 
-def _sums(points: deque[tuple[float, float]]) -> tuple[int, float, float, float, float]:
+def _sums(points: list[tuple[float, float]]) -> tuple[int, float, float, float, float]:
     return (
         len(points),
         sum(p[0] for p in points),
