@@ -10,13 +10,20 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+from pathlib import Path
 
 import numpy as np
 from plot_sessions import MONO0_NS, Session
 from stemflex.config.processing import ProcessingSettings, SolverSettings
+from stemflex.config.settings import Settings
 from stemflex.config.sources import CalibrationSettings, socem_settings
+from stemflex.daemon.log import topics
+from stemflex.daemon.log.writer import LogWriter
 from stemflex.daemon.pipeline.core import Pipeline
+from stemflex.daemon.pipeline.sink import LogSink
+from stemflex.daemon.pipeline.tracker import FinishedPlot
 from stemflex.daemon.results.memory_sink import MemorySink
+from stemflex.daemon.results.stored import plot_samples
 from stemflex.drivers.chain import SignalChain
 from stemflex.drivers.clock import ClockAlignment
 from stemflex.drivers.record_batch import RecordBatch
@@ -50,6 +57,8 @@ def _stalled(session: Session, stalls: list[float], seed: int) -> None:
         rec: RawRecord = session.items[i][1]
         wall = rec.host_wall_ns + host - rec.host_mono_ns
         session.items[i] = ("raw", dataclasses.replace(rec, host_mono_ns=host, host_wall_ns=wall))
+    # fed in arrival order: a held line comes after the events that arrived before it
+    session.items.sort(key=lambda item: item[1].host_mono_ns if item[0] == "raw" else item[1].t_mono_ns)
 
 
 def _session() -> tuple[Session, list[float]]:
@@ -130,3 +139,48 @@ def test_aligned_times_follow_the_device_clock_through_stalls() -> None:
     again = ClockAlignment()
     one_by_one = np.array([again.align(d, h) for d, h in zip(device[:6000], host[:6000], strict=True)])
     assert np.array_equal(one_by_one, aligned[:6000])
+
+
+def test_a_plots_stored_samples_are_the_ones_the_pipeline_gave_it(tmp_path: Path) -> None:
+    """A stall that holds the plot's start: lines sampled before the start arrive after it, so the
+    pipeline (which goes by arrival) gives them to the plot although their aligned times lie before
+    its start stamp. The log's per-plot samples (the web trace, export) must be the same ones."""
+    s = Session(speed_mm_s=60.0, sigma_n=0.02, seed=7)
+    curve = force_curve(180.0, 165.0, 24.9, 7, 63000.0)
+    s.still(3.0)
+    stall = s.t_s - 1.0  # the start event (not stalled: the operator's command) falls in the stall
+    s.plot("held", curve, overrides={"length_mm": 180.0, "height_mm": 165.0, "spacing_mm": 24.9})
+    s.still(1.0)
+    _stalled(s, [stall], seed=3)
+    settings = Settings.model_validate({"data_dir": str(tmp_path), "solver": {"model": "prbm"}})
+    writer = LogWriter(settings.recording, tmp_path, {}, flusher=False)
+    pipeline = Pipeline(settings, LogSink(writer, None), chain=SignalChain([socem_settings("/dev/null")],
+                                                                           CalibrationSettings()))
+    given: list[FinishedPlot] = []
+    start_ns, arrived_in_plot = 0, []
+    inside = False
+    for kind, item in s.items:
+        if kind == "raw":
+            writer.write_raw("socem", item)
+            pipeline.on_raw("socem", item)
+            if inside:
+                arrived_in_plot.append(int(item.data.rsplit(b"|", 1)[1]))
+        else:
+            writer.write_json(topics.CONTROL, item.to_dict(), item.t_mono_ns)
+            pipeline.on_control(item)
+            inside = item.kind == "plot_start"
+            if inside:
+                start_ns = item.t_mono_ns
+            elif pipeline.last_result is not None:
+                given.append(pipeline.last_result.plot)
+    pipeline.finish(MONO0_NS + round((s.t_s + 1.0) * 1e9))
+    writer.close()
+    (plot,) = given
+    device = np.array(arrived_in_plot, float) / 1000.0  # elapsed ms of the lines that arrived in it
+    before_start = int(np.sum(MONO0_NS / 1e9 + device < start_ns / 1e9 - ALIGN_TOL_S))
+    assert before_start >= 0.9 * s.rate_hz  # about 1 s of lines sampled before the start stamp
+
+    stored = plot_samples(writer.files, "held")
+    assert stored.force_n.size == device.size == plot.force_n.size
+    assert np.array_equal(stored.t_mono_s, plot.force_t_s) and np.array_equal(stored.force_n, plot.force_n)
+    assert np.all(np.abs(stored.t_mono_s - (MONO0_NS / 1e9 + device)) <= ALIGN_TOL_S)

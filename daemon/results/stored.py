@@ -114,25 +114,40 @@ class Samples:
 def plot_samples(
     paths: Sequence[Path], plot_id: str | None = None, plots: list[StoredPlot] | None = None
 ) -> Samples:
-    """The force samples of a plot (its last occurrence, if measured twice) or of the whole log."""
+    """The force samples of a plot (its last occurrence, if measured twice) or of the whole log.
+
+    A plot's samples are the ones the pipeline gave it (``plot_force_samples``), chosen as it chose
+    them, by their place in the log, not by their aligned times (which a reception stall can move
+    across the plot's start or end stamps)."""
     plots = stored_plots(paths) if plots is None else plots
     window: tuple[float, float] | None = None
+    chosen: StoredPlot | None = None
     if plot_id is not None:
-        chosen = [p for p in plots if p.plot_id == plot_id]
-        if not chosen:
+        found = [p for p in plots if p.plot_id == plot_id]
+        if not found:
             known = ", ".join(dict.fromkeys(p.plot_id for p in plots)) or "none"
             raise KeyError(f"no plot {plot_id!r} in the log (plots: {known})")
-        p = chosen[-1]
-        window = (p.start_mono_ns / 1e9, (p.end_mono_ns or 2**62) / 1e9)
+        chosen = found[-1]
+        window = (chosen.start_mono_ns / 1e9, (chosen.end_mono_ns or 2**62) / 1e9)
+    occurrence = sum(p.plot_id == plot_id for p in plots)  # the last start of plot_id in the log
     ft: list[float] = []
     fv: list[float] = []
     pt: list[float] = []
     pv: list[float] = []
+    starts, inside = 0, chosen is None
     for path in paths:
-        for msg in McapScan(path).messages([FORCE, POSITION]):
+        for msg in McapScan(path).messages([FORCE, POSITION, PLOT]):
             body = json.loads(msg.data)
-            if msg.channel.topic == FORCE:
-                if body.get("force_n") is not None:
+            topic = msg.channel.topic
+            if topic == PLOT:
+                if chosen is not None and body.get("plot_id") == plot_id:
+                    if body.get("event") == "start":
+                        starts += 1
+                        inside = starts == occurrence
+                    elif inside:
+                        inside = False
+            elif topic == FORCE:
+                if inside and body.get("force_n") is not None:
                     ft.append(body["t_s"])
                     fv.append(body["force_n"])
             elif body.get("position_mm") is not None:
@@ -141,10 +156,11 @@ def plot_samples(
     t = np.asarray(ft, dtype=float)
     f = np.asarray(fv, dtype=float)
     pos_t, pos = np.asarray(pt, dtype=float), np.asarray(pv, dtype=float)
+    if chosen is not None and chosen.end is not None:
+        keep = plot_force_samples(t, chosen.end)
+        t, f = t[keep], f[keep]
     position = np.interp(t, pos_t, pos) if pos_t.size else np.full(t.size, np.nan)
     if window is not None:
-        keep = (t >= window[0]) & (t <= window[1])
-        t, f, position = t[keep], f[keep], position[keep]
         start_pos = float(np.interp(window[0], pos_t, pos)) if pos_t.size else float("nan")
         time_s, travel = t - window[0], position - start_pos
         ids = [plot_id or ""] * t.size
@@ -153,6 +169,21 @@ def plot_samples(
         travel = position
         ids = _plot_ids(t, plots)
     return Samples(t, time_s, travel, f, position, ids)
+
+
+def plot_force_samples(t_s: np.ndarray, end: dict[str, Any]) -> np.ndarray:
+    """Which of the force samples logged between a plot's start and end (times ``t_s``, s, in log
+    order) the pipeline gave the plot: after an idle end only those up to the bar's last motion (the
+    end's time), and never more than the end's ``samples`` count, which leaves out the samples of
+    the record that ended it (logged before the end, the plot's last; ``OpenPlot.finish`` and
+    ``Pipeline._advance_plot`` make the same choice)."""
+    keep = np.ones(t_s.size, bool)
+    if end.get("reason") == "idle":
+        keep = np.round(t_s * 1e9) <= int(end["t_mono_ns"])
+    first = np.flatnonzero(keep)[: int(end.get("samples", t_s.size))]
+    out = np.zeros(t_s.size, bool)
+    out[first] = True
+    return out
 
 
 def _plot_ids(t_s: np.ndarray, plots: list[StoredPlot]) -> list[str]:
