@@ -34,6 +34,7 @@ class ClockAlignment:
         self._points: deque[tuple[float, float]] = deque(maxlen=windows)  # (device s since epoch, min offset)
         self.resets = 0
         self.stalled_windows = 0  # window minima left out of the fit as reception stalls
+        self._stalled_at: set[float] = set()  # device times of the windows now left out
         self._epoch: float | None = None
         self._last_device = 0.0
         self._last_aligned = float("-inf")
@@ -48,6 +49,7 @@ class ClockAlignment:
         self._points.clear()
         self._sums = (0, 0.0, 0.0, 0.0, 0.0)
         self._win_point = None
+        self._stalled_at = set()
 
     def align(self, device_s: float, host_s: float) -> float:
         """The host time at which the device sampled ``device_s``; monotonic, never after ``host_s``."""
@@ -121,9 +123,11 @@ class ClockAlignment:
         allowed = self.jitter_s + self.max_drift * np.abs(xs[:, None] - xs[None, :])
         stalled = np.any(ys[:, None] - ys[None, :] > allowed, axis=1)
         if not stalled.any():
+            self._stalled_at = set()
             return pts
-        if stalled[-1]:
-            self.stalled_windows += 1  # counted once, as the window joins the fit's windows
+        at = {float(x) for x, out in zip(xs.tolist(), stalled.tolist(), strict=True) if out}
+        self.stalled_windows += len(at - self._stalled_at)  # each window once
+        self._stalled_at = at
         return [p for p, out in zip(pts, stalled.tolist(), strict=True) if not out]
 
     def state(self) -> dict[str, float | int]:
