@@ -93,9 +93,12 @@ class SolverSettings(StrictModel):
     model: str = Field(
         "auto", description="solver model: auto (hifi inside its table, else prbm), prbm or hifi"
     )
-    estimator: Literal["peaks", "trace"] = Field(
-        "peaks",
-        description="peaks: the mean of the first m stem values (Eq. 19); trace: EI fitted to every sample",
+    estimator: Literal["auto", "peaks", "trace"] = Field(
+        "auto",
+        description=(
+            "auto: trace where exact mode solves the plot, else peaks; peaks: the mean of the first m"
+            " stem values (Eq. 19); trace: EI fitted to every sample"
+        ),
     )
     peak_value: Literal["model", "max", "release"] = Field(
         "model",

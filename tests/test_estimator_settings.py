@@ -28,7 +28,7 @@ def _plot(height_mm: float) -> FinishedPlot:
 
 def test_defaults_and_command_line_values(tmp_path: Path) -> None:
     s = SolverSettings()
-    assert (s.model, s.estimator, s.peak_value) == ("auto", "peaks", "model")
+    assert (s.model, s.estimator, s.peak_value) == ("auto", "auto", "model")
     assert PlotSettings().bar_radius_mm == 0.0
     settings, _ = load_settings(tmp_path / "absent.toml", {"solver": {"estimator": "trace", "model": "prbm"}},
                                 required=False)  # fmt: skip
@@ -42,8 +42,10 @@ def test_defaults_and_command_line_values(tmp_path: Path) -> None:
 def test_auto_is_exact_mode_inside_its_table_and_the_closed_form_outside() -> None:
     inside = compute_plot_result(_plot(150.0), ProcessingSettings())  # h/l 0.83
     outside = compute_plot_result(_plot(175.0), ProcessingSettings())  # h/l 0.972: beyond 0.95
-    assert (inside.model, inside.quantity) == ("hifi", "max")
-    assert (outside.model, outside.quantity) == ("prbm", "release")
+    # exact mode with its whole-trace fit inside the table; outside, the closed form's first m peaks
+    assert (inside.model, inside.estimator, inside.quantity) == ("hifi", "trace", "max")
+    assert (outside.model, outside.estimator, outside.quantity) == ("prbm", "peaks", "release")
+    assert inside.row("x.mcap").estimator == "trace" and inside.fit_residual is not None
     assert np.isfinite(inside.ei_n_mm2) and np.isfinite(outside.ei_n_mm2)
     # the closed form's own trace solved by the closed form gives its EI back (within the noise)
     assert abs(outside.ei_n_mm2 / 2.0e5 - 1) < 0.01
@@ -51,7 +53,7 @@ def test_auto_is_exact_mode_inside_its_table_and_the_closed_form_outside() -> No
 
 def test_each_model_is_fed_its_value_and_both_are_kept() -> None:
     plot = _plot(150.0)
-    hifi = compute_plot_result(plot, ProcessingSettings(solver=SolverSettings(model="hifi")))
+    hifi = compute_plot_result(plot, ProcessingSettings(solver=SolverSettings(model="hifi", estimator="peaks")))
     prbm = compute_plot_result(plot, ProcessingSettings(solver=SolverSettings(model="prbm")))
     forced = compute_plot_result(
         plot, ProcessingSettings(solver=SolverSettings(model="prbm", peak_value="max"))

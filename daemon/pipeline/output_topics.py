@@ -100,7 +100,9 @@ class ResultMessage(Message):
     noise_n: float | None
     spread: float | None = Field(description="relative std of the m peaks")
     model: str
-    estimator: str = Field("peaks", description="peaks (first m stems) or trace (whole-trace fit)")
+    estimator: str = Field(
+        "peaks", description="peaks (first m stems) or trace (whole-trace fit); auto: not solved"
+    )
     fit_residual: float | None = Field(None, description="trace: the fit's RMS residual / peak force")
     flags: list[str]
     error: str

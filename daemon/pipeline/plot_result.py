@@ -291,6 +291,15 @@ def read_stems(x_mm: np.ndarray, plot: FinishedPlot, settings: ProcessingSetting
     )
 
 
+def effective_estimator(configured: str, model: str) -> str:
+    """The estimator a plot is solved with: ``auto`` is the whole-trace fit where exact mode solves
+    the plot (best on the virtual field: docs/field.md) and the first m peaks with the PRBM (whose own
+    curve does not draw physical traces: its whole-trace fit reads them +15 % high)."""
+    if configured != "auto":
+        return configured
+    return "trace" if model == "hifi" else "peaks"
+
+
 def _quantity(settings: ProcessingSettings, model: str) -> str:
     """The stem value the model is fed: exact mode's table holds maxima, the PRBM models the release."""
     chosen = settings.solver.peak_value
@@ -369,6 +378,7 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
     # u from the geometry alone (the row taken long enough), then capped by t
     model, geometry_only = _pick_model(settings, plot)
     result.model = model
+    estimator = result.estimator = effective_estimator(solver.estimator, model)
     result.quantity = _quantity(settings, model)
     if geometry_only.error[0]:
         return _solver_failed(result, geometry_only)
@@ -378,7 +388,7 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
         result.flag(TOO_FEW_PEAKS)
     if g.beams is not None and found != g.beams:
         result.flag(PEAK_COUNT_MISMATCH)
-    if found == 0 and solver.estimator == "peaks":
+    if found == 0 and estimator == "peaks":
         result.u = min(u_row, g.beams) if g.beams is not None else u_row
         result.m = g.beams + 1 - result.u if g.beams is not None else None
         return result
@@ -407,7 +417,7 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
     if math.isfinite(peaks.noise_n) and mean > 0 and peaks.noise_n > q.noise_max_fraction * mean:
         result.flag(NOISE_HIGH)
 
-    if solver.estimator == "trace":
+    if estimator == "trace":
         return _trace_result(result, x, settings, model, beams if beams > 0 else g.beams)
     solved = _solve(settings, plot, beams, model, fx_peak_n=mean)
     if solved.error[0]:

@@ -37,7 +37,7 @@ class PlotRow(Message):
     fx_release_peaks_n: list[float | None] = Field(
         default_factory=list, description="each stem's release force, N"
     )
-    estimator: str = Field("peaks", description="peaks or trace")
+    estimator: str = Field("peaks", description="peaks or trace (auto: not solved)")
     fit_residual: float | None = Field(None, description="trace: RMS residual / peak force")
     extra: dict[str, str] = Field(description="the plot plan's other columns, unchanged")
 
