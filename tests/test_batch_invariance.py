@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from stemflex.config.processing import PlotSettings, ProcessingSettings
+from stemflex.config.processing import PlotSettings, ProcessingSettings, SolverSettings
 from stemflex.config.sources import (
     CAN_ENCODER_ID,
     CAN_FORCE_ID,
@@ -129,7 +129,8 @@ def _two_sources(seed: int) -> list[Item]:
 def _pipeline(profile: str) -> tuple[Pipeline, MemorySink]:
     sink = MemorySink()
     plots = PlotSettings(**GEOMETRY, idle_end_s=0.5, max_plot_s=0.0 if profile == "serial" else 2.4)
-    processing = ProcessingSettings(plots=plots)
+    # the closed form drew the traces: the closed form solves them
+    processing = ProcessingSettings(plots=plots, solver=SolverSettings(model="prbm"))
     if profile == "can":
         chain = SignalChain([can_settings("bench")], profile_calibration("can"))
     elif profile == "two":

@@ -52,6 +52,7 @@ def test_kill_9_mid_plot_then_restart(tmp_path: Path) -> None:
     config.write_text(
         "[plots]\nlength_mm = 180.0\nheight_mm = 160.0\nspacing_mm = 25.0\nbeams = 6\nidle_end_s = 0\n"
         f"[recording]\nflush_interval_s = {FLUSH_S}\n"
+        '[solver]\nmodel = "prbm"\n'  # the closed form drew the trace: the closed form solves it
     )
     plan = tmp_path / "plan.csv"
     plan.write_text("plot_id,rep,entry\nP1,1,Alpha\nP2,1,Beta\nP3,2,Gamma\n")

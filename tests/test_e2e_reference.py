@@ -20,7 +20,7 @@ from reference_session import play
 from stemflex.daemon.replay.reprocess import SettingsChange, replay_recording
 
 NAMES = [f"h{h:.3f}_s{s:.1f}" for s in (10.4, 40.0) for h in (0.60, 0.70, 0.75, 0.80, 0.85, 0.878)]
-SETTINGS = '[plots]\nidle_end_s = 0\n[solver]\nmodel = "hifi"\n'
+SETTINGS = '[plots]\nidle_end_s = 0\n[solver]\nmodel = "hifi"\nestimator = "peaks"\n'
 # the target is 1 %; measured -0.96 ... +0.91 % on the wide table (its interpolation between nodes is
 # up to 1.86 % on the validation grid, docs/hifi.md), so 1.5 % here
 EI_TOLERANCE = 0.015
@@ -70,3 +70,17 @@ def test_the_log_replays_to_the_live_rows_and_feeds_the_prbm_the_release(session
     for name, row in prbm.items():
         assert row["model"] == "prbm"
         assert row["fx_peaks_n"] == row["fx_release_peaks_n"] == live.rows[name]["fx_release_peaks_n"]
+
+
+def test_the_default_fits_the_whole_trace_in_exact_mode(session) -> None:
+    """The same log replayed with the default estimator (auto: the whole-trace fit where exact mode
+    solves the plot): every plot fitted, EI of the trace's own reference."""
+    plots, live = session
+    change = SettingsChange(sets=("solver.estimator=auto",))
+    fitted = {r["plot_id"]: r for r in replay_recording([live.mcap], change).rows}
+    for p in plots:
+        row = fitted[p.name]
+        assert (row["model"], row["estimator"]) == ("hifi", "trace"), row
+        # the issue's 1 %: measured -0.20 ... +0.25 % on these 12 plots
+        assert abs(float(row["ei_n_mm2"]) / p.ei_nmm2 - 1) <= 0.01, (p.name, row["ei_n_mm2"])
+        assert float(row["fit_residual"]) <= 0.05 and "trace_unexplained" not in row["flags"], row

@@ -53,7 +53,8 @@ def test_auto_is_exact_mode_inside_its_table_and_the_closed_form_outside() -> No
 
 def test_each_model_is_fed_its_value_and_both_are_kept() -> None:
     plot = _plot(150.0)
-    hifi = compute_plot_result(plot, ProcessingSettings(solver=SolverSettings(model="hifi", estimator="peaks")))
+    peaks = SolverSettings(model="hifi", estimator="peaks")
+    hifi = compute_plot_result(plot, ProcessingSettings(solver=peaks))
     prbm = compute_plot_result(plot, ProcessingSettings(solver=SolverSettings(model="prbm")))
     forced = compute_plot_result(
         plot, ProcessingSettings(solver=SolverSettings(model="prbm", peak_value="max"))
