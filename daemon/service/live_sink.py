@@ -58,6 +58,9 @@ class LiveSink:
             self.live.samples(key, names, cols, log_time_ns, first, end)
 
     def plot_finished(self, row: PlotRow) -> None:
+        """The plot's outputs to disk (chunk closed, fsynced), then its row: whoever sees the row in
+        plots.csv finds the plot's trace and result in the log (the screen's history opens it)."""
+        self.writer.flush()
         text = csv_row(row)
         self.last_row = dict(text)
         self.rows_pending.append(text)
