@@ -51,14 +51,14 @@ def _wait_until(t: float) -> None:
         time.sleep(t - time.monotonic())
 
 
-def latency(workdir: Path, plots: int) -> dict[str, Any]:
+def latency(workdir: Path, plots: int, solver: str = "") -> dict[str, Any]:
     speed, rate = 400.0, 1000.0
     trace = Trace.from_curve(force_curve(180.0, 160.0, 25.0, 8, 2.0e5))
     runs = [PlotRun(trace, 3.0 if i == 0 else 0.8) for i in range(plots)]
     emulator = SocemEmulator(runs, PlayerConfig(rate_hz=rate, speed_mm_s=speed, noise_n=0.02, seed=5))
     port = emulator.start()
-    (workdir / "s.toml").write_text(SETTINGS)
-    ends, statuses = [], []
+    (workdir / "s.toml").write_text(SETTINGS + solver)
+    ends, statuses, cpu = [], [], []
     try:
         with Daemon(
             workdir, ["--config", str(workdir / "s.toml"), "--profile", "socem", "--port", port]
@@ -79,6 +79,7 @@ def latency(workdir: Path, plots: int) -> dict[str, Any]:
                 while _csv_rows(csv) == before:
                     time.sleep(0.0005)
                 ends.append(time.perf_counter() - t0)
+                cpu.append(request(d.socket, "status")["pipeline"]["last_processing_s"])
             d.terminate()
     finally:
         emulator.stop()
@@ -87,6 +88,8 @@ def latency(workdir: Path, plots: int) -> dict[str, Any]:
         "end_median_ms": 1e3 * statistics.median(ends),
         "end_max_ms": 1e3 * max(ends),
         "status_median_ms": 1e3 * statistics.median(statuses),
+        "cpu_median_ms": 1e3 * statistics.median(cpu),
+        "cpu_ms": [round(1e3 * c, 1) for c in cpu],
     }
 
 
@@ -147,16 +150,25 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "lat").mkdir()
         (Path(tmp) / "mem").mkdir()
+        (Path(tmp) / "peaks").mkdir()
         lat = latency(Path(tmp) / "lat", args.plots)
         print(
-            f"plot end -> row in plots.csv: median {lat['end_median_ms']:.1f} ms, "
-            f"max {lat['end_max_ms']:.1f} ms "
-            f"(target < 100 ms) over {args.plots} plots of 8 stems"
+            f"plot end -> row in plots.csv (the default: whole-trace fit in exact mode): median "
+            f"{lat['end_median_ms']:.1f} ms, max {lat['end_max_ms']:.1f} ms (target < 100 ms) over "
+            f"{args.plots} plots of 8 stems"
         )
         print(f"each plot, ms: {lat['ends_ms']}")
+        print(f"the result's CPU time in the daemon, ms: median {lat['cpu_median_ms']:.1f}; {lat['cpu_ms']}")
         print(
             f"baseline status round trip: median {lat['status_median_ms']:.2f} ms; "
             f"ratio plot end / status {lat['end_median_ms'] / lat['status_median_ms']:.1f}"
+        )
+        peaks = latency(Path(tmp) / "peaks", args.plots, '[solver]\nestimator = "peaks"\n')
+        print(
+            f"baseline, same run, solver.estimator = peaks: median {peaks['end_median_ms']:.1f} ms "
+            f"(CPU {peaks['cpu_median_ms']:.1f} ms); ratio default / peaks "
+            f"{lat['end_median_ms'] / peaks['end_median_ms']:.2f} (CPU "
+            f"{lat['cpu_median_ms'] / peaks['cpu_median_ms']:.2f})"
         )
         mem = memory(Path(tmp) / "mem", args.seconds, args.rate)
         print(
