@@ -52,6 +52,29 @@ class ReferenceTrace:
         return x, tr.force_at(x) + rng.normal(0.0, noise_n, x.size)
 
 
+    def played(
+        self,
+        noise_n: float,
+        seed: int,
+        speed_mm_s: float = 200.0,
+        rate_hz: float = 1000.0,
+        stand_s: float = 0.5,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x, Fx, t) as the SOCEM prints them (drivers/emulators/socem.py) and the daemon's plot holds
+        them: the bar stands ``stand_s`` before and 0.3 s after the travel, samples every 1 / rate_hz
+        at a phase of the travel set by the seed, positions in 0.01 in, forces in 1 mN, times in ms.
+        The travel starts at x = 0 (the trace's own start)."""
+        tr = self.trace()
+        rng = np.random.default_rng(seed)
+        start_s = stand_s + rng.random() / rate_hz
+        t = np.arange(int((start_s + tr.length_mm / speed_mm_s + 0.3) * rate_hz)) / rate_hz
+        travel = np.clip((t - start_s) * speed_mm_s, 0.0, tr.length_mm)
+        moving = (t >= start_s) & (travel < tr.length_mm)
+        fx = np.where(moving, tr.force_at(travel), 0.0) + rng.normal(0.0, noise_n, t.size)
+        x_mm = np.round(travel / 25.4, 2) * 25.4
+        return x_mm, np.round(fx, 3), np.floor(t * 1000.0) / 1000.0
+
+
 @functools.cache
 def _archive() -> dict[str, np.ndarray]:
     with np.load(DATA) as d:

@@ -67,6 +67,29 @@ def test_every_stem_its_slip_and_its_maximum(name: str) -> None:
         assert abs(c.release_fx_n[k] - p.slip_fx_n[k]) <= slope * 2 * STEP_MM + 3 * NOISE_N, k
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_every_stem_as_the_live_path_samples_it(name: str) -> None:
+    """The samples the daemon's plot holds (SOCEM at 200 or 400 mm/s and 1000 lines/s: the bar
+    standing before and after its travel, 0.01 in positions, 1 mN forces) at six phases of the
+    sample grid: every stem, each slip within the span of the step lines (0.2 s: a slip that is
+    mostly a kink, h0.75 s23.1's fifth, a step of 3 noise levels, is placed by its kink), the mean
+    of the first m maxima within 1 %. (The samples of each step line were once counted over the
+    standing samples too: lines twice too long missed a stem in a third of the phases of dense rows.)"""
+    p = reference_traces.load(name)
+    m = _m(p)
+    for seed in range(6):
+        x, fx, t = p.played(NOISE_N, seed, speed_mm_s=200.0 if seed % 2 else 400.0)
+        c = find_stem_cycles(x, fx, t, p.spacing_mm, PeakSettings())
+        assert len(c) == p.stems, (seed, c.release_x_mm)
+        slip_mm = p.slip_x_mm - p.x_mm[0]
+        assert np.all(np.abs(c.release_x_mm - slip_mm) <= 0.2 * p.spacing_mm), (seed, c.release_x_mm)
+        # exact-mode EI is proportional to the mean of the first m maxima: 1 %; each of them within
+        # the 2 % of the cap its fit uses (a saw-tooth's maximum at the slip is read half a sample
+        # past the last sample before it: up to half a sample of its steep flank off)
+        assert abs(np.mean(c.max_fx_n[:m]) / np.mean(p.peak_fx_n[:m]) - 1) <= 0.01, seed
+        assert np.all(np.abs(c.max_fx_n[:m] / p.peak_fx_n[:m] - 1) <= 0.02), seed
+
+
 def test_the_closed_form_reader_fails_where_this_one_does_not() -> None:
     """The baseline: on dense rows and deep bars the saw-tooth reader finds too few peaks."""
     p = reference_traces.load("h0.750_s23.1")

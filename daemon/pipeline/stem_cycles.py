@@ -13,14 +13,17 @@ So the reader finds the slips as the discontinuities of the trace, in either dir
 each cycle between two slips on its own:
 
 - **Slip**: at every pair of consecutive samples, the step between a straight line fitted to the
-  ``w`` samples before (0.2 s of travel, 4 ... 24 samples) and one fitted to the ``w`` samples
+  ``w`` samples before (0.2 s of travel, 4 ... 24 samples, counted at the bar's speed while it moves:
+  a plot opens and ends with the bar standing still) and one fitted to the ``w`` samples
   after, both read half a sample from the pair. A smooth flank of any slope gives a step of the
   noise only; a slip gives its jump. Candidates are the local maxima of |step| (one within
   ``min_distance_fraction * s`` of travel) above ``max(slip_noise_factor * its sigma,
   slip_fraction * largest force)``. The release sample is the largest single-sample fall (or rise)
   next to it, and it must jump from that sample to the next by ``max(4.5 sqrt(2) noise,
-  slip_fraction * largest force)`` beyond the local slope: a kink (the chain closing, the bar
-  starting, stopping or changing speed) makes the long lines step near it, not the samples.
+  slip_fraction / 2 * largest force)`` beyond the local slope, and explain the 2w samples around
+  it better than any kink by 25 noise^2: a kink (the chain closing, the bar starting, stopping or
+  changing speed) makes the long lines step near it, not the samples. (A fold of a dense row's
+  first stem falls and jumps back up within one sample: a jump of a third of its step.)
 - **Stems that take over at the same force**: in dense rows the next stem can take over at the
   force the slipped one let go of, so the trace only bends there. Between two slips found about k
   spacings apart, k - 1 more are placed by the row's spacing: each at the largest step-or-kink
@@ -37,7 +40,8 @@ each cycle between two slips on its own:
   fit removes the upward bias of the largest noisy sample.
 - **Large falls spread over several samples** (a load cell's filter smears a drop into a steep
   flank): the closed-form reader's stems (a fall of 15 % within half a spacing) that no slip found
-  here is near are added.
+  here is near are added where that fall is steep, within w samples (the smooth decline after a
+  rounded maximum falls 15 % within half a spacing too).
 - The samples after the last slip are the end of the row (no stem: none slipped there).
 """
 
@@ -57,9 +61,27 @@ CAP_NOISE = 4.0  # or this many noise levels, whichever is more
 CAP_SAMPLES = 7  # and to at least this many samples
 FALLING_FLANK = 0.2  # a flank falling into the slip is fitted over this part of flank_fraction * s
 FALLING_SAMPLES = 10  # and over at least this many samples
+JUMP_NOISE = 4.5  # a slip jumps from one sample to the next by this many noise levels of the jump
+JUMP_FLOOR = 0.5  # and by this part of the slip threshold's fraction of the largest force
 SLIP_GAIN = 25.0  # a slip explains its samples better than any kink by this many noise^2 (5 sigma)
 GAP_REACH = 0.3  # a missed slip is looked for within this many spacings of its even place
+RATE_SAMPLES = 16  # the bar's speed (travel per sample) is read over windows of this many samples
 STEP_FRACTION = 0.2  # w spans this fraction of the spacing s of travel (within STEP_SAMPLES)
+
+
+def travel_per_sample(x_mm: np.ndarray) -> float:
+    """Forward travel (mm) per sample while the bar moves: the median over the windows of
+    RATE_SAMPLES samples that moved at all. Not the plot's travel over all its samples: a plot
+    opens and ends with the bar standing still (often as long as it moves), which would halve the
+    figure; the window spans several of the encoder's steps (0.254 mm, more than a sample's travel).
+    inf when the bar never moved."""
+    top = np.maximum.accumulate(np.asarray(x_mm, dtype=float))
+    k = min(RATE_SAMPLES, top.size - 1)
+    if k < 1:
+        return np.inf
+    moved = (top[k:] - top[:-k]) / k
+    moved = moved[moved > 0]
+    return float(np.median(moved)) if moved.size else np.inf
 
 
 def step_samples(x_mm: np.ndarray, spacing_mm: float) -> int:
@@ -67,9 +89,7 @@ def step_samples(x_mm: np.ndarray, spacing_mm: float) -> int:
     must stay short against the cycle so its curvature does not count as a step)."""
     if x_mm.size < 2:
         return STEP_SAMPLES[0]
-    top = np.maximum.accumulate(x_mm)
-    travel = float(top[-1] - top[0])
-    per_sample = travel / (x_mm.size - 1) if travel > 0 else np.inf
+    per_sample = travel_per_sample(x_mm)
     w = round(STEP_FRACTION * spacing_mm / per_sample) if np.isfinite(per_sample) else 0
     return int(np.clip(w, *STEP_SAMPLES))
 
@@ -236,15 +256,26 @@ def _with_large_falls(
     t: np.ndarray,
     spacing_mm: float,
     settings: PeakSettings,
+    w: int,
 ) -> np.ndarray:
     """Add the closed-form reader's stems (a fall of 15 % within half a spacing) that no slip found
-    here is near: a load cell's filter spreads a large drop over several samples, which is a
-    steep flank, not a jump, to the step test."""
-    falls = find_stem_peaks(x, fx, t, spacing_mm, settings).index
+    here is near, where that fall is steep: within w samples (about a fifth of a spacing). A load
+    cell's filter spreads a large drop over several samples, which is a steep flank, not a jump, to
+    the step test; but the smooth decline after a rounded maximum (deep bars: the force falls by
+    two thirds over a spacing before the stem slips) falls 15 % within half a spacing too."""
+    peaks = find_stem_peaks(x, fx, t, spacing_mm, settings)
+    falls = peaks.index
     if not falls.size:
         return release
+    half = max(w // 2, 1)
+    steep = [
+        float(np.max(fx[max(j - half, 0) : j + 1]) - np.min(fx[j + 1 : j + 1 + half])) >= peaks.prominence_n
+        for j in falls.tolist()
+        if j + 1 < fx.size
+    ]
+    falls = falls[: len(steep)][np.array(steep, dtype=bool)]
     min_mm = settings.min_distance_fraction * spacing_mm
-    if release.size:
+    if release.size and falls.size:
         near = np.min(np.abs(x[falls][:, None] - x[release][None, :]), axis=1) < min_mm
         falls = falls[~near]
     return np.sort(np.concatenate([release, falls])).astype(np.intp)
@@ -362,10 +393,11 @@ def find_stem_cycles(
     if release.size:
         jump = signs * (fx[release] - fx[release + 1] + stats.slope[release])
         gain = _step_over_hinge(fx, release, w)
-        release = release[(jump >= settings.slip_fraction * largest) & (gain >= SLIP_GAIN * noise**2)]
+        jump_n = max(JUMP_NOISE * np.sqrt(2.0) * noise, JUMP_FLOOR * settings.slip_fraction * largest)
+        release = release[(jump >= jump_n) & (gain >= SLIP_GAIN * noise**2)]
     with np.errstate(divide="ignore", invalid="ignore"):  # a noiseless trace: any step is a slip
         score = np.nan_to_num(np.abs(step) / step_sigma + np.abs(stats.kink) / (noise * _kink_gain(w)))
-    release = _with_large_falls(release, x, fx, t, spacing_mm, settings)
+    release = _with_large_falls(release, x, fx, t, spacing_mm, settings, w)
     release = _fill_gaps(release, x_pair, score, spacing_mm)
     release = np.unique(release)  # two slips on one pair cannot be
     window_mm = settings.flank_fraction * spacing_mm
