@@ -51,7 +51,6 @@ class ReferenceTrace:
         rng = np.random.default_rng(seed)
         return x, tr.force_at(x) + rng.normal(0.0, noise_n, x.size)
 
-
     def played(
         self,
         noise_n: float,
