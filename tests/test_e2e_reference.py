@@ -7,23 +7,36 @@ Geometries: every bar height of the reference table (h/l 0.60 ... 0.878, deep to
 and a sparse row (s = 40 mm: rounded maxima well before the slip at deep bars, saw-tooth at shallow).
 The bar travels at 200 mm/s and the device prints 1000 lines/s: a sample every 0.2 mm.
 
-Tolerance: exact-mode EI within 1.5 % of the reference's EI (the target is 1 %: the wide table's own
-interpolation error is up to 1.86 % between its nodes, docs/hifi.md, and the reader's error on these
-traces offline at most 0.6 %: tests/test_stem_cycles.py).
+Every stem is found. Tolerance, as an error budget of two parts that add (EI is proportional to the
+force exact mode is fed):
+- the reader's: exact-mode EI within 1 % of exact mode fed the reference's own maxima (the issue's
+  target; the mean of the first m maxima is off by at most 0.61 % offline, 18 geometries at 30
+  phases of the sample grid at 0.2 mm, as tests/test_stem_cycles.py samples them: half a sample of
+  a saw-tooth's steep flank);
+- the table's: exact mode fed the reference's own maxima is off the reference's EI by its
+  interpolation between nodes (-0.96 ... +0.74 % at these 12 geometries, computed here; up to
+  1.86 % elsewhere on the validation grid, docs/hifi.md). Both 1 % when the table's nodes are.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import reference_traces
 from reference_session import play
 from stemflex.daemon.replay.reprocess import SettingsChange, replay_recording
+from stemflex.solver import models
 
 NAMES = [f"h{h:.3f}_s{s:.1f}" for s in (10.4, 40.0) for h in (0.60, 0.70, 0.75, 0.80, 0.85, 0.878)]
 SETTINGS = '[plots]\nidle_end_s = 0\n[solver]\nmodel = "hifi"\n'
-# the target is 1 %; measured -0.96 ... +0.91 % on the wide table (its interpolation between nodes is
-# up to 1.86 % on the validation grid, docs/hifi.md), so 1.5 % here
-EI_TOLERANCE = 0.015
+READER_TOLERANCE = 0.01  # the reader's share of the EI error (see above)
+
+
+def _exact_ei_of_the_true_maxima(p: reference_traces.ReferenceTrace) -> float:
+    """Exact mode fed the mean of the reference's own first m maxima: the table's share alone."""
+    g = {"length_mm": p.length_mm, "height_mm": p.height_mm, "spacing_mm": p.spacing_mm, "beams": p.stems}
+    m = int(models.solve("hifi", ei_nmm2=1.0, **g).m[0])
+    return float(models.solve("hifi", fx_peak_n=float(np.mean(p.peak_fx_n[:m])), **g).ei_nmm2[0])
 
 
 @pytest.fixture(scope="module")
@@ -49,13 +62,12 @@ def test_every_stem_and_exact_mode_ei_within_one_percent(session) -> None:
         maxima = [float(v) for v in row["fx_max_peaks_n"].split(";")]
         releases = row["fx_release_peaks_n"].split(";")
         assert len(maxima) == len(releases), row
-        # known misses through the live path (the samples fall differently on the trace each run): in
-        # dense rows (s = 10.4 mm) one or two of the last stems' slips, or the fold of the first, are
-        # at times not found (6-7 of 8); in sparse rows a stem now and then (7 of 8). The first m
-        # stems, which give EI, are found in every run.
-        assert p.stems - 2 <= len(maxima) <= p.stems, (p.name, maxima)
+        assert len(maxima) == p.stems, (p.name, maxima)
         assert row["fx_peaks_n"] == row["fx_max_peaks_n"]  # exact mode is fed the maxima
-        assert abs(float(row["ei_n_mm2"]) / p.ei_nmm2 - 1) <= EI_TOLERANCE, (p.name, row["ei_n_mm2"])
+        ei = float(row["ei_n_mm2"])
+        table_ei = _exact_ei_of_the_true_maxima(p)
+        # within 1 % of the table's own answer, so within (1 + 1 %) (1 + its error) of the reference
+        assert abs(ei / table_ei - 1) <= READER_TOLERANCE, (p.name, ei, table_ei, p.ei_nmm2)
         assert row["fit_residual"] == ""  # no whole-trace fit with the peaks estimator
 
 

@@ -131,9 +131,12 @@ def test_bar_speed_changes_and_stops_do_not_make_or_hide_stems(name: str) -> Non
     assert np.all(np.abs(c.max_fx_n[:m] / p.peak_fx_n[:m] - 1) <= 0.01)
 
 
-@pytest.mark.parametrize("name", ["h0.850_s40.0", "h0.878_s40.0"])
+@pytest.mark.parametrize("name", ["h0.800_s40.0", "h0.850_s40.0", "h0.878_s40.0", "h0.878_s23.1"])
 def test_noise_of_five_percent_of_the_peak_where_the_slips_stand_out(name: str) -> None:
-    """Sparse rows at shallow bars drop by 40-50 % at each slip: 8-10 noise levels at 5 %."""
+    """Sparse rows at shallow bars drop by 23-50 % of the first peak at each slip: 5-10 noise levels
+    at 5 %, less than a one-sample jump's 4.5 sqrt(2) of them at the shallower (that test is made
+    only where the noise is below 1 % of the largest force; h0.80 s40 and h0.878 s23.1 were read
+    with 2-7 of their 8 stems while it was made here too)."""
     p = reference_traces.load(name)
     for seed in range(3):
         x, fx = p.sampled(STEP_MM, 0.05 * float(p.peak_fx_n[0]), seed)

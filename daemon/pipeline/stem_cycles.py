@@ -24,6 +24,10 @@ each cycle between two slips on its own:
   it better than any kink by 25 noise^2: a kink (the chain closing, the bar starting, stopping or
   changing speed) makes the long lines step near it, not the samples. (A fold of a dense row's
   first stem falls and jumps back up within one sample: a jump of a third of its step.)
+- **Noisy traces** (noise above 1 % of the largest force, e.g. 5 % of the peak): the one-sample
+  jump is not asked for (4.5 sqrt(2) noise levels are more than most slips), the kink test alone
+  tells slips from kinks, and the lines span 0.35 s (at most 80 samples) to average the noise.
+  Slips of a few percent of the peak (dense rows, deep bars) stay below the noise then.
 - **Stems that take over at the same force**: in dense rows the next stem can take over at the
   force the slipped one let go of, so the trace only bends there. Between two slips found about k
   spacings apart, k - 1 more are placed by the row's spacing: each at the largest step-or-kink
@@ -67,6 +71,9 @@ SLIP_GAIN = 25.0  # a slip explains its samples better than any kink by this man
 GAP_REACH = 0.3  # a missed slip is looked for within this many spacings of its even place
 RATE_SAMPLES = 16  # the bar's speed (travel per sample) is read over windows of this many samples
 STEP_FRACTION = 0.2  # w spans this fraction of the spacing s of travel (within STEP_SAMPLES)
+NOISY = 0.01  # a trace whose noise is above this fraction of its largest force is noisy: then
+NOISY_STEP = (0.35, 80)  # w spans this fraction of s (at most this many samples), and a slip is
+# not asked to jump from one sample to the next (4.5 noise levels of a jump are more than its slip)
 
 
 def travel_per_sample(x_mm: np.ndarray) -> float:
@@ -84,14 +91,16 @@ def travel_per_sample(x_mm: np.ndarray) -> float:
     return float(np.median(moved)) if moved.size else np.inf
 
 
-def step_samples(x_mm: np.ndarray, spacing_mm: float) -> int:
-    """w: the samples in STEP_FRACTION * s of forward travel (longer lines average more noise, but
+def step_samples(
+    x_mm: np.ndarray, spacing_mm: float, fraction: float = STEP_FRACTION, most: int = STEP_SAMPLES[1]
+) -> int:
+    """w: the samples in ``fraction`` * s of forward travel (longer lines average more noise, but
     must stay short against the cycle so its curvature does not count as a step)."""
     if x_mm.size < 2:
         return STEP_SAMPLES[0]
     per_sample = travel_per_sample(x_mm)
-    w = round(STEP_FRACTION * spacing_mm / per_sample) if np.isfinite(per_sample) else 0
-    return int(np.clip(w, *STEP_SAMPLES))
+    w = round(fraction * spacing_mm / per_sample) if np.isfinite(per_sample) else 0
+    return int(np.clip(w, STEP_SAMPLES[0], most))
 
 
 @dataclass(frozen=True)
@@ -369,7 +378,8 @@ def find_stem_cycles(
     noise = estimate_noise(fx)
     min_mm = settings.min_distance_fraction * spacing_mm
     e_i, e_f = np.empty(0, np.intp), np.empty(0)
-    w = step_samples(x, spacing_mm)
+    noisy = fx.size > 0 and noise > NOISY * float(np.max(fx))
+    w = step_samples(x, spacing_mm, *NOISY_STEP) if noisy else step_samples(x, spacing_mm)
     if fx.size < 2 * w + 2 or not np.isfinite(noise):
         return StemCycles(e_i, e_f, e_f, e_f, e_i, e_f, e_f, e_f, e_f, noise, float("nan"), min_mm)
     top_mm = np.maximum.accumulate(x)
@@ -394,7 +404,7 @@ def find_stem_cycles(
         jump = signs * (fx[release] - fx[release + 1] + stats.slope[release])
         gain = _step_over_hinge(fx, release, w)
         jump_n = max(JUMP_NOISE * np.sqrt(2.0) * noise, JUMP_FLOOR * settings.slip_fraction * largest)
-        release = release[(jump >= jump_n) & (gain >= SLIP_GAIN * noise**2)]
+        release = release[((jump >= jump_n) | noisy) & (gain >= SLIP_GAIN * noise**2)]
     with np.errstate(divide="ignore", invalid="ignore"):  # a noiseless trace: any step is a slip
         score = np.nan_to_num(np.abs(step) / step_sigma + np.abs(stats.kink) / (noise * _kink_gain(w)))
     release = _with_large_falls(release, x, fx, t, spacing_mm, settings, w)
