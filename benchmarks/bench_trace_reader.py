@@ -13,9 +13,10 @@ from the same recorded samples:
 - `auto`: solver.model = "auto" (exact mode inside its table, the PRBM outside);
 - `trace`: solver.estimator = "trace" with exact mode, when stemflex.solver.trace_fit exists.
 
-Also the reader alone (no daemon) against the reference's own per-stem truth, at more noise.
+Also the reader alone (no daemon: the samples the daemon's plot holds, drawn offline at many phases
+of the sample grid) against the reference's own slips and EI, at more noise.
 
-Usage: .venv/bin/python benchmarks/bench_trace_reader.py [--seed 7] [--no-live]
+Usage: .venv/bin/python benchmarks/bench_trace_reader.py [--seed 7] [--no-live] [--phases 10]
 """
 
 from __future__ import annotations
@@ -32,12 +33,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import reference_traces
 from reference_session import play
-from stemflex.config.processing import PeakSettings
-from stemflex.daemon.pipeline.stem_cycles import find_stem_cycles
+from stemflex.config.processing import PeakSettings, ProcessingSettings, SolverSettings
+from stemflex.daemon.pipeline.plot_result import compute_plot_result
+from stemflex.daemon.pipeline.tracker import FinishedPlot, PlotGeometry
 from stemflex.daemon.replay.reprocess import SettingsChange, replay_recording
 
 SETTINGS = '[plots]\nidle_end_s = 0\n[solver]\nmodel = "hifi"\n'
 NOISE_N = 0.02
+NOISE_FRACTIONS = (0.005, 0.01, 0.02, 0.05)  # noise sd as a fraction of the first peak
 
 
 def _ei_error(row: dict[str, str], truth: float) -> str:
@@ -95,42 +98,60 @@ def live_table(seed: int) -> None:
     )
 
 
-def reader_table(noises: tuple[float, ...], seeds: int) -> None:
-    """The reader alone on the sampled traces: stems found and max / release errors vs the truth."""
-    print(
-        "\nreader alone, 0.2 mm sampling, noise as a fraction of the first peak, "
-        f"{seeds} seeds: plots with all 8 stems / worst |max error| of the first m stems %"
-    )
-    from stemflex.solver import models
+def _live_like_plot(p: reference_traces.ReferenceTrace, noise_n: float, seed: int) -> FinishedPlot:
+    """The plot the daemon holds when the SOCEM plays p (tests/reference_traces.py's `played`)."""
+    x, fx, t = p.played(noise_n, seed, speed_mm_s=200.0 if seed % 2 else 400.0)
+    g = PlotGeometry(p.length_mm, p.height_mm, p.spacing_mm, p.stems)
+    return FinishedPlot(p.name, g, {}, 0, 0, 1, 1, "ended", t, fx, t, x)
 
-    for frac in noises:
-        complete, worst = 0, 0.0
-        total = 0
-        for name in reference_traces.names():
-            p = reference_traces.load(name)
-            g = dict(length_mm=p.length_mm, height_mm=p.height_mm, spacing_mm=p.spacing_mm, beams=8)
-            m = int(models.solve("hifi", ei_nmm2=1.0, **g).m[0])
-            for seed in range(seeds):
-                x, fx = p.sampled(0.2, frac * float(p.peak_fx_n[0]), seed)
-                c = find_stem_cycles(x, fx, x / 200.0, p.spacing_mm, PeakSettings())
-                total += 1
-                if len(c) == p.stems and np.all(np.abs(c.release_x_mm - p.slip_x_mm) < 0.25 * p.spacing_mm):
-                    complete += 1
-                    worst = max(worst, float(np.max(np.abs(c.max_fx_n[:m] / p.peak_fx_n[:m] - 1))))
-        print(
-            f"  noise {100 * frac:4.1f} %: {complete}/{total} complete,"
-            f" worst first-m max error {100 * worst:.2f} %"
-        )
+
+def reader_table(seeds: int) -> None:
+    """The reader alone (compute_plot_result, exact mode, no daemon) on the samples the daemon's plot
+    holds (SOCEM at 200 or 400 mm/s and 1000 lines/s, 0.01 in, 1 mN, the bar standing before and
+    after), at phases of the sample grid set by the seed: stems found against the reference's slips
+    and EI against the reference's, with the closed-form reader (drops) as the baseline."""
+    print(
+        f"\nreader alone, samples as the live plot holds them, {seeds} phases per geometry"
+        " (18 geometries), exact mode: plots with all 8 stems (each slip within 0.2 s of the"
+        " reference's) | plots without EI | |EI error| median / max %"
+    )
+    print("| noise | cycles: all stems | no EI | median | max | drops: all stems | no EI | median | max |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    cycles = ProcessingSettings(solver=SolverSettings(model="hifi"))
+    drops = ProcessingSettings(solver=SolverSettings(model="hifi"), peaks=PeakSettings(reader="drops"))
+    traces = [reference_traces.load(n) for n in reference_traces.names()]
+    for label, noise_of in [("0.02 N", lambda p: NOISE_N)] + [
+        (f"{100 * f:g} % of the 1st peak", lambda p, f=f: f * float(p.peak_fx_n[0])) for f in NOISE_FRACTIONS
+    ]:
+        cells = []
+        for settings in (cycles, drops):
+            complete, no_ei, errors = 0, 0, []
+            for p in traces:
+                for seed in range(seeds):
+                    r = compute_plot_result(_live_like_plot(p, noise_of(p), seed), settings)
+                    c = r.peaks
+                    slip_mm = p.slip_x_mm - p.x_mm[0]
+                    if c is not None and len(c) == p.stems:
+                        complete += bool(np.all(np.abs(c.release_x_mm - slip_mm) <= 0.2 * p.spacing_mm))
+                    if r.ei_n_mm2 is None or not np.isfinite(r.ei_n_mm2):
+                        no_ei += 1
+                    else:
+                        errors.append(abs(r.ei_n_mm2 / p.ei_nmm2 - 1))
+            e = 100 * np.array(errors) if errors else np.array([np.nan])
+            n = len(traces) * seeds
+            cells += [f"{complete}/{n}", str(no_ei), f"{np.median(e):.2f}", f"{np.max(e):.2f}"]
+        print(f"| {label} | " + " | ".join(cells) + " |")
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--no-live", action="store_true", help="only the reader alone")
+    parser.add_argument("--phases", type=int, default=10, help="phases of the sample grid per geometry")
     args = parser.parse_args()
     if not args.no_live:
         live_table(args.seed)
-    reader_table((0.005, 0.01, 0.02, 0.05), seeds=3)
+    reader_table(args.phases)
     return 0
 
 

@@ -134,9 +134,9 @@ def test_bar_speed_changes_and_stops_do_not_make_or_hide_stems(name: str) -> Non
 @pytest.mark.parametrize("name", ["h0.800_s40.0", "h0.850_s40.0", "h0.878_s40.0", "h0.878_s23.1"])
 def test_noise_of_five_percent_of_the_peak_where_the_slips_stand_out(name: str) -> None:
     """Sparse rows at shallow bars drop by 23-50 % of the first peak at each slip: 5-10 noise levels
-    at 5 %, less than a one-sample jump's 4.5 sqrt(2) of them at the shallower (that test is made
-    only where the noise is below 1 % of the largest force; h0.80 s40 and h0.878 s23.1 were read
-    with 2-7 of their 8 stems while it was made here too)."""
+    at 5 %, fewer than the 4.5 sqrt(2) a slip's one-sample jump is asked for at less noise. Found by
+    the kink test and lines over 0.5 s (a noisy trace); h0.80 s40 and h0.878 s23.1 were read with
+    2-7 of their 8 stems when that jump was asked for here too and the lines spanned 0.2 s."""
     p = reference_traces.load(name)
     for seed in range(3):
         x, fx = p.sampled(STEP_MM, 0.05 * float(p.peak_fx_n[0]), seed)

@@ -26,7 +26,8 @@ each cycle between two slips on its own:
   first stem falls and jumps back up within one sample: a jump of a third of its step.)
 - **Noisy traces** (noise above 1 % of the largest force, e.g. 5 % of the peak): the one-sample
   jump is not asked for (4.5 sqrt(2) noise levels are more than most slips), the kink test alone
-  tells slips from kinks, and the lines span 0.35 s (at most 80 samples) to average the noise.
+  tells slips from kinks, the lines span 0.5 s (at most 80 samples) to average the noise, and a
+  large fall is a stem however steep (its threshold, 8 noise levels, is what counts there).
   Slips of a few percent of the peak (dense rows, deep bars) stay below the noise then.
 - **Stems that take over at the same force**: in dense rows the next stem can take over at the
   force the slipped one let go of, so the trace only bends there. Between two slips found about k
@@ -45,7 +46,7 @@ each cycle between two slips on its own:
 - **Large falls spread over several samples** (a load cell's filter smears a drop into a steep
   flank): the closed-form reader's stems (a fall of 15 % within half a spacing) that no slip found
   here is near are added where that fall is steep, within w samples (the smooth decline after a
-  rounded maximum falls 15 % within half a spacing too).
+  rounded maximum falls 15 % within half a spacing too; not asked of a noisy trace).
 - The samples after the last slip are the end of the row (no stem: none slipped there).
 """
 
@@ -66,13 +67,13 @@ CAP_SAMPLES = 7  # and to at least this many samples
 FALLING_FLANK = 0.2  # a flank falling into the slip is fitted over this part of flank_fraction * s
 FALLING_SAMPLES = 10  # and over at least this many samples
 JUMP_NOISE = 4.5  # a slip jumps from one sample to the next by this many noise levels of the jump
-JUMP_FLOOR = 0.5  # and by this part of the slip threshold's fraction of the largest force
+JUMP_FRACTION = 0.5  # and by this part of slip_fraction * largest
 SLIP_GAIN = 25.0  # a slip explains its samples better than any kink by this many noise^2 (5 sigma)
 GAP_REACH = 0.3  # a missed slip is looked for within this many spacings of its even place
 RATE_SAMPLES = 16  # the bar's speed (travel per sample) is read over windows of this many samples
 STEP_FRACTION = 0.2  # w spans this fraction of the spacing s of travel (within STEP_SAMPLES)
 NOISY = 0.01  # a trace whose noise is above this fraction of its largest force is noisy: then
-NOISY_STEP = (0.35, 80)  # w spans this fraction of s (at most this many samples), and a slip is
+NOISY_STEP = (0.5, 80)  # w spans this fraction of s (at most this many samples), and a slip is
 # not asked to jump from one sample to the next (4.5 noise levels of a jump are more than its slip)
 
 
@@ -403,11 +404,11 @@ def find_stem_cycles(
     if release.size:
         jump = signs * (fx[release] - fx[release + 1] + stats.slope[release])
         gain = _step_over_hinge(fx, release, w)
-        jump_n = max(JUMP_NOISE * np.sqrt(2.0) * noise, JUMP_FLOOR * settings.slip_fraction * largest)
+        jump_n = max(JUMP_NOISE * np.sqrt(2.0) * noise, JUMP_FRACTION * settings.slip_fraction * largest)
         release = release[((jump >= jump_n) | noisy) & (gain >= SLIP_GAIN * noise**2)]
     with np.errstate(divide="ignore", invalid="ignore"):  # a noiseless trace: any step is a slip
         score = np.nan_to_num(np.abs(step) / step_sigma + np.abs(stats.kink) / (noise * _kink_gain(w)))
-    release = _with_large_falls(release, x, fx, t, spacing_mm, settings, w)
+    release = _with_large_falls(release, x, fx, t, spacing_mm, settings, fx.size if noisy else w)
     release = _fill_gaps(release, x_pair, score, spacing_mm)
     release = np.unique(release)  # two slips on one pair cannot be
     window_mm = settings.flank_fraction * spacing_mm
