@@ -20,7 +20,8 @@ each cycle between two slips on its own:
   ``min_distance_fraction * s`` of travel) above ``max(slip_noise_factor * its sigma,
   slip_fraction * largest force)``. The release sample is the largest single-sample fall (or rise)
   next to it, and it must jump from that sample to the next by ``max(4.5 sqrt(2) noise,
-  slip_fraction / 2 * largest force)`` beyond the local slope, and explain the 2w samples around
+  slip_fraction / 2 * largest force)`` beyond the local slope (``slip_fraction * largest force``
+  where the noise term is below that half: next to no noise), and explain the 2w samples around
   it better than any kink by 25 noise^2: a kink (the chain closing, the bar starting, stopping or
   changing speed) makes the long lines step near it, not the samples. (A fold of a dense row's
   first stem falls and jumps back up within one sample: a jump of a third of its step.)
@@ -67,7 +68,7 @@ CAP_SAMPLES = 7  # and to at least this many samples
 FALLING_FLANK = 0.2  # a flank falling into the slip is fitted over this part of flank_fraction * s
 FALLING_SAMPLES = 10  # and over at least this many samples
 JUMP_NOISE = 4.5  # a slip jumps from one sample to the next by this many noise levels of the jump
-JUMP_FRACTION = 0.5  # and by this part of slip_fraction * largest
+JUMP_FRACTION = 0.5  # and by slip_fraction * largest, or this part of it where the noise is measurable
 SLIP_GAIN = 25.0  # a slip explains its samples better than any kink by this many noise^2 (5 sigma)
 GAP_REACH = 0.3  # a missed slip is looked for within this many spacings of its even place
 RATE_SAMPLES = 16  # the bar's speed (travel per sample) is read over windows of this many samples
@@ -404,7 +405,11 @@ def find_stem_cycles(
     if release.size:
         jump = signs * (fx[release] - fx[release + 1] + stats.slope[release])
         gain = _step_over_hinge(fx, release, w)
-        jump_n = max(JUMP_NOISE * np.sqrt(2.0) * noise, JUMP_FRACTION * settings.slip_fraction * largest)
+        # where the noise is measurable its term guards, and half the floor will do (a dense row's
+        # fold jumps by a third of its step); on a trace with next to no noise the whole floor
+        # stands (the closed form's kinks jump by up to it)
+        noise_n, floor_n = JUMP_NOISE * np.sqrt(2.0) * noise, settings.slip_fraction * largest
+        jump_n = max(noise_n, JUMP_FRACTION * floor_n) if noise_n >= JUMP_FRACTION * floor_n else floor_n
         release = release[((jump >= jump_n) | noisy) & (gain >= SLIP_GAIN * noise**2)]
     with np.errstate(divide="ignore", invalid="ignore"):  # a noiseless trace: any step is a slip
         score = np.nan_to_num(np.abs(step) / step_sigma + np.abs(stats.kink) / (noise * _kink_gain(w)))
