@@ -2,9 +2,10 @@
 
 Why per node and t: the first peak of a row depends on how many stems it has until the row is longer
 than the chain the front stem pushes. A run whose last stem is never touched during the whole first
-cycle is the same run as any longer row (the stems beyond stand upright in every state of it, and the
-quasi-static frictionless path is fixed by the bar position), so the runs of a node stop at the first
-such t ("saturated") and the longer rows take its values; a node still growing at `max_stems` covers
+cycle (by the chain, nor by the bar before the slip) is the same run as any longer row (the stems
+beyond stand upright in every state of it, and the quasi-static frictionless path is fixed by the bar
+position), so the runs of a node stop at the first such t ("saturated") and the longer rows take its
+values; a node still growing at `max_stems` covers
 rows up to that many stems only. Each run also gives the first cycle's trace Fx(x) from contact to
 the slip (or fold), stored normalized for the whole-trace fit (`trace_fit`): cycle k of a row of t
 stems is the first cycle of a row of t - k + 1 stems shifted by (k - 1) s, so these first cycles make
@@ -127,8 +128,11 @@ def node_runs(job: NodeJob) -> NodeRuns:
         fold[k] = 0 in tr.fold_slips
         trace[k] = _resampled(tr, ey[k], job.samples) / fx[k]
         computed[k] = True
-        if t > 1 and cm[k] < t:  # the last stem was never touched: rows of cm[k] or more stems are this one
-            saturated = int(cm[k])
+        # stems touched: the chain's, and those the bar itself reached before the slip (the upright
+        # stem j stands (j - 1) s ahead of the first)
+        touched = max(int(cm[k]), min(t, 1 + int(np.floor(ey[k] / job.spacing))))
+        if t > 1 and touched < t:  # the last stem was never touched: rows of `touched` or more are this one
+            saturated = touched
             for arr in (fx, f, py, ey, u, cm, fold, trace):
                 arr[saturated - 1 :] = arr[k]
             computed[saturated - 1 :] = True
@@ -174,13 +178,58 @@ def run_nodes(
         for h in height_ratios
         for s in spacing_ratios
     ]
-    order = sorted(range(len(items)), key=lambda k: (items[k].height + 2.0 * np.log10(items[k].spacing), k))
+    run = [k for k, it in enumerate(items) if is_run_node(it.height, it.spacing)]
+    order = sorted(run, key=lambda k: (items[k].height + 2.0 * np.log10(items[k].spacing), k))
     ordered = [items[k] for k in order]
     done = mapper(runner, ordered) if mapper is not None else map_runs(runner, ordered, jobs)
     out: list[NodeRuns | None] = [None] * len(items)
     for k, r in zip(order, done, strict=True):
         out[k] = r
+    n_s = len(spacing_ratios)
+    for i in range(len(height_ratios)):
+        row = out[i * n_s : (i + 1) * n_s]
+        if any(r is None for r in row):
+            out[i * n_s : (i + 1) * n_s] = _fill_in_s(row, np.asarray(spacing_ratios, float))
     return [r for r in out if r is not None]
+
+
+def is_run_node(height: float, spacing: float) -> bool:
+    """True where the table's node is run; False: filled along its h/l row (`_fill_in_s`)."""
+    coarse = bool(np.isclose(COARSE_SPACING_RATIOS, spacing, rtol=1e-9, atol=0).any())
+    return coarse or height >= FINE_FROM_HEIGHT - 1e-9
+
+
+def _fill_in_s(row: list[NodeRuns | None], spacing_ratios: Array) -> list[NodeRuns | None]:
+    """The row's nodes not run, from its run nodes: PCHIP in ln s/l of the logs of the peaks and
+    travels, and of the normalized traces; the chain lengths and `saturated` the larger of the two
+    run nodes around (as exact mode takes the chain over a cell), folded if either folded."""
+    have = [j for j, r in enumerate(row) if r is not None]
+    xs = np.log(spacing_ratios[have])
+    runs = [row[j] for j in have]
+    assert all(r is not None for r in runs)
+
+    def along(name: str, log: bool) -> Array:
+        v = np.stack([getattr(r, name) for r in runs]).astype(float)
+        v = np.log(v) if log else v
+        with np.errstate(invalid="ignore"):
+            return PchipInterpolator(xs, v, axis=0)(np.log(spacing_ratios))
+
+    logs = {name: along(name, True) for name in ("fx_peak", "f_peak", "peak_y", "end_y")}
+    trace = along("trace", False)
+    out = list(row)
+    for j, r in enumerate(row):
+        if r is not None:
+            continue
+        hi = int(np.searchsorted(have, j))
+        a, b = runs[hi - 1], runs[hi]
+        assert a is not None and b is not None
+        out[j] = NodeRuns(
+            np.exp(logs["fx_peak"][j]), np.exp(logs["f_peak"][j]), np.exp(logs["peak_y"][j]),
+            np.exp(logs["end_y"][j]), np.maximum(a.in_contact, b.in_contact),
+            np.maximum(a.chain_max, b.chain_max), a.folded | b.folded, trace[j],
+            max(a.saturated, b.saturated), 0.0, np.zeros(a.fx_peak.size, dtype=bool),
+        )  # fmt: skip
+    return out
 
 
 def lone_run(height: float) -> tuple[float, float, float]:
@@ -243,14 +292,24 @@ def run_radius_nodes(
     return out.reshape(len(height_ratios), len(spacing_ratios), len(rs))
 
 
-# the shipped table's nodes: h/l 0.45..0.95 in steps of 0.05; s/l 0.01..0.3 log-spaced (x1.76), then
-# towards the lone-stem limit (s/l >= 1: stems of length l cannot reach the next one)
+# the shipped table's nodes: h/l 0.45..0.95 in steps of 0.05; s/l 0.01..0.055 log-spaced (x1.76), from
+# 0.055 to 0.3 four times as dense (x1.073), then towards the lone-stem limit (s/l >= 1: stems of length
+# l cannot reach the next one). Why so dense from 0.055: the peak has a kink in s/l (and h/l) wherever
+# the chain at the peak loses a stem, near (u - 1) s/l = sqrt(1 - (h/l)^2); ln(peak) jumps in slope
+# there by 0.2 (u 6 -> 5) to 0.6 (u 3 -> 2) per unit ln s/l, so a cell of width w holding a kink is off
+# by up to slope jump * w / 4 (measured: 1.9 % on the validation grid at x1.33)
 TABLE_HEIGHT_RATIOS: Array = np.round(np.linspace(0.45, 0.95, 11), 4)
 _LOG_SPACINGS = np.geomspace(0.01, 0.3, 7)
-# and a node between each pair from 0.055 to 0.3, where the chain of short rows ends (measured: up to
-# 3.5 % off-node error on the validation grid without them)
 TABLE_SPACING_RATIOS: Array = np.sort(np.concatenate([
+    _LOG_SPACINGS[:3], np.geomspace(_LOG_SPACINGS[3], 0.3, 25), np.geomspace(0.3, 0.45, 7)[1:], [0.7, 1.0]]))
+# (the nodes from 0.3 to 0.45 only support the interpolation below 0.3: exact mode reads the rows of
+# deeper bars at larger s/l, see exact_table). The fine spacings are run from h/l 0.65 up (bars
+# shallow enough that the front stem slips rather than folds, where the kinks are large); below, a
+# row's nodes between the coarse ones (x1.33 from 0.055) are filled from its run nodes along ln s/l
+# (`_fill_in_s`: what the row's PCHIP gives there; measured within 0.22 % of 4 such nodes run)
+COARSE_SPACING_RATIOS: Array = np.sort(np.concatenate([
     _LOG_SPACINGS, np.sqrt(_LOG_SPACINGS[3:-1] * _LOG_SPACINGS[4:]), [0.45, 0.7, 1.0]]))
+FINE_FROM_HEIGHT = 0.65
 # lone stems on a fine h/l grid (every fourth node is a table node): the table interpolates the peaks
 # and slip travels relative to the lone stem's at the same h/l, which carries most of their change
 LONE_HEIGHT_RATIOS: Array = np.round(np.linspace(0.45, 0.95, 41), 5)

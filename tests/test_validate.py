@@ -76,6 +76,7 @@ def test_shipped_grid_and_table_are_what_the_current_code_computes() -> None:
     # a table node (h/l 0.85, s/l 0.17, 3 stems), rerun with the table's run settings
     from stemflex.solver.table_build import MAX_STEP
 
-    i, j, t = 8, 5, 3
+    i, j, t = 8, int(np.argmin(np.abs(table.spacing_ratios - 0.17))), 3
+    assert table.height_ratios[i] == 0.85 and table.spacing_ratios[j] == pytest.approx(0.1702, abs=1e-4)
     tr = run_row(table.height_ratios[i], table.spacing_ratios[j], t, first_only=True, max_step=MAX_STEP)
     assert table.fx_peak_hat[i, j, t - 1] == pytest.approx(tr.peak_fx[0], rel=1e-9)
