@@ -22,8 +22,8 @@ from stemflex.solver.hifi_row import run_row, simulate_row
 from stemflex.solver.parallel import map_runs
 from stemflex.solver.trace_fit import fit_trace, hifi_unit_curve
 
-# cell centres of the table (h/l, s/l, stems): deep to shallow bars, dense to sparse rows, short rows
-# below their chain and rows of 12 stems; the Fig. 9 row of the paper last
+# cell centres of the former 13-spacing table (h/l, s/l, stems), off every node: deep to shallow
+# bars, dense to sparse rows, short rows below their chain and rows of 12 stems; the Fig. 9 row last
 TABLE_POINTS = (
     (0.475, 0.0133, 2), (0.525, 0.0234, 5), (0.575, 0.0412, 12), (0.625, 0.0727, 3), (0.675, 0.128, 7),
     (0.725, 0.226, 12), (0.775, 0.0133, 9), (0.825, 0.0412, 4), (0.875, 0.0727, 12), (0.925, 0.128, 1),

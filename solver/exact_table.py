@@ -2,9 +2,12 @@
 
 Why: the reference (`hifi_row`) takes seconds per configuration; for a fixed geometry its peak force
 scales exactly with EI / l^2, so Fx_peak * l^2 / EI = fx_hat(h/l, s/l, t) tabulated once gives
-EI = Fx_peak * l^2 / fx_hat for any l and EI. Interpolation is monotone cubic (PCHIP) in ln s/l, then
-in h/l, on ln fx_hat (the sequence scipy's RegularGridInterpolator uses, evaluated for all points at
-once, see `_pchip_2d`); t is not interpolated (rows of t = 1..max_stems stems are table slices).
+EI = Fx_peak * l^2 / fx_hat for any l and EI. Interpolation is monotone cubic (PCHIP) in ln s/l along
+each h/l row, then in h/l, on ln fx_hat relative to the lone stem's, for all points at once
+(`_pchip_sheared`); each row is read at the point's s/l scaled by the row's chain reach
+sqrt(1 - (h/l)^2) over the point's: the peak has a kink wherever the chain at the peak loses a stem,
+near (u - 1) s/l = that reach, and rows read at one s/l would interpolate across those kinks in h/l.
+t is not interpolated (rows of t = 1..max_stems stems are table slices).
 Rows longer than max_stems take the max_stems slice where every surrounding node saturated (its
 longest run never touched its last stem, `table_build`); s/l beyond the last node (1.0) is the lone
 stem's limit (a stem of length l cannot reach the next one). A round bar multiplies the peak by a
@@ -62,6 +65,47 @@ def _pchip_2d(xa: Array, rows: PchipInterpolator, a: Array, b: Array, chunk: int
 def _cell_corners(axis: Array, v: Array) -> NDArray[np.intp]:
     """Index of the upper node of the cell holding each value (1..len - 1)."""
     return np.clip(np.searchsorted(axis, v), 1, axis.size - 1)
+
+
+def chain_reach(height_ratio: ArrayLike) -> Array:
+    """sqrt(1 - (h/l)^2): how far ahead (/ l) the chain at the peak reaches, measured: the chain loses
+    its u-th stem where (u - 1) s/l is close to it (0.94-1.03 of it at h/l 0.7-0.9, u 2..8)."""
+    h = np.asarray(height_ratio, float)
+    return np.asarray(np.sqrt(np.clip(1.0 - h * h, 1e-6, None)), float)
+
+
+def sheared_spacings(height_ratios: Array, spacing_ratios: Array, h: Array, s: Array) -> Array:
+    """(n_h, m): the s/l at which each table row is read for the points (h, s): the point's s/l
+    scaled by the ratio of the rows' chain reach to its own (so the row values interpolated along
+    h/l belong to the same chain length), kept inside the rows' s/l range; s/l at or past the last
+    node (the lone stem) stays there."""
+    q = s / chain_reach(h)
+    si = np.clip(q[None, :] * chain_reach(height_ratios)[:, None], spacing_ratios[0], spacing_ratios[-1])
+    return np.where(s[None, :] >= spacing_ratios[-1], spacing_ratios[-1], si)
+
+
+def _rows_at(rows: PchipInterpolator, b: Array) -> Array:
+    """(n_rows, m): row i of `rows` (PCHIP along b of every row, axis 1) at b[i] (n_rows, m)."""
+    x, c = rows.x, rows.c  # c: (4, len(x) - 1, n_rows)
+    j = np.clip(np.searchsorted(x, b) - 1, 0, x.size - 2)
+    t = b - x[j]
+    r = np.arange(b.shape[0])[:, None]
+    return np.asarray(((c[0, j, r] * t + c[1, j, r]) * t + c[2, j, r]) * t + c[3, j, r], float)
+
+
+def _pchip_sheared(xa: Array, rows: PchipInterpolator, a: Array, b: Array, chunk: int = 4096) -> Array:
+    """PCHIP along a (h/l) through the rows' values, each row read at its own b (n_rows, m: ln s/l
+    from `sheared_spacings`), point by point (the second pass of `_pchip_2d`)."""
+    out = np.empty(a.size)
+    for lo in range(0, a.size, chunk):
+        sl = slice(lo, lo + chunk)
+        cols = _rows_at(rows, b[:, sl])  # (len(xa), m)
+        c = PchipInterpolator(xa, cols, axis=0).c
+        i = np.clip(np.searchsorted(xa, a[sl]) - 1, 0, xa.size - 2)
+        t = a[sl] - xa[i]
+        k = np.arange(t.size)
+        out[sl] = ((c[0, i, k] * t + c[1, i, k]) * t + c[2, i, k]) * t + c[3, i, k]
+    return out
 
 
 @dataclass(frozen=True)
@@ -170,9 +214,7 @@ class ExactTable:
         h, s, t = np.asarray(height_ratio, float), np.asarray(spacing_ratio, float), np.asarray(beams)
         hs, ss = self.height_ratios, self.spacing_ratios
         inside = (h >= hs[0]) & (h <= hs[-1]) & (s >= ss[0])
-        sc = np.minimum(s, ss[-1])
-        ih, js = _cell_corners(hs, np.where(inside, h, hs[0])), _cell_corners(ss, np.where(inside, sc, ss[0]))
-        corners = [(ih - a, js - b) for a in (0, 1) for b in (0, 1)]
+        corners = self._corners(np.where(inside, h, hs[0]), np.where(inside, s, ss[0]))
         sat = np.maximum.reduce([self.saturated[c] for c in corners])
         long_row = (t <= 0) | (t > self.max_stems)
         k = np.where(long_row, self.max_stems, t).astype(np.int64) - 1
@@ -183,6 +225,19 @@ class ExactTable:
         reason = np.where(~inside, 1, np.where(long_row & (sat > self.max_stems), 2, np.where(~fin, 3, 0)))
         reason = np.where((reason == 0) & gap, 5, reason)
         return np.where(reason == 0, k, -1), reason
+
+    def _corners(self, h: Array, s: Array) -> list[tuple[NDArray[np.intp], NDArray[np.intp]]]:
+        """The 4 nodes around each point: the two rows around h/l, each at the s/l cell holding the
+        point's sheared s/l on that row (`sheared_spacings`)."""
+        hs, ss = self.height_ratios, self.spacing_ratios
+        ih = _cell_corners(hs, h)
+        si = sheared_spacings(hs, ss, h, s)
+        cols = np.arange(h.size)
+        out = []
+        for a in (0, 1):
+            js = _cell_corners(ss, si[ih - a, cols])
+            out += [(ih - a, js - b) for b in (0, 1)]
+        return out
 
     def peaks_hat(
         self, height_ratio: ArrayLike, spacing_ratio: ArrayLike, beams: ArrayLike = 0
@@ -196,17 +251,15 @@ class ExactTable:
         fx = np.full(h.shape, np.nan)
         f = np.full(h.shape, np.nan)
         u = np.zeros(h.shape, dtype=np.int64)
-        sc = np.log(np.minimum(s, self.spacing_ratios[-1]))
         lone = self.lone_log(h)
         for kk in np.unique(k[k >= 0]):
             sel = k == kk
             rows_fx, rows_f = self._rows[kk]
-            fx[sel] = np.exp(lone[0, sel] + _pchip_2d(self.height_ratios, rows_fx, h[sel], sc[sel]))
-            f[sel] = np.exp(lone[1, sel] + _pchip_2d(self.height_ratios, rows_f, h[sel], sc[sel]))
-            # the chain length: the largest of the surrounding cell's nodes
-            ih = _cell_corners(self.height_ratios, h[sel])
-            js = _cell_corners(self.spacing_ratios, np.exp(sc[sel]))
-            u[sel] = np.maximum.reduce([self.in_contact[ih - a, js - b, kk] for a in (0, 1) for b in (0, 1)])
+            ls = np.log(sheared_spacings(self.height_ratios, self.spacing_ratios, h[sel], s[sel]))
+            fx[sel] = np.exp(lone[0, sel] + _pchip_sheared(self.height_ratios, rows_fx, h[sel], ls))
+            f[sel] = np.exp(lone[1, sel] + _pchip_sheared(self.height_ratios, rows_f, h[sel], ls))
+            # the chain length: the largest of the surrounding nodes
+            u[sel] = np.maximum.reduce([self.in_contact[i, j, kk] for i, j in self._corners(h[sel], s[sel])])
         return fx, f, u
 
     @classmethod

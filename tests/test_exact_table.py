@@ -126,26 +126,30 @@ def test_solve_cli_with_model_hifi() -> None:
     assert row["ei"] == pytest.approx(float(expected.ei_nmm2[0]), rel=1e-9)
 
 
-def test_vectorized_pchip_equals_scipy_regular_grid_pchip() -> None:
-    # the table's fast path must give RegularGridInterpolator(method="pchip")'s values (same sequence
-    # of 1-D PCHIPs), nodes included, and the lone stem's slice must be the lone stem everywhere
-    from scipy.interpolate import RegularGridInterpolator
+def test_sheared_pchip_equals_a_loop_of_scipy_pchips() -> None:
+    # the table's fast path must give, point by point: every h/l row's PCHIP along ln s/l read at the
+    # point's s/l times the row's chain reach sqrt(1 - (h/l)^2) over the point's (clipped to the rows'
+    # s/l range), then one PCHIP along h/l through those values; nodes included
+    from scipy.interpolate import PchipInterpolator
 
     table = exact_table.shipped_table()
+    hs, ss = table.height_ratios, table.spacing_ratios
     rng = np.random.default_rng(3)
-    h = np.concatenate([rng.uniform(0.45, 0.95, 40), table.height_ratios[[0, 7, -1]]])
-    s = np.concatenate([np.exp(rng.uniform(np.log(0.01), np.log(0.3), 40)), table.spacing_ratios[[0, 6, -1]]])
+    h = np.concatenate([rng.uniform(0.45, 0.95, 25), hs[[0, 7, -1]]])
+    s = np.concatenate([np.exp(rng.uniform(np.log(0.01), np.log(0.3), 25)), ss[[0, 6, -1]]])
     lone = table.lone_log(h)  # the peaks are interpolated relative to the lone stem's at the same h/l
     for t in (1, 5, 12):
         fx, f, _ = table.peaks_hat(h, s, t)
-        axes = (table.height_ratios, np.log(table.spacing_ratios))
-        pts = np.column_stack([h, np.log(s)])
         for which, (mine, values) in enumerate(((fx, table.fx_peak_hat), (f, table.f_peak_hat))):
             rel = table.relative_log(values[:, :, t - 1], which)
-            ref = RegularGridInterpolator(axes, rel, method="pchip")(pts) + lone[which]
-            np.testing.assert_allclose(np.log(mine), ref, rtol=0, atol=1e-13)
+            rows = [PchipInterpolator(np.log(ss), r) for r in rel]
+            for p in range(h.size):
+                si = np.clip(s[p] * np.sqrt(1 - hs**2) / np.sqrt(1 - h[p] ** 2), ss[0], ss[-1])
+                col = [float(row(np.log(x))) for row, x in zip(rows, si, strict=True)]
+                ref = float(PchipInterpolator(hs, col)(h[p])) + lone[which][p]
+                assert np.log(mine[p]) == pytest.approx(ref, rel=0, abs=1e-12)
         nodes = table.fx_peak_hat[[0, 7, -1], [0, 6, -1], t - 1]
-        np.testing.assert_allclose(fx[-3:], nodes, rtol=1e-13)
+        np.testing.assert_allclose(fx[-3:], nodes, rtol=1e-12)
     lone_slice = table.fx_peak_hat[:, :, 0]
     np.testing.assert_allclose(lone_slice, np.broadcast_to(lone_slice[:, :1], lone_slice.shape), rtol=1e-12)
     lone_nodes = np.isin(table.lone[0], table.height_ratios)

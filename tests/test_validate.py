@@ -54,10 +54,11 @@ def test_validate_cli_json_and_png(tmp_path: Path) -> None:
     models = rep["models"]
     for name in ("prbm/beam_i", "prbm/beam_next", "prbm/mean", "prbm/beam_i@slip", "hifi"):
         assert models[name]["runs"] == 100, name
-    # exact mode on the wide table (h/l 0.45-0.95, s/l 0.01-0.3, 1-12 stems): 94 of the 100 grid runs
-    # within 1 % (its target), the worst 1.86 % between nodes at h/l 0.67-0.88, s/l 0.11-0.22
-    # (docs/hifi.md); this bounds it at 2 % and the mean at 0.5 % so that a worse table fails
-    assert models["hifi"]["max_abs_pct"] < 2.0 and models["hifi"]["mean_abs_pct"] < 0.5
+    # exact mode on the wide table (h/l 0.45-0.95, s/l 0.01-0.3, 1-12 stems), against the 100 shipped
+    # reference runs (all off the table's nodes, run directly, not from the table): every one within
+    # 1 %, its target (measured: max 0.88 %, mean 0.17 %, docs/hifi.md); the mean bound catches a
+    # table that got worse everywhere while staying under the max
+    assert models["hifi"]["max_abs_pct"] < 1.0 and models["hifi"]["mean_abs_pct"] < 0.25
     # the closed form describes the slip state: fed that force it is far closer than fed the peak
     assert models["prbm/beam_i@slip"]["mean_abs_pct"] < models["prbm/beam_i"]["mean_abs_pct"]
 
