@@ -292,13 +292,16 @@ def run_radius_nodes(
     return out.reshape(len(height_ratios), len(spacing_ratios), len(rs))
 
 
-# the shipped table's nodes: h/l 0.45..0.95 in steps of 0.05; s/l 0.01..0.055 log-spaced (x1.76), from
-# 0.055 to 0.3 four times as dense (x1.073), then towards the lone-stem limit (s/l >= 1: stems of length
-# l cannot reach the next one). Why so dense from 0.055: the peak has a kink in s/l (and h/l) wherever
-# the chain at the peak loses a stem, near (u - 1) s/l = sqrt(1 - (h/l)^2); ln(peak) jumps in slope
-# there by 0.2 (u 6 -> 5) to 0.6 (u 3 -> 2) per unit ln s/l, so a cell of width w holding a kink is off
-# by up to slope jump * w / 4 (measured: 1.9 % on the validation grid at x1.33)
-TABLE_HEIGHT_RATIOS: Array = np.round(np.linspace(0.45, 0.95, 11), 4)
+# the shipped table's nodes: h/l 0.45..0.95 in steps of 0.05, of 0.025 from 0.85 (where the chain's
+# reach below changes fastest with h/l, so the rows read at it lie far apart in s/l); s/l 0.01..0.055
+# log-spaced (x1.76), from 0.055 to 0.3 four times as dense (x1.073), then towards the lone-stem limit
+# (s/l >= 1: stems of length l cannot reach the next one). Why so dense from 0.055: the peak has a kink
+# in s/l (and h/l) wherever the chain at the peak loses a stem, near (u - 1) s/l = sqrt(1 - (h/l)^2);
+# ln(peak) jumps in slope there by 0.2 (u 6 -> 5) to 0.6 (u 3 -> 2) per unit ln s/l, so a cell of
+# width w holding a kink is off by up to slope jump * w / 4 (measured: 1.9 % on the validation grid at
+# x1.33)
+TABLE_HEIGHT_RATIOS: Array = np.round(np.concatenate([np.linspace(0.45, 0.85, 9), [0.875, 0.9, 0.925, 0.95]]),
+                                      4)  # fmt: skip
 _LOG_SPACINGS = np.geomspace(0.01, 0.3, 7)
 TABLE_SPACING_RATIOS: Array = np.sort(np.concatenate([
     _LOG_SPACINGS[:3], np.geomspace(_LOG_SPACINGS[3], 0.3, 25), np.geomspace(0.3, 0.45, 7)[1:], [0.7, 1.0]]))

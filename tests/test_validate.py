@@ -56,7 +56,7 @@ def test_validate_cli_json_and_png(tmp_path: Path) -> None:
         assert models[name]["runs"] == 100, name
     # exact mode on the wide table (h/l 0.45-0.95, s/l 0.01-0.3, 1-12 stems), against the 100 shipped
     # reference runs (all off the table's nodes, run directly, not from the table): every one within
-    # 1 %, its target (measured: max 0.88 %, mean 0.17 %, docs/hifi.md); the mean bound catches a
+    # 1 %, its target (measured: max 0.83 %, mean 0.14 %, docs/hifi.md); the mean bound catches a
     # table that got worse everywhere while staying under the max
     assert models["hifi"]["max_abs_pct"] < 1.0 and models["hifi"]["mean_abs_pct"] < 0.25
     # the closed form describes the slip state: fed that force it is far closer than fed the peak
