@@ -14,8 +14,8 @@ force exact mode is fed):
   phases of the sample grid at 0.2 mm, as tests/test_stem_cycles.py samples them: half a sample of
   a saw-tooth's steep flank);
 - the table's: exact mode fed the reference's own maxima is off the reference's EI by its
-  interpolation between nodes (-0.96 ... +0.74 % at these 12 geometries, computed here; up to
-  1.86 % elsewhere on the validation grid, docs/hifi.md). Both 1 % when the table's nodes are.
+  interpolation between nodes (computed here; within 0.83 % on the validation grid, docs/hifi.md).
+Together: exact-mode EI within 1 % of the reference's EI (the issue's target), asserted too.
 """
 
 from __future__ import annotations
@@ -68,6 +68,8 @@ def test_every_stem_and_exact_mode_ei_within_one_percent(session) -> None:
         table_ei = _exact_ei_of_the_true_maxima(p)
         # within 1 % of the table's own answer, so within (1 + 1 %) (1 + its error) of the reference
         assert abs(ei / table_ei - 1) <= READER_TOLERANCE, (p.name, ei, table_ei, p.ei_nmm2)
+        # and, reader and table together, within the issue's 1 % of the reference's own EI
+        assert abs(ei / p.ei_nmm2 - 1) <= 0.01, (p.name, ei, table_ei, p.ei_nmm2)
         assert row["fit_residual"] == ""  # no whole-trace fit with the peaks estimator
 
 
