@@ -24,10 +24,10 @@ from importlib import resources
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import PchipInterpolator
 from stemflex.solver.bar_radius import bar_radius_array, widen
 from stemflex.solver.errors import ERROR_MODES, check_inputs, raise_first
 from stemflex.solver.flags import Flag
+from stemflex.solver.pchip import PchipInterpolator
 from stemflex.solver.result import SolveResult
 
 Array = NDArray[np.float64]
