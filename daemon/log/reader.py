@@ -17,12 +17,14 @@ import fnmatch
 import json
 import mmap
 import struct
+import zlib
 from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
 from typing import Any
 
+import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Metadata, Schema
@@ -397,10 +399,30 @@ def _has_footer(buf: mmap.mmap, size: int) -> bool:
 
 
 def _chunk_records(buf: mmap.mmap, start: int, end: int) -> bytes:
-    """The chunk's uncompressed records (the mcap package parses and decompresses the chunk and
-    checks its CRC); raises on bad framing, compression, size or CRC."""
-    if _CHUNK_HEAD.unpack_from(buf, start)[4] > _MAX_COMPRESSION_NAME:  # garbage: do not read it
+    """The chunk's uncompressed records; raises on bad framing, compression, size or CRC.
+
+    A zstd chunk (what the writer makes) is read in place: decompressed straight from the mapped
+    file, its size and CRC checked (the zstd frames carry no checksum of their own, so the CRC is
+    what finds a damaged chunk that still decompresses). Anything else, and any chunk that fails a
+    check, goes through the mcap package's reader, whose error is the one reported."""
+    _t0, _t1, usize, crc, clen = _CHUNK_HEAD.unpack_from(buf, start)
+    if clen > _MAX_COMPRESSION_NAME:  # garbage: do not read it
         raise ValueError("compression name too long")
+    at = start + _CHUNK_HEAD.size + clen
+    if buf[at - clen : at] == b"zstd" and at + 8 <= end and at + 8 + _U64.unpack_from(buf, at)[0] == end:
+        try:
+            with memoryview(buf) as view, view[at + 8 : end] as data:
+                out = zstandard.decompress(data, usize)
+        except zstandard.ZstdError:
+            out = None
+        if out is not None and len(out) == usize and (crc == 0 or zlib.crc32(out) == crc):
+            return out
+    return _checked_chunk_records(buf, start, end)
+
+
+def _checked_chunk_records(buf: mmap.mmap, start: int, end: int) -> bytes:
+    """The chunk's records as the mcap package reads them (it parses and decompresses the chunk and
+    checks its CRC); raises on bad framing, compression, size or CRC."""
     body = ReadDataStream(BytesIO(buf[start:end]))
     chunk = Chunk.read(body)
     if body.count != end - start:
