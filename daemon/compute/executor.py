@@ -5,8 +5,9 @@
 be picklable (a module-level function), and on a cluster every worker must have stemflex installed
 and see the files the items name (a shared file system). The local pool uses spawned processes (no
 fork of a process with threads), started once and reused for every item, so each process pays its
-imports once. On a cluster, a worker that dies mid-job has its jobs rerun elsewhere by the
-scheduler; each item's result is still delivered exactly once.
+imports once; this process takes items too, so ``jobs`` processes cost ``jobs - 1`` start-ups. On a
+cluster, a worker that dies mid-job has its jobs rerun elsewhere by the scheduler; each item's
+result is still delivered exactly once.
 
 Replay (``stemflex replay``) and the reference grids (``stemflex validate --recompute``) run on it.
 """
@@ -78,18 +79,43 @@ def map_ordered(
 def _in_pool(
     fn: Callable[[T], R], items: list[T], workers: int, env: Mapping[str, str]
 ) -> Iterator[tuple[int, R]]:
+    """``workers - 1`` spawned processes and this one: this process takes the next item itself
+    whenever none of theirs has finished (it has paid its imports already, a spawned worker pays
+    them again), and keeps two items queued per worker so that none waits for it."""
     import multiprocessing
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 
     ctx = multiprocessing.get_context("spawn")
-    with _environment(env), ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-        futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
-        pending = set(futures)
+    with _environment(env), ProcessPoolExecutor(workers - 1, mp_context=ctx) as pool:
+        futures: dict[Future[R], int] = {}
+        pending: set[Future[R]] = set()
+        todo = iter(range(len(items)))
+
+        def refill() -> None:
+            while len(pending) < 2 * (workers - 1):
+                i = next(todo, None)
+                if i is None:
+                    return
+                f = pool.submit(fn, items[i])
+                futures[f] = i
+                pending.add(f)
+
         try:
+            refill()
             while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                done = {f for f in pending if f.done()}
+                if not done:
+                    i = next(todo, None)
+                    if i is not None:  # nothing of theirs to hand on: do one here
+                        yield i, fn(items[i])
+                        continue
+                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                pending -= done
                 for f in sorted(done, key=futures.__getitem__):
                     yield futures[f], f.result()
+                refill()
+            for i in todo:  # the workers' items are all done (or there are none): the rest here
+                yield i, fn(items[i])
         finally:
             for f in pending:
                 f.cancel()
