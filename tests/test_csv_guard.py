@@ -69,20 +69,28 @@ def _plot_row(plot_id: str, start_s: int) -> PlotRow:
 
 
 class _Writer:
+    """The sink's view of the log writer: its current file, and flushes counted."""
+
     current_path = Path("stemflex-x.mcap")
+    flushes = 0
+
+    def flush(self) -> None:
+        self.flushes += 1
 
 
 def test_a_row_that_cannot_be_written_is_set_aside_and_never_blocks_the_next(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     plots = PlotsCsv(tmp_path / "plots.csv")
-    sink = LiveSink(_Writer(), plots)  # type: ignore[arg-type]
+    writer = _Writer()
+    sink = LiveSink(writer, plots)  # type: ignore[arg-type]
     with caplog.at_level(logging.ERROR):
         sink.plot_finished(_plot_row("bad\ud800", 0))  # UTF-8 cannot hold it
         sink.plot_finished(_plot_row("P2", 60))
         sink.plot_finished(_plot_row("P3", 120))
     assert [r["plot_id"] for r in read_rows(tmp_path / "plots.csv")] == ["P2", "P3"]
     assert sink.rows_pending == [] and sink.rows_written == 2 and sink.rows_rejected == 1
+    assert writer.flushes == 3  # each plot's log flushed before its row
     assert "bad\\ud800" in (sink.rejected_error or "")
     assert "cannot be written" in caplog.text and "bad\\ud800" in caplog.text
 
