@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from source_records import take
 from stemflex.config.sources import CAN_ENCODER_COUNTS_PER_MM, can_settings, profile_calibration
 from stemflex.drivers.chain import SignalChain
 from stemflex.drivers.emulators import PlayerConfig, PlotRun, Trace
@@ -27,17 +28,6 @@ def _drain(src, seconds: float, until_quiet: bool = False) -> list:
             out.append(r)
         elif until_quiet:
             break
-    return out
-
-
-def _take(src, n: int, timeout_s: float = 60.0) -> list:
-    """The next ``n`` records (a count, not a time window; the timeout bounds a hung test)."""
-    out, end = [], time.monotonic() + timeout_s
-    while len(out) < n:
-        assert time.monotonic() < end, f"{len(out)} of {n} records within {timeout_s} s"
-        r = src.recv(0.05)
-        if r is not None:
-            out.append(r)
     return out
 
 
@@ -165,7 +155,7 @@ def test_receive_filters_reach_python_can():
         emu = VirtualCanEmulator([Trace.ramp()], PlayerConfig(rate_hz=200), channel="filter-test")
         emu.start()
         try:
-            records = _take(src, 41)
+            records = take(src, 41)
         finally:
             emu.stop()
     assert {r.can_id for r in records} == {0x101}  # encoder frames filtered out
@@ -177,9 +167,9 @@ def test_garbage_text_from_an_slcan_adapter_is_counted_not_fatal():
     settings = can_settings(path)
     try:
         with make_source(settings) as src:
-            _take(src, 11)
+            take(src, 11)
             emu.write(b"tZZZ8\r" + b"t1018XYZ\r" + b"t1\r")  # lines python-can's slcan cannot parse
-            records = _take(src, 21)  # the frames after those lines
+            records = take(src, 21)  # the frames after those lines
             assert src.bus_errors == 3
             # (non-UTF-8 bytes make python-can report a read error: the source is then lost and reopened)
     finally:

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+from source_records import take
 from stemflex.config.sources import CalibrationSettings, socem_settings
 from stemflex.drivers.chain import SignalChain
 from stemflex.drivers.emulators import PlayerConfig, PlotRun, Trace
@@ -19,17 +20,6 @@ IN = 25.4
 def _collect(src, seconds: float) -> list:
     out, end = [], time.monotonic() + seconds
     while time.monotonic() < end:
-        r = src.recv(0.05)
-        if r is not None:
-            out.append(r)
-    return out
-
-
-def _take(src, n: int, timeout_s: float = 60.0) -> list:
-    """The next ``n`` records (a count, not a time window; the timeout bounds a hung test)."""
-    out, end = [], time.monotonic() + timeout_s
-    while len(out) < n:
-        assert time.monotonic() < end, f"{len(out)} of {n} records within {timeout_s} s"
         r = src.recv(0.05)
         if r is not None:
             out.append(r)
@@ -164,7 +154,7 @@ def test_unplug_raises_source_lost_and_the_same_path_comes_back():
     src = make_source(settings)
     try:
         src.open()
-        assert _take(src, 1)
+        assert take(src, 1)
         emu.unplug()
         with pytest.raises(SourceLost):
             for _ in range(100):
@@ -174,7 +164,7 @@ def test_unplug_raises_source_lost_and_the_same_path_comes_back():
             src.open()  # the port is gone
         emu.replug()
         src.open()
-        records = _take(src, 21)  # the replugged device streams again (a hung one fails the take)
+        records = take(src, 21)  # the replugged device streams again (a hung one fails the take)
         assert all(r.data == b"Started!" or r.data.count(b"|") == 2 for r in records)
         src.close()
     finally:
