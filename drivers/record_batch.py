@@ -96,21 +96,30 @@ class RecordBatch:
         h = head.view(HEADER_DTYPE)[:, 0] if head.size else np.zeros(0, HEADER_DTYPE)
         length = h["length"].astype(np.int64)
         ok &= (length == sizes - HEADER_BYTES) & np.isin(h["kind"], list(_KINDS))
-        h = h[ok]
-        batch = cls(
+        batch = cls._of_headers(names, np.asarray(source, np.intp)[ok], h[ok], offsets[ok] + HEADER_BYTES,
+                                length[ok], buffer)  # fmt: skip
+        return batch, ~ok
+
+    @classmethod
+    def _of_headers(
+        cls, names: tuple[str, ...], source: np.ndarray, h: np.ndarray, data_start: np.ndarray,
+        length: np.ndarray, buffer: bytes | memoryview, stride: int = 0,
+    ) -> RecordBatch:  # fmt: skip
+        """The batch of the accepted records' header fields ``h`` (HEADER_DTYPE names, any layout)."""
+        return cls(
             names,
-            np.asarray(source, np.intp)[ok],
+            source,
             h["kind"].copy(),
             h["host_mono_ns"].astype(np.int64),
             h["host_wall_ns"].astype(np.int64),
             h["can_id"].astype(np.int64),
             h["dlc"].astype(np.int64),
             h["flags"].astype(np.int64),
-            offsets[ok] + HEADER_BYTES,
-            length[ok],
+            data_start,
+            length,
             buffer,
+            stride,
         )
-        return batch, ~ok
 
     @classmethod
     def _back_to_back(
@@ -132,20 +141,8 @@ class RecordBatch:
         every = bool(ok.all())
         if not every:
             h, starts = h[ok], starts[ok]
-        batch = cls(
-            names,
-            np.asarray(source, np.intp)[ok],
-            h["kind"].copy(),
-            h["host_mono_ns"].astype(np.int64),
-            h["host_wall_ns"].astype(np.int64),
-            h["can_id"].astype(np.int64),
-            h["dlc"].astype(np.int64),
-            h["flags"].astype(np.int64),
-            starts,
-            length[ok],
-            buffer,
-            size if every else 0,
-        )
+        batch = cls._of_headers(names, np.asarray(source, np.intp)[ok], h, starts, length[ok], buffer,
+                                size if every else 0)  # fmt: skip
         return batch, ~ok
 
     def record(self, i: int) -> RawRecord:
