@@ -51,6 +51,45 @@ class ReferenceTrace:
         rng = np.random.default_rng(seed)
         return x, tr.force_at(x) + rng.normal(0.0, noise_n, x.size)
 
+    def lengthened(self, stems: int) -> ReferenceTrace:
+        """The same row with ``stems`` stems: its third cycle repeated. Where the chain saturates
+        (u stems in contact at the peak, u + 1 < t - 2) every cycle between the first and the last few
+        is the same, bit for bit in the reference's own run: stems beyond the chain do not change the
+        front stem's cycle. Raises where cycles 2 and 3 differ (the chain not saturated)."""
+        extra = stems - self.stems
+        s = self.spacing_mm
+        after = [int(np.nonzero(np.abs(self.x_mm - xs) <= 1e-9)[0][-1]) for xs in self.slip_x_mm]
+        i1, i2, i3 = after[0], after[1], after[2]  # the states just after slips 1, 2 and 3
+        if extra < 0 or not (
+            i3 - i2 == i2 - i1
+            and np.allclose(self.x_mm[i2:i3], self.x_mm[i1:i2] + s, rtol=0, atol=1e-9)
+            and np.allclose(self.fx_n[i2:i3], self.fx_n[i1:i2], rtol=1e-12, atol=0)
+        ):
+            raise ValueError(f"{self.name}: cycles 2 and 3 differ (the chain is not saturated)")
+        shifts = np.arange(1, extra + 1)[:, None] * s
+        x = np.concatenate([self.x_mm[:i3], (self.x_mm[i2:i3] + shifts).ravel(), self.x_mm[i3:] + extra * s])
+        fx = np.concatenate([self.fx_n[:i3], np.tile(self.fx_n[i2:i3], extra), self.fx_n[i3:]])
+
+        def per_stem(a: np.ndarray, shift: float = 0.0) -> np.ndarray:
+            steady = a[2] + shift * np.arange(1, extra + 1)
+            return np.concatenate([a[:3], steady, a[3:] + shift * extra])
+
+        return ReferenceTrace(
+            name=f"{self.name}_t{stems}",
+            length_mm=self.length_mm,
+            height_mm=self.height_mm,
+            spacing_mm=s,
+            stems=stems,
+            ei_nmm2=self.ei_nmm2,
+            x_mm=x,
+            fx_n=fx,
+            peak_fx_n=per_stem(self.peak_fx_n),
+            peak_x_mm=per_stem(self.peak_x_mm, s),
+            slip_x_mm=per_stem(self.slip_x_mm, s),
+            slip_fx_n=per_stem(self.slip_fx_n),
+            fold=per_stem(self.fold.astype(float)).astype(bool),
+        )
+
     def played(
         self,
         noise_n: float,

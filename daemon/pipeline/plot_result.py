@@ -45,6 +45,7 @@ PLOT_TOO_LONG = "plot_too_long"  # still open after plots.max_plot_s: ended by t
 GEOMETRY_INVALID = "geometry_invalid"
 SOLVER_ERROR = "solver_error"
 TRACE_UNEXPLAINED = "trace_unexplained"  # the whole-trace fit's residual above quality.trace_residual_max
+TRACE_FIT_FAILED = "trace_fit_failed"  # estimator auto: the whole-trace fit failed, the first m peaks used
 
 AUTO_MODELS = ("hifi", "prbm")  # solver.model = "auto": the first that solves the plot
 
@@ -70,6 +71,7 @@ PLOT_FLAGS = (
     GEOMETRY_INVALID,
     SOLVER_ERROR,
     TRACE_UNEXPLAINED,
+    TRACE_FIT_FAILED,
 )
 
 
@@ -418,7 +420,12 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
         result.flag(NOISE_HIGH)
 
     if estimator == "trace":
-        return _trace_result(result, x, settings, model, beams if beams > 0 else g.beams)
+        fallback = solver.estimator == "auto" and found > 0
+        if _trace_result(result, x, settings, model, beams if beams > 0 else g.beams, fallback):
+            return result
+        # the fit failed where auto chose it: the first m peaks, said so in the row
+        result.estimator = "peaks"
+        result.flag(TRACE_FIT_FAILED)
     solved = _solve(settings, plot, beams, model, fx_peak_n=mean)
     if solved.error[0]:
         return _solver_failed(result, solved)
@@ -430,35 +437,41 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
 
 
 def _trace_result(
-    result: PlotResult, x_mm: np.ndarray, settings: ProcessingSettings, model: str, beams: int | None
-) -> PlotResult:
+    result: PlotResult,
+    x_mm: np.ndarray,
+    settings: ProcessingSettings,
+    model: str,
+    beams: int | None,
+    fallback: bool = False,
+) -> bool:
     """EI fitted to every sample of the trace (`stemflex.solver.trace_fit`); the model's own peak at
     that EI fills fx_peak_n / f_peak_n, the fit's RMS residual (relative to the peak) is the quality
-    figure, and a residual above ``quality.trace_residual_max`` is flagged ``trace_unexplained``."""
+    figure, and a residual above ``quality.trace_residual_max`` is flagged ``trace_unexplained``.
+
+    False when the fit failed and ``fallback`` is asked: then nothing but the error text (``whole-trace
+    fit: ...``) is set, and the caller solves the first m peaks instead. Otherwise True (a failed fit
+    is then the plot's ``solver_error``)."""
     try:
         from stemflex.solver.trace_fit import fit_trace  # type: ignore[import-not-found,unused-ignore]
     except ImportError:
-        result.flag(SOLVER_ERROR)
-        result.error = "the whole-trace estimator (stemflex.solver.trace_fit) is not installed"
-        return result
+        error = "the whole-trace estimator (stemflex.solver.trace_fit) is not installed"
+        return _fit_failed(result, error, fallback)
     plot, g = result.plot, result.plot.geometry
     fit = fit_trace(
         x_mm,
         plot.force_n,
         length_mm=g.length_mm,
-        height_mm=g.height_mm,
+        height_mm=g.height_mm * settings.solver.height_factor,  # the model's h, as every solve's
         spacing_mm=g.spacing_mm,
         beams=beams,
         model=model,
         bar_radius_mm=settings.plots.bar_radius_mm,
     )
+    if fit.error:
+        return _fit_failed(result, str(fit.error), fallback, int(fit.flags))
     for name in flag_names(int(fit.flags)):
         result.flag(name)
     result.fit_residual = float(fit.residual_fraction)
-    if fit.error:
-        result.flag(SOLVER_ERROR)
-        result.error = str(fit.error)
-        return result
     result.ei_n_mm2 = float(fit.ei_nmm2)
     if not fit.residual_fraction <= settings.quality.trace_residual_max:
         result.flag(TRACE_UNEXPLAINED)
@@ -466,7 +479,18 @@ def _trace_result(
     if not solved.error[0]:
         result.fx_peak_n = float(solved.fx_peak_n[0])
         result.f_peak_n = float(solved.f_peak_n[0])
-    return result
+    return True
+
+
+def _fit_failed(result: PlotResult, error: str, fallback: bool, flags: int = 0) -> bool:
+    if fallback:
+        result.error = f"whole-trace fit: {error}"
+        return False
+    for name in flag_names(flags):
+        result.flag(name)
+    result.flag(SOLVER_ERROR)
+    result.error = error
+    return True
 
 
 def _solver_failed(result: PlotResult, solved: Any) -> PlotResult:
