@@ -73,9 +73,28 @@ SLIP_GAIN = 25.0  # a slip explains its samples better than any kink by this man
 GAP_REACH = 0.3  # a missed slip is looked for within this many spacings of its even place
 RATE_SAMPLES = 16  # the bar's speed (travel per sample) is read over windows of this many samples
 STEP_FRACTION = 0.2  # w spans this fraction of the spacing s of travel (within STEP_SAMPLES)
-NOISY = 0.01  # a trace whose noise is above this fraction of its largest force is noisy: then
-NOISY_STEP = (0.5, 80)  # w spans this fraction of s (at most this many samples), and a slip is
-# not asked to jump from one sample to the next (4.5 noise levels of a jump are more than its slip)
+# Noise: the rules move continuously from those of a clean trace to those of a noisy one as the
+# noise level relative to the largest force, r, grows from QUIET to NOISY (log-linear in r between:
+# `noise_weight`). A noisy trace's lines span NOISY_STEP (this fraction of s, at most this many
+# samples), its slips are not asked to jump from one sample to the next (4.5 noise levels of a jump
+# are more than most slips), a slip has to explain its samples better than a kink by NOISY_GAIN
+# noise^2 and a large fall is a stem however steep.
+QUIET = 0.0075
+NOISY = 0.03
+NOISY_STEP = (0.5, 80)
+NOISY_GAIN = 16.0
+
+
+def noise_weight(noise_n: float, largest_n: float) -> float:
+    """0 for a trace whose noise is at most QUIET of its largest force, 1 from NOISY on, log-linear in
+    between: every rule that depends on the noise level moves with it, none switches."""
+    if not (np.isfinite(noise_n) and largest_n > 0) or noise_n <= QUIET * largest_n:
+        return 0.0
+    return float(min(1.0, np.log(noise_n / (QUIET * largest_n)) / np.log(NOISY / QUIET)))
+
+
+def _blend(quiet: float, noisy: float, weight: float) -> float:
+    return quiet + weight * (noisy - quiet)
 
 
 def travel_per_sample(x_mm: np.ndarray) -> float:
@@ -370,36 +389,44 @@ def _smoothed(fx: np.ndarray, half: int) -> np.ndarray:
     return (c[hi] - c[lo]) / (hi - lo)
 
 
-def find_stem_cycles(
-    x_mm: np.ndarray, fx_n: np.ndarray, t_s: np.ndarray, spacing_mm: float, settings: PeakSettings
-) -> StemCycles:
-    """Every stem of one plot's trace (samples in time order, x interpolated at force times)."""
-    x = np.asarray(x_mm, dtype=float)
-    fx = np.asarray(fx_n, dtype=float)
-    t = np.asarray(t_s, dtype=float)
-    noise = estimate_noise(fx)
-    min_mm = settings.min_distance_fraction * spacing_mm
-    e_i, e_f = np.empty(0, np.intp), np.empty(0)
-    noisy = fx.size > 0 and noise > NOISY * float(np.max(fx))
-    w = step_samples(x, spacing_mm, *NOISY_STEP) if noisy else step_samples(x, spacing_mm)
-    if fx.size < 2 * w + 2 or not np.isfinite(noise):
-        return StemCycles(e_i, e_f, e_f, e_f, e_i, e_f, e_f, e_f, e_f, noise, float("nan"), min_mm)
-    top_mm = np.maximum.accumulate(x)
+def _step_sigma(noise_n: float, w: int) -> float:
+    """The step of two w-sample lines read half a sample out: sigma * sqrt(2 (4w + 2) / (w (w + 1)))."""
+    return float(noise_n * np.sqrt(2.0 * (4 * w + 2) / (w * (w + 1))))
+
+
+@dataclass(frozen=True)
+class _Slips:
+    release: np.ndarray  # the last sample before each slip found at this scale
+    excess: np.ndarray  # its |step| over the threshold (>= 1), to choose between scales
+    threshold_n: float
+
+
+def _slips_at_scale(
+    fx: np.ndarray,
+    x_pair: np.ndarray,
+    w: int,
+    noise: float,
+    largest: float,
+    min_mm: float,
+    settings: PeakSettings,
+    noisy: float,
+) -> _Slips:
+    """The slips that lines of w samples find: local maxima of |step| above the threshold, placed at
+    the largest one-sample jump near them, that jump from one sample to the next (asked less as the
+    noise grows) and explain their samples better than any kink."""
     stats = _pair_stats(fx, w)
     step = stats.step
-    # the step of two w-sample lines read half a sample out: sigma * sqrt(2 (4w + 2) / (w (w + 1)))
-    step_sigma = noise * np.sqrt(2.0 * (4 * w + 2) / (w * (w + 1)))
-    largest = float(np.max(fx))
+    step_sigma = _step_sigma(noise, w)
     threshold = max(settings.slip_noise_factor * step_sigma, settings.slip_fraction * largest)
     if threshold <= 0:
         threshold = np.finfo(float).tiny
-    x_pair = 0.5 * (x[:-1] + x[1:])  # the travel itself: after an encoder reset stems are still apart
     pairs = _local_peaks(np.abs(step), x_pair, threshold, min_mm)
     signs = np.sign(step[pairs])
     release = np.array(
         [_place_release(fx, int(p), float(sg), w // 2) for p, sg in zip(pairs, signs, strict=True)],
         dtype=np.intp,
     )
+    excess = np.abs(step[pairs]) / threshold
     # a slip is a jump from one sample to the next: a kink (the chain closing, the bar starting or
     # stopping) makes the long lines step near it, but not the samples themselves
     if release.size:
@@ -410,10 +437,48 @@ def find_stem_cycles(
         # stands (the closed form's kinks jump by up to it)
         noise_n, floor_n = JUMP_NOISE * np.sqrt(2.0) * noise, settings.slip_fraction * largest
         jump_n = max(noise_n, JUMP_FRACTION * floor_n) if noise_n >= JUMP_FRACTION * floor_n else floor_n
-        release = release[((jump >= jump_n) | noisy) & (gain >= SLIP_GAIN * noise**2)]
+        # with noise the jump asked for falls to none (a jump the wrong way by 3 of its sigmas)
+        jump_n = _blend(jump_n, -3.0 * np.sqrt(2.0) * noise, noisy)
+        keep = (jump >= jump_n) & (gain >= _blend(SLIP_GAIN, NOISY_GAIN, noisy) * noise**2)
+        release, excess = release[keep], excess[keep]
+    return _Slips(release, excess, threshold)
+
+
+def find_stem_cycles(
+    x_mm: np.ndarray, fx_n: np.ndarray, t_s: np.ndarray, spacing_mm: float, settings: PeakSettings
+) -> StemCycles:
+    """Every stem of one plot's trace (samples in time order, x interpolated at force times)."""
+    x = np.asarray(x_mm, dtype=float)
+    fx = np.asarray(fx_n, dtype=float)
+    t = np.asarray(t_s, dtype=float)
+    noise = estimate_noise(fx)
+    min_mm = settings.min_distance_fraction * spacing_mm
+    e_i, e_f = np.empty(0, np.intp), np.empty(0)
+    noisy = noise_weight(noise, float(np.max(fx))) if fx.size else 0.0
+    fraction = _blend(STEP_FRACTION, NOISY_STEP[0], noisy)
+    w = step_samples(x, spacing_mm, fraction, round(_blend(STEP_SAMPLES[1], NOISY_STEP[1], noisy)))
+    if fx.size < 2 * w + 2 or not np.isfinite(noise):
+        return StemCycles(e_i, e_f, e_f, e_f, e_i, e_f, e_f, e_f, e_f, noise, float("nan"), min_mm)
+    top_mm = np.maximum.accumulate(x)
+    largest = float(np.max(fx))
+    x_pair = 0.5 * (x[:-1] + x[1:])  # the travel itself: after an encoder reset stems are still apart
+    # two scales: the clean trace's lines, which keep a fold's or a dense row's short features apart,
+    # and the lines grown with the noise, which average it; the same one on a clean trace
+    scales = sorted({min(step_samples(x, spacing_mm), w), w})
+    found = [_slips_at_scale(fx, x_pair, v, noise, largest, min_mm, settings, noisy) for v in scales]
+    release = found[0].release
+    if len(found) > 1:  # a slip both find: where the one that stands out more places it
+        release = np.concatenate([f.release for f in found])
+        excess = np.concatenate([f.excess for f in found])
+        release = np.sort(release[_local_peaks(excess, x_pair[release], 0.0, min_mm)])
+    threshold = found[-1].threshold_n
+    stats = _pair_stats(fx, w)
+    step = stats.step
+    step_sigma = _step_sigma(noise, w)
     with np.errstate(divide="ignore", invalid="ignore"):  # a noiseless trace: any step is a slip
         score = np.nan_to_num(np.abs(step) / step_sigma + np.abs(stats.kink) / (noise * _kink_gain(w)))
-    release = _with_large_falls(release, x, fx, t, spacing_mm, settings, fx.size if noisy else w)
+    steep = w
+    release = _with_large_falls(release, x, fx, t, spacing_mm, settings, steep)
     release = _fill_gaps(release, x_pair, score, spacing_mm)
     release = np.unique(release)  # two slips on one pair cannot be
     window_mm = settings.flank_fraction * spacing_mm
