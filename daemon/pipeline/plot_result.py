@@ -457,16 +457,25 @@ def _trace_result(
         error = "the whole-trace estimator (stemflex.solver.trace_fit) is not installed"
         return _fit_failed(result, error, fallback)
     plot, g = result.plot, result.plot.geometry
-    fit = fit_trace(
-        x_mm,
-        plot.force_n,
-        length_mm=g.length_mm,
-        height_mm=g.height_mm * settings.solver.height_factor,  # the model's h, as every solve's
-        spacing_mm=g.spacing_mm,
-        beams=beams,
-        model=model,
-        bar_radius_mm=settings.plots.bar_radius_mm,
-    )
+    def fit_with(stems: int | None) -> Any:
+        return fit_trace(
+            x_mm,
+            plot.force_n,
+            length_mm=g.length_mm,
+            height_mm=g.height_mm * settings.solver.height_factor,  # the model's h, as every solve's
+            spacing_mm=g.spacing_mm,
+            beams=stems,
+            model=model,
+            bar_radius_mm=settings.plots.bar_radius_mm,
+        )
+
+    fit = fit_with(beams)
+    if g.beams is None and beams is not None:
+        # t unknown: the stems found, or the fit's own count from the span of the trace, whichever
+        # explains the trace better (noise hides slips: the count found is then short)
+        own = fit_with(None)
+        if not own.error and (fit.error or own.residual_rms_n < fit.residual_rms_n):
+            fit, beams = own, int(own.stems_used)
     if fit.error:
         return _fit_failed(result, str(fit.error), fallback, int(fit.flags))
     for name in flag_names(int(fit.flags)):

@@ -397,7 +397,7 @@ def _step_sigma(noise_n: float, w: int) -> float:
 @dataclass(frozen=True)
 class _Slips:
     release: np.ndarray  # the last sample before each slip found at this scale
-    excess: np.ndarray  # its |step| over the threshold (>= 1), to choose between scales
+    gain: np.ndarray  # how much better a jump explains its samples than a kink (noise^2): which scale
     threshold_n: float
 
 
@@ -426,7 +426,7 @@ def _slips_at_scale(
         [_place_release(fx, int(p), float(sg), w // 2) for p, sg in zip(pairs, signs, strict=True)],
         dtype=np.intp,
     )
-    excess = np.abs(step[pairs]) / threshold
+    gain = np.zeros(release.size)
     # a slip is a jump from one sample to the next: a kink (the chain closing, the bar starting or
     # stopping) makes the long lines step near it, but not the samples themselves
     if release.size:
@@ -440,8 +440,8 @@ def _slips_at_scale(
         # with noise the jump asked for falls to none (a jump the wrong way by 3 of its sigmas)
         jump_n = _blend(jump_n, -3.0 * np.sqrt(2.0) * noise, noisy)
         keep = (jump >= jump_n) & (gain >= _blend(SLIP_GAIN, NOISY_GAIN, noisy) * noise**2)
-        release, excess = release[keep], excess[keep]
-    return _Slips(release, excess, threshold)
+        release, gain = release[keep], gain[keep]  # (in noise^2 when two scales are compared: noisy)
+    return _Slips(release, gain, threshold)
 
 
 def find_stem_cycles(
@@ -467,10 +467,11 @@ def find_stem_cycles(
     scales = sorted({min(step_samples(x, spacing_mm), w), w})
     found = [_slips_at_scale(fx, x_pair, v, noise, largest, min_mm, settings, noisy) for v in scales]
     release = found[0].release
-    if len(found) > 1:  # a slip both find: where the one that stands out more places it
+    if len(found) > 1:  # a slip both find: where a jump explains the samples better (the long lines
+        # of a rounded maximum step with its curvature, next to the slip)
         release = np.concatenate([f.release for f in found])
-        excess = np.concatenate([f.excess for f in found])
-        release = np.sort(release[_local_peaks(excess, x_pair[release], 0.0, min_mm)])
+        gain = np.concatenate([f.gain for f in found])
+        release = np.sort(release[_local_peaks(gain, x_pair[release], -np.inf, min_mm)])
     threshold = found[-1].threshold_n
     stats = _pair_stats(fx, w)
     step = stats.step
