@@ -457,6 +457,7 @@ def _trace_result(
         error = "the whole-trace estimator (stemflex.solver.trace_fit) is not installed"
         return _fit_failed(result, error, fallback)
     plot, g = result.plot, result.plot.geometry
+
     def fit_with(stems: int | None) -> Any:
         return fit_trace(
             x_mm,

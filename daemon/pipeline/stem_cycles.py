@@ -82,7 +82,7 @@ STEP_FRACTION = 0.2  # w spans this fraction of the spacing s of travel (within 
 QUIET = 0.0075
 NOISY = 0.03
 NOISY_STEP = (0.5, 80)
-NOISY_GAIN = 16.0
+NOISY_GAIN = 9.0
 
 
 def noise_weight(noise_n: float, largest_n: float) -> float:
@@ -270,6 +270,28 @@ def _step_over_hinge(fx: np.ndarray, release: np.ndarray, w: int) -> np.ndarray:
     return rss_hinge - rss_step
 
 
+def _jump_over_bend(fx: np.ndarray, release: np.ndarray, w: int) -> np.ndarray:
+    """`_step_over_hinge` with curved sides: two quadratics with a jump between j and j + 1 against
+    two quadratics joined without one anywhere in the 2w samples (a kink, or a change of curvature:
+    the chain closing, a rounded maximum, the bar reaching the first stem). Long lines over a curved
+    flank step where it bends; this asks the jump to explain more than a bend does."""
+    n = 2 * w
+    k = np.arange(n, dtype=float) / n  # scaled: k^2 stays of order 1
+    starts = np.clip(release - w + 1, 0, fx.size - n)
+    windows = fx[starts[:, None] + np.arange(n)]
+    cut = np.clip(release - starts + 1, 3, n - 3)[:, None]
+    right = (np.arange(n)[None, :] >= cut).astype(float)
+    d = k[None, :] - cut / n
+    one, kk = np.ones_like(right), np.broadcast_to(k, right.shape)
+    rss_step = _batched_rss(np.stack([one, kk, kk**2, right, right * d, right * d**2], axis=-1), windows)
+    p = k[2 : -3 : max(1, w // 20)]  # joins with at least three samples after them
+    h = np.maximum(k[None, :] - p[:, None], 0.0)  # (p, n)
+    kb = np.broadcast_to(k, h.shape)
+    a_bend = np.stack([np.ones(h.shape), kb, kb**2, h, h**2], axis=-1)
+    rss_bend = np.min(_batched_rss(a_bend[None, :, :, :], windows[:, None, :]), axis=1)
+    return rss_bend - rss_step
+
+
 def _batched_rss(a: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Residual sum of squares of the least-squares fits of y (..., n) by the columns of a (..., n, q)."""
     ata = np.einsum("...nq,...nr->...qr", a, a)
@@ -422,8 +444,11 @@ def _slips_at_scale(
         threshold = np.finfo(float).tiny
     pairs = _local_peaks(np.abs(step), x_pair, threshold, min_mm)
     signs = np.sign(step[pairs])
+    # on a clean trace the largest one-sample jump near the pair places the slip; with noise that
+    # is as often a noise sample's: the lines' own best pair places it, searched ever closer
+    reach = round(w // 2 * (1.0 - noisy))
     release = np.array(
-        [_place_release(fx, int(p), float(sg), w // 2) for p, sg in zip(pairs, signs, strict=True)],
+        [_place_release(fx, int(p), float(sg), reach) for p, sg in zip(pairs, signs, strict=True)],
         dtype=np.intp,
     )
     gain = np.zeros(release.size)
@@ -432,6 +457,8 @@ def _slips_at_scale(
     if release.size:
         jump = signs * (fx[release] - fx[release + 1] + stats.slope[release])
         gain = _step_over_hinge(fx, release, w)
+        if noisy > 0:  # with noise the lines are long and the flanks they span curved
+            gain = (1.0 - noisy) * gain + noisy * _jump_over_bend(fx, release, w)
         # where the noise is measurable its term guards, and half the floor will do (a dense row's
         # fold jumps by a third of its step); on a trace with next to no noise the whole floor
         # stands (the closed form's kinks jump by up to it)
