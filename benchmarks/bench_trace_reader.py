@@ -14,15 +14,19 @@ from the same recorded samples:
 - `trace`: solver.estimator = "trace" with exact mode, when stemflex.solver.trace_fit exists.
 
 Also the reader alone (no daemon: the samples the daemon's plot holds, drawn offline at many phases
-of the sample grid) against the reference's own slips and EI, at more noise.
+of the sample grid) against the reference's own slips and EI, at noise of 0.02 N and of 0.5 ... 5 %
+of the first peak: stems found and made up, EI of the default (the whole-trace fit, t from the plan)
+and of the first m maxima (this reader and the closed-form one), and why a plot has no EI. With
+``--limit`` the detection limit: slips found against their jump over the sd of the reader's step.
 
-Usage: .venv/bin/python benchmarks/bench_trace_reader.py [--seed 7] [--no-live] [--phases 10]
+Usage: .venv/bin/python benchmarks/bench_trace_reader.py [--seed 7] [--no-live] [--phases 10] [--limit]
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import itertools
 import sys
 import tempfile
 import time
@@ -40,7 +44,7 @@ from stemflex.daemon.replay.reprocess import SettingsChange, replay_recording
 
 SETTINGS = '[plots]\nidle_end_s = 0\n[solver]\nmodel = "hifi"\n'
 NOISE_N = 0.02
-NOISE_FRACTIONS = (0.005, 0.01, 0.02, 0.05)  # noise sd as a fraction of the first peak
+NOISE_FRACTIONS = (0.005, 0.01, 0.02, 0.03, 0.05)  # noise sd as a fraction of the first peak
 
 
 def _ei_error(row: dict[str, str], truth: float) -> str:
@@ -105,42 +109,142 @@ def _live_like_plot(p: reference_traces.ReferenceTrace, noise_n: float, seed: in
     return FinishedPlot(p.name, g, {}, 0, 0, 1, 1, "ended", t, fx, t, x)
 
 
+def _slips_found(p: reference_traces.ReferenceTrace, c: object) -> tuple[np.ndarray, int]:
+    """Per reference slip: a stem's release within 0.2 spacings of it; and the stems made up (none near)."""
+    got = np.asarray(getattr(c, "release_x_mm", np.empty(0)))
+    slip_mm = p.slip_x_mm - p.x_mm[0]
+    if not got.size:
+        return np.zeros(p.stems, dtype=bool), 0
+    d = np.abs(got[:, None] - slip_mm[None, :]) <= 0.2 * p.spacing_mm
+    return d.any(axis=0), int(np.sum(~d.any(axis=1)))
+
+
+def _noise_levels() -> list[tuple[str, object]]:
+    return [("0.02 N", lambda p: NOISE_N)] + [
+        (f"{100 * f:g} %", lambda p, f=f: f * float(p.peak_fx_n[0])) for f in NOISE_FRACTIONS
+    ]
+
+
 def reader_table(seeds: int) -> None:
     """The reader alone (compute_plot_result, exact mode, no daemon) on the samples the daemon's plot
     holds (SOCEM at 200 or 400 mm/s and 1000 lines/s, 0.01 in, 1 mN, the bar standing before and
-    after), at phases of the sample grid set by the seed: stems found against the reference's slips
-    and EI against the reference's, with the closed-form reader (drops) as the baseline."""
+    after), at phases of the sample grid set by the seed: stems found against the reference's slips,
+    EI against the reference's: the default (solver.estimator = auto: the whole-trace fit, t from the
+    plan) and the first m maxima (estimator = peaks) of this reader and of the closed-form reader
+    (drops), the baseline in the same run."""
     print(
         f"\nreader alone, samples as the live plot holds them, {seeds} phases per geometry"
-        " (18 geometries), exact mode: plots with all 8 stems (each slip within 0.2 s of the"
-        " reference's) | plots without EI | |EI error| median / max %"
+        " (18 geometries), exact mode; noise sd as % of the first peak. Stems: plots with all 8 (each"
+        " slip within 0.2 s of the reference's), slips found of all, stems made up (none near a slip);"
+        " EI: plots without EI, |EI error| median / max %"
     )
-    print("| noise | cycles: all stems | no EI | median | max | drops: all stems | no EI | median | max |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    cycles = ProcessingSettings(solver=SolverSettings(model="hifi"))
-    drops = ProcessingSettings(solver=SolverSettings(model="hifi"), peaks=PeakSettings(reader="drops"))
+    print(
+        "| noise | all 8 stems | slips found | made up | default: no EI | median | max"
+        " | first m maxima: no EI | median | max | drops, first m maxima: all 8 | no EI | median | max |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    default = ProcessingSettings(solver=SolverSettings(model="hifi"))
+    first_m = ProcessingSettings(solver=SolverSettings(model="hifi", estimator="peaks"))
+    drops = ProcessingSettings(
+        solver=SolverSettings(model="hifi", estimator="peaks"), peaks=PeakSettings(reader="drops")
+    )
     traces = [reference_traces.load(n) for n in reference_traces.names()]
-    for label, noise_of in [("0.02 N", lambda p: NOISE_N)] + [
-        (f"{100 * f:g} % of the 1st peak", lambda p, f=f: f * float(p.peak_fx_n[0])) for f in NOISE_FRACTIONS
-    ]:
-        cells = []
-        for settings in (cycles, drops):
-            complete, no_ei, errors = 0, 0, []
-            for p in traces:
-                for seed in range(seeds):
-                    r = compute_plot_result(_live_like_plot(p, noise_of(p), seed), settings)
-                    c = r.peaks
-                    slip_mm = p.slip_x_mm - p.x_mm[0]
-                    if c is not None and len(c) == p.stems:
-                        complete += bool(np.all(np.abs(c.release_x_mm - slip_mm) <= 0.2 * p.spacing_mm))
+    n = len(traces) * seeds
+    why: dict[str, dict[str, int]] = {}
+    for label, noise_of in _noise_levels():
+        complete, hits, made_up, errors = {"c": 0, "d": 0}, 0, 0, {"a": [], "p": [], "d": []}
+        no_ei = {"a": 0, "p": 0, "d": 0}
+        for p in traces:
+            for seed in range(seeds):
+                plot = _live_like_plot(p, noise_of(p), seed)
+                for key, settings in (("a", default), ("p", first_m), ("d", drops)):
+                    r = compute_plot_result(plot, settings)
+                    if key != "p":
+                        found, extra = _slips_found(p, r.peaks)
+                        c = "c" if key == "a" else "d"
+                        complete[c] += bool(found.all() and len(r.peaks) == p.stems)
+                        if key == "a":
+                            hits, made_up = hits + int(found.sum()), made_up + extra
                     if r.ei_n_mm2 is None or not np.isfinite(r.ei_n_mm2):
-                        no_ei += 1
+                        no_ei[key] += 1
+                        reason = r.error or f"{len(r.peaks) if r.peaks is not None else 0} stems found"
+                        tally = why.setdefault(f"{label}, {key}", {})
+                        tally[reason] = tally.get(reason, 0) + 1
                     else:
-                        errors.append(abs(r.ei_n_mm2 / p.ei_nmm2 - 1))
-            e = 100 * np.array(errors) if errors else np.array([np.nan])
-            n = len(traces) * seeds
-            cells += [f"{complete}/{n}", str(no_ei), f"{np.median(e):.2f}", f"{np.max(e):.2f}"]
-        print(f"| {label} | " + " | ".join(cells) + " |")
+                        errors[key].append(abs(r.ei_n_mm2 / p.ei_nmm2 - 1))
+        cells = [f"{complete['c']}/{n}", f"{hits}/{n * traces[0].stems}", str(made_up)]
+        for key in ("a", "p", "d"):
+            e = 100 * np.array(errors[key]) if errors[key] else np.array([np.nan])
+            cells += ([f"{complete['d']}/{n}"] if key == "d" else []) + [
+                str(no_ei[key]),
+                f"{np.median(e):.2f}",
+                f"{np.max(e):.2f}",
+            ]
+        print(f"| {label} | " + " | ".join(cells) + " |", flush=True)
+    names = {"a": "default", "p": "first m maxima", "d": "drops"}
+    for where, tally in why.items():
+        label, key = where.split(", ")
+        print(f"no EI at {label}, {names[key]}: " + "; ".join(f"{k} ({v})" for k, v in tally.items()))
+
+
+def _jumps_n(p: reference_traces.ReferenceTrace) -> np.ndarray:
+    """The reference's own jump at each slip (N): Fx of the state before it minus the state after."""
+    out = []
+    for xs in p.slip_x_mm:
+        i = np.nonzero(np.abs(p.x_mm - xs) <= 1e-9)[0]
+        out.append(p.fx_n[i[0]] - p.fx_n[i[-1]])
+    return np.abs(np.array(out))
+
+
+def limit_table(seeds: int) -> None:
+    """Slips found against their jump D over the standard deviation sigma_D of the reader's step
+    statistic (two lines of w samples, w as the reader chose it for the trace): the detection limit.
+    The last slip of each row is left out (the bar stops at the end of its travel there)."""
+    from stemflex.daemon.pipeline.peaks import estimate_noise
+    from stemflex.daemon.pipeline.stem_cycles import (
+        NOISY_STEP,
+        STEP_FRACTION,
+        STEP_SAMPLES,
+        find_stem_cycles,
+        noise_weight,
+        step_samples,
+    )
+
+    bins = [0, 2, 4, 6, 8, 10, 12, 15, 20, np.inf]
+    rows: list[tuple[float, bool, bool]] = []
+    for name in reference_traces.names():
+        p = reference_traces.load(name)
+        jumps = _jumps_n(p)
+        for f in (0.005, 0.01, 0.02, 0.03, 0.05):
+            for seed in range(seeds):
+                x, fx, t = p.played(f * float(p.peak_fx_n[0]), seed, 200.0 if seed % 2 else 400.0)
+                c = find_stem_cycles(x, fx, t, p.spacing_mm, PeakSettings())
+                noise = estimate_noise(fx)
+                weight = noise_weight(noise, float(np.max(fx)))
+                fraction = STEP_FRACTION + weight * (NOISY_STEP[0] - STEP_FRACTION)
+                w = step_samples(
+                    x,
+                    p.spacing_mm,
+                    fraction,
+                    round(STEP_SAMPLES[1] + weight * (NOISY_STEP[1] - STEP_SAMPLES[1])),
+                )
+                sigma_d = noise * np.sqrt(2.0 * (4 * w + 2) / (w * (w + 1)))
+                found, _ = _slips_found(p, c)
+                rows += [(jumps[k] / sigma_d, bool(found[k]), bool(p.fold[k])) for k in range(p.stems - 1)]
+    z = np.array([r[0] for r in rows])
+    hit = np.array([r[1] for r in rows])
+    fold = np.array([r[2] for r in rows])
+    print(
+        f"\ndetection limit: slips found by |D| / sigma_D ({seeds} phases x noise 0.5, 1, 2, 3, 5 %"
+        " x 18 geometries)"
+    )
+    print("| D / sigma_D | slips (no fold) | found | slips at folds | found |")
+    print("|---|---|---|---|---|")
+    for lo, hi in itertools.pairwise(bins):
+        a, b = (z >= lo) & (z < hi) & ~fold, (z >= lo) & (z < hi) & fold
+        ra = f"{100 * hit[a].mean():.1f} %" if a.any() else "-"
+        rb = f"{100 * hit[b].mean():.1f} %" if b.any() else "-"
+        print(f"| {lo:g} ... {hi:g} | {a.sum()} | {ra} | {b.sum()} | {rb} |")
 
 
 def main() -> int:
@@ -148,10 +252,13 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--no-live", action="store_true", help="only the reader alone")
     parser.add_argument("--phases", type=int, default=10, help="phases of the sample grid per geometry")
+    parser.add_argument("--limit", action="store_true", help="and the detection-limit table")
     args = parser.parse_args()
     if not args.no_live:
         live_table(args.seed)
     reader_table(args.phases)
+    if args.limit:
+        limit_table(args.phases)
     return 0
 
 
