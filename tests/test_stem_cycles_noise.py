@@ -135,6 +135,23 @@ def test_every_plot_gets_its_ei_at_five_percent() -> None:
             assert abs(r.ei_n_mm2 / p.ei_nmm2 - 1) <= _fit_tolerance(p, x, sigma), (name, seed)
 
 
+def test_the_first_m_maxima_give_every_plot_its_ei_at_five_percent() -> None:
+    """The first m maxima in exact mode (the fallback of a failed whole-trace fit) with slips lost
+    in the noise: a cycle that holds several stems (by the row's spacing; with no slip found, the
+    whole trace) stands for each of them with its maximum. Where the first m are equal that is each
+    of them, so the error is that of one noisy maximum: 4 * 1.13 sigma of the peak, plus the table's
+    1 %. (Counting the cycles as stems read later stems for the first: -30 ... -42 %, and a plot whose
+    slips were all lost had no EI.)"""
+    peaks = ProcessingSettings(solver=SolverSettings(model="hifi", estimator="peaks"))
+    tolerance = TABLE_ERROR + 4 * 1.13 * 0.05
+    for name in NAMES:
+        p = reference_traces.load(name)
+        for seed in (0, 1):
+            x, fx, t, _ = _played(p, 0.05, seed)
+            r = compute_plot_result(_plot(p, x, fx, t), peaks)
+            assert np.isfinite(r.ei_n_mm2) and abs(r.ei_n_mm2 / p.ei_nmm2 - 1) <= tolerance, (name, seed)
+
+
 @pytest.mark.parametrize("name", ["h0.750_s40.0", "h0.750_s23.1"])
 def test_no_rule_switches_at_a_noise_level(name: str) -> None:
     """Across 1 % of the peak (where a switch of the rules once lost h/l 0.75's slips: 22.8 % off)

@@ -21,7 +21,12 @@ from stemflex.config.processing import ProcessingSettings
 from stemflex.daemon.pipeline.output_topics import PeaksMessage, PlotEvent, ResultMessage
 from stemflex.daemon.pipeline.peaks import find_stem_peaks
 from stemflex.daemon.pipeline.plot_row import PlotRow, plot_row
-from stemflex.daemon.pipeline.stem_cycles import StemCycles, find_stem_cycles
+from stemflex.daemon.pipeline.stem_cycles import (
+    StemCycles,
+    find_stem_cycles,
+    trace_maximum,
+    travel_per_sample,
+)
 from stemflex.daemon.pipeline.tracker import FinishedPlot, PlotGeometry
 from stemflex.solver import models
 from stemflex.solver.flags import flag_names
@@ -390,7 +395,12 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
         result.flag(TOO_FEW_PEAKS)
     if g.beams is not None and found != g.beams:
         result.flag(PEAK_COUNT_MISMATCH)
-    if found == 0 and estimator == "peaks":
+    # no slip found (all below the noise) in a row of t stems: the trace is one cycle of them all, and
+    # its maximum, the largest stem's, stands for the first m (exact mode's maxima; no release then)
+    whole = math.nan
+    if found == 0 and g.beams is not None and result.quantity == "max":
+        whole = trace_maximum(x, plot.force_n, g.spacing_mm, settings.peaks)
+    if found == 0 and estimator == "peaks" and not math.isfinite(whole):
         result.u = min(u_row, g.beams) if g.beams is not None else u_row
         result.m = g.beams + 1 - result.u if g.beams is not None else None
         return result
@@ -400,9 +410,17 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
     result.u, result.m = u, m
     values = peaks.values(result.quantity)
     used = min(m, found)
+    counts = _stems_per_cycle(peaks, plot, x, g.beams) if g.beams is not None and found < g.beams else None
+    if counts is not None:  # the first m stems of the row, each cycle standing for the stems it holds
+        slots = np.repeat(np.arange(found), counts)[:m]
+        used = int(slots[-1]) + 1
+        mean = float(np.mean(values[slots]))
+    elif math.isfinite(whole):
+        mean = whole
+    else:
+        mean = float(np.mean(values[:used])) if used else math.nan
     result.used = used
-    mean = float(np.mean(values[:used])) if used else math.nan
-    if used:
+    if used or math.isfinite(whole):
         result.fx_peak_n = mean
     if used >= 2:
         result.spread = float(np.std(values[:used], ddof=1) / mean) if mean > 0 else math.inf
@@ -420,7 +438,7 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
         result.flag(NOISE_HIGH)
 
     if estimator == "trace":
-        fallback = solver.estimator == "auto" and found > 0
+        fallback = solver.estimator == "auto" and (found > 0 or math.isfinite(whole))
         if _trace_result(result, x, settings, model, beams if beams > 0 else g.beams, fallback):
             return result
         # the fit failed where auto chose it: the first m peaks, said so in the row
@@ -434,6 +452,37 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
     for name in flag_names(int(solved.flags[0])):
         result.flag(name)
     return result
+
+
+def _stems_per_cycle(
+    peaks: StemCycles, plot: FinishedPlot, x_mm: np.ndarray, beams: int
+) -> np.ndarray | None:
+    """t from the plan and fewer stems found (noise hides slips of a few percent): how many stems each
+    found cycle holds, by the row's spacing s. Between two slips found k spacings apart the reader
+    placed the k - 1 it missed; the rest are after the last slip found (the trace still carries
+    force there: one per spacing up to where its mean over a spacing falls below a tenth of its
+    largest, or the noise) or, all the others, in the first cycle (the first stem bends farther than
+    a spacing before it slips: no spacing counts them). A cycle's maximum stands for each of its
+    stems: the largest of them, which is each of them where the first m are equal. None when there is
+    nothing to count (no stem found, no spacing, no travel)."""
+    found = len(peaks)
+    s = plot.geometry.spacing_mm
+    slips = peaks.release_x_mm
+    if found == 0 or not s > 0 or not np.all(np.isfinite(slips)):
+        return None
+    counts = np.ones(found, dtype=np.int64)
+    counts[1:] = np.maximum(np.rint(np.diff(slips) / s), 1).astype(np.int64)
+    fx = plot.force_n
+    per = travel_per_sample(x_mm)
+    n = int(np.clip(round(s / per), 1, fx.size)) if np.isfinite(per) else 1
+    c = np.concatenate(([0.0], np.cumsum(fx)))
+    mean = (c[n:] - c[:-n]) / n  # over a spacing's samples, the window starting at each sample
+    noise = peaks.noise_n if np.isfinite(peaks.noise_n) else 0.0
+    carries = np.nonzero(mean >= max(0.1 * float(np.max(mean)), 4.0 * noise / np.sqrt(n)))[0]
+    end_mm = float(x_mm[carries[-1] + n // 2]) if carries.size else float(slips[-1])
+    after = int(np.clip(np.rint((end_mm - slips[-1]) / s), 0, max(beams - int(counts.sum()), 0)))
+    counts[0] = max(beams - after - int(counts[1:].sum()), 1)
+    return counts
 
 
 def _trace_result(

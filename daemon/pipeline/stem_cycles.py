@@ -400,6 +400,21 @@ def _cycle_max(
     return i, value
 
 
+def trace_maximum(x_mm: np.ndarray, fx_n: np.ndarray, spacing_mm: float, settings: PeakSettings) -> float:
+    """The largest maximum of the whole trace read as one cycle (the cap fit of `_cycle_max`), N; NaN
+    where it does not stand out of the noise by settings.prominence_noise_factor noise levels."""
+    x = np.asarray(x_mm, dtype=float)
+    fx = np.asarray(fx_n, dtype=float)
+    noise = estimate_noise(fx)
+    if fx.size < CAP_SAMPLES or not np.isfinite(noise) or not np.all(np.isfinite(x)):
+        return float("nan")
+    largest = float(np.max(fx))
+    drop_n = max(CAP_FRACTION * largest, CAP_NOISE * noise)
+    top_mm = np.maximum.accumulate(x)
+    _, value = _cycle_max(fx, top_mm, 0, fx.size - 1, settings.flank_fraction * spacing_mm, drop_n)
+    return value if value > settings.prominence_noise_factor * noise else float("nan")
+
+
 def _smoothed(fx: np.ndarray, half: int) -> np.ndarray:
     """Moving mean over 2 * half + 1 samples (shorter at the ends): only to locate a maximum."""
     if half <= 0 or fx.size < 3:
