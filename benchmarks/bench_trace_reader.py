@@ -17,9 +17,11 @@ Also the reader alone (no daemon: the samples the daemon's plot holds, drawn off
 of the sample grid) against the reference's own slips and EI, at noise of 0.02 N and of 0.5 ... 5 %
 of the first peak: stems found and made up, EI of the default (the whole-trace fit, t from the plan)
 and of the first m maxima (this reader and the closed-form one), and why a plot has no EI. With
-``--limit`` the detection limit: slips found against their jump over the sd of the reader's step.
+``--limit`` the detection limit: slips found against their jump over the sd of the reader's step;
+with ``--unknown-t`` the whole-trace fit of plots whose plan gives no t.
 
-Usage: .venv/bin/python benchmarks/bench_trace_reader.py [--seed 7] [--no-live] [--phases 10] [--limit]
+Usage: .venv/bin/python benchmarks/bench_trace_reader.py [--seed 7] [--no-live] [--phases 10]
+       [--limit] [--unknown-t]
 """
 
 from __future__ import annotations
@@ -212,6 +214,7 @@ def limit_table(seeds: int) -> None:
 
     bins = [0, 2, 4, 6, 8, 10, 12, 15, 20, np.inf]
     rows: list[tuple[float, bool, bool]] = []
+    below: dict[tuple[str, float, float], int] = {}  # slips under 10 sigma_D (20 at a fold)
     for name in reference_traces.names():
         p = reference_traces.load(name)
         jumps = _jumps_n(p)
@@ -231,6 +234,10 @@ def limit_table(seeds: int) -> None:
                 sigma_d = noise * np.sqrt(2.0 * (4 * w + 2) / (w * (w + 1)))
                 found, _ = _slips_found(p, c)
                 rows += [(jumps[k] / sigma_d, bool(found[k]), bool(p.fold[k])) for k in range(p.stems - 1)]
+                z = (jumps / sigma_d)[:-1]
+                below[(name, f, 200.0 if seed % 2 else 400.0)] = int(
+                    np.sum(z < np.where(p.fold[:-1], 20.0, 10.0))
+                )
     z = np.array([r[0] for r in rows])
     hit = np.array([r[1] for r in rows])
     fold = np.array([r[2] for r in rows])
@@ -245,6 +252,53 @@ def limit_table(seeds: int) -> None:
         ra = f"{100 * hit[a].mean():.1f} %" if a.any() else "-"
         rb = f"{100 * hit[b].mean():.1f} %" if b.any() else "-"
         print(f"| {lo:g} ... {hi:g} | {a.sum()} | {ra} | {b.sum()} | {rb} |")
+    print(
+        "\nslips (of the 7 before the row's end) under the limit (10 sigma_D, 20 at a fold),"
+        " at 200 / 400 mm/s"
+    )
+    print("| h/l, s mm | 1 % | 2 % | 3 % | 5 % |")
+    print("|---|---|---|---|---|")
+    speeds = (200.0, 400.0)
+    for name in reference_traces.names():
+        cells = [
+            " / ".join(str(below.get((name, f, v), "-")) for v in speeds) for f in (0.01, 0.02, 0.03, 0.05)
+        ]
+        print(f"| {name[1:6]}, {name.split('_s')[1]} | " + " | ".join(cells) + " |")
+
+
+def unknown_t_table(seeds: int) -> None:
+    """The default (exact mode's whole-trace fit) on plots whose plan gives no t: the fit with the
+    stems found, with its own count from the trace's span, and the default (the better of both)."""
+    from stemflex.solver.trace_fit import fit_trace
+
+    print(
+        f"\nt unknown: whole-trace fit in exact mode, |EI error| median / max % ({seeds} phases,"
+        " 18 geometries)"
+    )
+    print("| noise | t = stems found | t from the span | default (the better fit of both) |")
+    print("|---|---|---|---|")
+    default = ProcessingSettings(solver=SolverSettings(model="hifi"))
+    traces = [reference_traces.load(n) for n in reference_traces.names()]
+    for label, noise_of in _noise_levels():
+        errors: dict[str, list[float]] = {"found": [], "span": [], "default": []}
+        for p in traces:
+            for seed in range(seeds):
+                known = _live_like_plot(p, noise_of(p), seed)
+                g = PlotGeometry(p.length_mm, p.height_mm, p.spacing_mm, None)
+                plot = FinishedPlot(p.name, g, {}, 0, 0, 1, 1, "ended", *[getattr(known, a) for a in (
+                    "force_t_s", "force_n", "position_t_s", "position_mm")])  # fmt: skip
+                r = compute_plot_result(plot, default)
+                x = plot.position_at_force()
+                shape = {"length_mm": p.length_mm, "height_mm": p.height_mm, "spacing_mm": p.spacing_mm}
+                found = len(r.peaks) if r.peaks is not None else 0
+                for key, ei in (
+                    ("found", fit_trace(x, plot.force_n, beams=found or None, model="hifi", **shape).ei_nmm2),
+                    ("span", fit_trace(x, plot.force_n, beams=None, model="hifi", **shape).ei_nmm2),
+                    ("default", r.ei_n_mm2),
+                ):
+                    errors[key].append(abs(ei / p.ei_nmm2 - 1) if np.isfinite(ei) else np.inf)
+        cells = [f"{100 * np.median(errors[k]):.2f} / {100 * np.max(errors[k]):.2f}" for k in errors]
+        print(f"| {label} | " + " | ".join(cells) + " |", flush=True)
 
 
 def main() -> int:
@@ -253,12 +307,15 @@ def main() -> int:
     parser.add_argument("--no-live", action="store_true", help="only the reader alone")
     parser.add_argument("--phases", type=int, default=10, help="phases of the sample grid per geometry")
     parser.add_argument("--limit", action="store_true", help="and the detection-limit table")
+    parser.add_argument("--unknown-t", action="store_true", help="and the whole-trace fit without t")
     args = parser.parse_args()
     if not args.no_live:
         live_table(args.seed)
     reader_table(args.phases)
     if args.limit:
         limit_table(args.phases)
+    if args.unknown_t:
+        unknown_t_table(args.phases)
     return 0
 
 
