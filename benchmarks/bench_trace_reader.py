@@ -267,15 +267,19 @@ def limit_table(seeds: int) -> None:
 
 
 def unknown_t_table(seeds: int) -> None:
-    """The default (exact mode's whole-trace fit) on plots whose plan gives no t: the fit with the
-    stems found, with its own count from the trace's span, and the default (the better of both)."""
+    """The default (exact mode's whole-trace fit) on plots whose plan gives no t: the fit alone with
+    the stems found, with its own count from the trace's span, and the default (the better of both;
+    no EI where exact mode does not solve a row of unknown length: a chain still growing at the
+    table's 12 stems, the dense rows)."""
     from stemflex.solver.trace_fit import fit_trace
 
     print(
         f"\nt unknown: whole-trace fit in exact mode, |EI error| median / max % ({seeds} phases,"
         " 18 geometries)"
     )
-    print("| noise | t = stems found | t from the span | default (the better fit of both) |")
+    print(
+        "| noise | fit alone, t = stems found | fit alone, t from the span | default (the better of both) |"
+    )
     print("|---|---|---|---|")
     default = ProcessingSettings(solver=SolverSettings(model="hifi"))
     traces = [reference_traces.load(n) for n in reference_traces.names()]
@@ -297,7 +301,11 @@ def unknown_t_table(seeds: int) -> None:
                     ("default", r.ei_n_mm2),
                 ):
                     errors[key].append(abs(ei / p.ei_nmm2 - 1) if np.isfinite(ei) else np.inf)
-        cells = [f"{100 * np.median(errors[k]):.2f} / {100 * np.max(errors[k]):.2f}" for k in errors]
+        cells = []
+        for k in errors:
+            e = np.array(errors[k])
+            ok = e[np.isfinite(e)]
+            cells.append(f"{100 * np.median(ok):.2f} / {100 * np.max(ok):.2f} ({e.size - ok.size} no EI)")
         print(f"| {label} | " + " | ".join(cells) + " |", flush=True)
 
 

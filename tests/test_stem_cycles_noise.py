@@ -7,11 +7,12 @@ and one through the w samples after it, whose standard deviation is sigma_D = si
 clean trace and grows to 0.5 s (at most 80) as the noise grows from 0.75 % to 3 % of the largest
 force (log-linear in between; docs/processing.md). A slip is measured by its own jump D, the
 reference's Fx just before it minus just after. Measured over 10 phases of 5 noise levels (0.5-5 %)
-of all 18 geometries (benchmarks/bench_trace_reader.py --limit): every slip with |D| >= 12 sigma_D
-was found (1,130 of 1,130 without a fold), 99.5 % at 10-12, 93 % at 8-10, 55 % at 4-6. A fold (the
+of all 18 geometries (benchmarks/bench_trace_reader.py --limit), slips without a fold: 46 % found at
+4-6 sigma_D, 96 % at 8-10, 98.6 % at 10-12, 99.7 % at 12-20, all of the 2,387 from 20 on. A fold (the
 stem snaps before its tip reaches the bar: the force falls ever faster, then jumps up) shows less of
-its jump to the lines: 20 sigma_D. Below that a slip may be missed; the whole-trace fit, which reads
-no slip, still gives the plot its EI.
+its jump to the lines: 96 % at 15-20. Held here: every slip of D >= 12 sigma_D (20 at a fold) at the
+test's phases. Below that a slip may be missed; the whole-trace fit, which reads no slip, and the
+first m maxima counted by the spacing still give the plot its EI.
 
 Tolerances of EI. The whole-trace fit scales the model's curve to the samples: a linear least-squares
 scale whose relative standard deviation is sigma / sqrt(sum of Fx^2 over the samples), computed here

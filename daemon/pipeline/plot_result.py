@@ -3,8 +3,9 @@
 Each model is fed the stem value it models: exact mode (hifi) each stem's maximum (its table holds
 the reference's maxima), the PRBM the force at the release (its F_peak is the slip state); both are
 kept. With ``solver.estimator = "trace"`` EI is fitted to every sample of the trace instead
-(`stemflex.solver.trace_fit`), its residual reported. ``solver.model = "auto"``: exact mode inside its
-table, the PRBM outside it. Also the spacing estimated from the stems' travel, and the quality flags
+(`stemflex.solver.trace_fit`), its residual reported; ``"auto"`` falls back to the first m peaks where
+that fit fails (flag ``trace_fit_failed``). ``solver.model = "auto"``: exact mode inside its table,
+the PRBM outside it. Also the spacing estimated from the stems' travel, and the quality flags
 (stable snake_case names, the solver's flag names included). Flags qualify a result, they never hide
 it: EI is computed whenever there is at least one stem and the geometry solves. Units: mm, N,
 N*mm^2, s.

@@ -25,11 +25,18 @@ each cycle between two slips on its own:
   it better than any kink by 25 noise^2: a kink (the chain closing, the bar starting, stopping or
   changing speed) makes the long lines step near it, not the samples. (A fold of a dense row's
   first stem falls and jumps back up within one sample: a jump of a third of its step.)
-- **Noisy traces** (noise above 1 % of the largest force, e.g. 5 % of the peak): the one-sample
-  jump is not asked for (4.5 sqrt(2) noise levels are more than most slips), the kink test alone
-  tells slips from kinks, the lines span 0.5 s (at most 80 samples) to average the noise, and a
-  large fall is a stem however steep (its threshold, 8 noise levels, is what counts there).
-  Slips of a few percent of the peak (dense rows, deep bars) stay below the noise then.
+- **Noise**: every rule moves continuously with the noise level r (noise / largest force), none
+  switches (`noise_weight`: 0 up to r = 0.75 %, 1 from 3 %, log-linear between; 0.02 N on any
+  reference trace is below 0.75 %). With it the lines grow from 0.2 s (at most 24 samples) to 0.5 s
+  (at most 80) to average the noise, and the clean trace's lines look too (a fold's or a dense
+  row's short features; of a slip both find, the one a jump explains better); the one-sample jump
+  asked for falls to none (4.5 sqrt(2) noise levels are more than most slips); the release is
+  placed ever closer to the lines' own best pair (the largest one-sample jump near a slip is a
+  noise sample's as often as not); the kink test is weighted in with one of curved sides (two
+  quadratics with a jump against two joined anywhere without one: the bend of a rounded maximum or
+  of the first stem's rise makes long lines step), its margin falling from 25 to 9 noise^2. A slip
+  whose jump is below about 10 standard deviations of the lines' step may be lost
+  (docs/processing.md, "Noise").
 - **Stems that take over at the same force**: in dense rows the next stem can take over at the
   force the slipped one let go of, so the trace only bends there. Between two slips found about k
   spacings apart, k - 1 more are placed by the row's spacing: each at the largest step-or-kink
@@ -47,7 +54,7 @@ each cycle between two slips on its own:
 - **Large falls spread over several samples** (a load cell's filter smears a drop into a steep
   flank): the closed-form reader's stems (a fall of 15 % within half a spacing) that no slip found
   here is near are added where that fall is steep, within w samples (the smooth decline after a
-  rounded maximum falls 15 % within half a spacing too; not asked of a noisy trace).
+  rounded maximum falls 15 % within half a spacing too; w grows with the noise).
 - The samples after the last slip are the end of the row (no stem: none slipped there).
 """
 
