@@ -52,10 +52,10 @@ class ReferenceTrace:
         return x, tr.force_at(x) + rng.normal(0.0, noise_n, x.size)
 
     def lengthened(self, stems: int) -> ReferenceTrace:
-        """The same row with ``stems`` stems: its third cycle repeated. Where the chain saturates
-        (u stems in contact at the peak, u + 1 < t - 2) every cycle between the first and the last few
-        is the same, bit for bit in the reference's own run: stems beyond the chain do not change the
-        front stem's cycle. Raises where cycles 2 and 3 differ (the chain not saturated)."""
+        """The same row with ``stems`` stems: its third cycle repeated. Where the chain saturates (the
+        stems ahead of the chain's reach do not change the front stem's cycle) every cycle between the
+        first and the last few is the same, bit for bit in the reference's own run (h/l 0.85 at
+        s = 23.1 mm: cycles 1-4). Raises where cycles 2 and 3 differ (the chain not saturated)."""
         extra = stems - self.stems
         s = self.spacing_mm
         after = [int(np.nonzero(np.abs(self.x_mm - xs) <= 1e-9)[0][-1]) for xs in self.slip_x_mm]
