@@ -7,8 +7,8 @@ kept. With ``solver.estimator = "trace"`` EI is fitted to every sample of the tr
 that fit fails (flag ``trace_fit_failed``). ``solver.model = "auto"``: exact mode inside its table,
 the PRBM outside it. Also the spacing estimated from the stems' travel, and the quality flags
 (stable snake_case names, the solver's flag names included). Flags qualify a result, they never hide
-it: EI is computed whenever there is at least one stem and the geometry solves. Units: mm, N,
-N*mm^2, s.
+it: EI is computed whenever there is at least one stem (or, t given, the trace's maximum for exact
+mode) and the geometry solves. Units: mm, N, N*mm^2, s.
 """
 
 from __future__ import annotations
