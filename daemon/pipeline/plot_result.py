@@ -3,11 +3,12 @@
 Each model is fed the stem value it models: exact mode (hifi) each stem's maximum (its table holds
 the reference's maxima), the PRBM the force at the release (its F_peak is the slip state); both are
 kept. With ``solver.estimator = "trace"`` EI is fitted to every sample of the trace instead
-(`stemflex.solver.trace_fit`), its residual reported. ``solver.model = "auto"``: exact mode inside its
-table, the PRBM outside it. Also the spacing estimated from the stems' travel, and the quality flags
+(`stemflex.solver.trace_fit`), its residual reported; ``"auto"`` falls back to the first m peaks where
+that fit fails (flag ``trace_fit_failed``). ``solver.model = "auto"``: exact mode inside its table,
+the PRBM outside it. Also the spacing estimated from the stems' travel, and the quality flags
 (stable snake_case names, the solver's flag names included). Flags qualify a result, they never hide
-it: EI is computed whenever there is at least one stem and the geometry solves. Units: mm, N,
-N*mm^2, s.
+it: EI is computed whenever there is at least one stem (or, t given, the trace's maximum for exact
+mode) and the geometry solves. Units: mm, N, N*mm^2, s.
 """
 
 from __future__ import annotations
@@ -21,7 +22,12 @@ from stemflex.config.processing import ProcessingSettings
 from stemflex.daemon.pipeline.output_topics import PeaksMessage, PlotEvent, ResultMessage
 from stemflex.daemon.pipeline.peaks import find_stem_peaks
 from stemflex.daemon.pipeline.plot_row import PlotRow, plot_row
-from stemflex.daemon.pipeline.stem_cycles import StemCycles, find_stem_cycles
+from stemflex.daemon.pipeline.stem_cycles import (
+    StemCycles,
+    find_stem_cycles,
+    trace_maximum,
+    travel_per_sample,
+)
 from stemflex.daemon.pipeline.tracker import FinishedPlot, PlotGeometry
 from stemflex.solver import models
 from stemflex.solver.flags import flag_names
@@ -45,6 +51,7 @@ PLOT_TOO_LONG = "plot_too_long"  # still open after plots.max_plot_s: ended by t
 GEOMETRY_INVALID = "geometry_invalid"
 SOLVER_ERROR = "solver_error"
 TRACE_UNEXPLAINED = "trace_unexplained"  # the whole-trace fit's residual above quality.trace_residual_max
+TRACE_FIT_FAILED = "trace_fit_failed"  # estimator auto: the whole-trace fit failed, the first m peaks used
 
 AUTO_MODELS = ("hifi", "prbm")  # solver.model = "auto": the first that solves the plot
 
@@ -70,6 +77,7 @@ PLOT_FLAGS = (
     GEOMETRY_INVALID,
     SOLVER_ERROR,
     TRACE_UNEXPLAINED,
+    TRACE_FIT_FAILED,
 )
 
 
@@ -388,7 +396,12 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
         result.flag(TOO_FEW_PEAKS)
     if g.beams is not None and found != g.beams:
         result.flag(PEAK_COUNT_MISMATCH)
-    if found == 0 and estimator == "peaks":
+    # no slip found (all below the noise) in a row of t stems: the trace is one cycle of them all, and
+    # its maximum, the largest stem's, stands for the first m (exact mode's maxima; no release then)
+    whole = math.nan
+    if found == 0 and g.beams is not None and result.quantity == "max":
+        whole = trace_maximum(x, plot.force_n, g.spacing_mm, settings.peaks)
+    if found == 0 and estimator == "peaks" and not math.isfinite(whole):
         result.u = min(u_row, g.beams) if g.beams is not None else u_row
         result.m = g.beams + 1 - result.u if g.beams is not None else None
         return result
@@ -398,9 +411,17 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
     result.u, result.m = u, m
     values = peaks.values(result.quantity)
     used = min(m, found)
+    counts = _stems_per_cycle(peaks, plot, x, g.beams) if g.beams is not None and found < g.beams else None
+    if counts is not None:  # the first m stems of the row, each cycle standing for the stems it holds
+        slots = np.repeat(np.arange(found), counts)[:m]
+        used = int(slots[-1]) + 1
+        mean = float(np.mean(values[slots]))
+    elif math.isfinite(whole):
+        mean = whole
+    else:
+        mean = float(np.mean(values[:used])) if used else math.nan
     result.used = used
-    mean = float(np.mean(values[:used])) if used else math.nan
-    if used:
+    if used or math.isfinite(whole):
         result.fx_peak_n = mean
     if used >= 2:
         result.spread = float(np.std(values[:used], ddof=1) / mean) if mean > 0 else math.inf
@@ -418,7 +439,12 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
         result.flag(NOISE_HIGH)
 
     if estimator == "trace":
-        return _trace_result(result, x, settings, model, beams if beams > 0 else g.beams)
+        fallback = solver.estimator == "auto" and (found > 0 or math.isfinite(whole))
+        if _trace_result(result, x, settings, model, beams if beams > 0 else g.beams, fallback):
+            return result
+        # the fit failed where auto chose it: the first m peaks, said so in the row
+        result.estimator = "peaks"
+        result.flag(TRACE_FIT_FAILED)
     solved = _solve(settings, plot, beams, model, fx_peak_n=mean)
     if solved.error[0]:
         return _solver_failed(result, solved)
@@ -429,36 +455,83 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
     return result
 
 
+def _stems_per_cycle(
+    peaks: StemCycles, plot: FinishedPlot, x_mm: np.ndarray, beams: int
+) -> np.ndarray | None:
+    """t from the plan and fewer stems found (noise hides slips of a few percent): how many stems each
+    found cycle holds, by the row's spacing s. Between two slips found k spacings apart the reader
+    placed the k - 1 it missed; the rest are after the last slip found (the trace still carries
+    force there: one per spacing up to where its mean over a spacing falls below a tenth of its
+    largest, or the noise) or, all the others, in the first cycle (the first stem bends farther than
+    a spacing before it slips: no spacing counts them). A cycle's maximum stands for each of its
+    stems: the largest of them, which is each of them where the first m are equal. None when there is
+    nothing to count (no stem found, no spacing, no travel)."""
+    found = len(peaks)
+    s = plot.geometry.spacing_mm
+    slips = peaks.release_x_mm
+    if found == 0 or not s > 0 or not np.all(np.isfinite(slips)):
+        return None
+    counts = np.ones(found, dtype=np.int64)
+    counts[1:] = np.maximum(np.rint(np.diff(slips) / s), 1).astype(np.int64)
+    fx = plot.force_n
+    per = travel_per_sample(x_mm)
+    n = int(np.clip(round(s / per), 1, fx.size)) if np.isfinite(per) else 1
+    c = np.concatenate(([0.0], np.cumsum(fx)))
+    mean = (c[n:] - c[:-n]) / n  # over a spacing's samples, the window starting at each sample
+    noise = peaks.noise_n if np.isfinite(peaks.noise_n) else 0.0
+    carries = np.nonzero(mean >= max(0.1 * float(np.max(mean)), 4.0 * noise / np.sqrt(n)))[0]
+    end_mm = float(x_mm[carries[-1] + n // 2]) if carries.size else float(slips[-1])
+    after = int(np.clip(np.rint((end_mm - slips[-1]) / s), 0, max(beams - int(counts.sum()), 0)))
+    counts[0] = max(beams - after - int(counts[1:].sum()), 1)
+    return counts
+
+
 def _trace_result(
-    result: PlotResult, x_mm: np.ndarray, settings: ProcessingSettings, model: str, beams: int | None
-) -> PlotResult:
+    result: PlotResult,
+    x_mm: np.ndarray,
+    settings: ProcessingSettings,
+    model: str,
+    beams: int | None,
+    fallback: bool = False,
+) -> bool:
     """EI fitted to every sample of the trace (`stemflex.solver.trace_fit`); the model's own peak at
     that EI fills fx_peak_n / f_peak_n, the fit's RMS residual (relative to the peak) is the quality
-    figure, and a residual above ``quality.trace_residual_max`` is flagged ``trace_unexplained``."""
+    figure, and a residual above ``quality.trace_residual_max`` is flagged ``trace_unexplained``.
+
+    False when the fit failed and ``fallback`` is asked: then nothing but the error text (``whole-trace
+    fit: ...``) is set, and the caller solves the first m peaks instead. Otherwise True (a failed fit
+    is then the plot's ``solver_error``)."""
     try:
         from stemflex.solver.trace_fit import fit_trace  # type: ignore[import-not-found,unused-ignore]
     except ImportError:
-        result.flag(SOLVER_ERROR)
-        result.error = "the whole-trace estimator (stemflex.solver.trace_fit) is not installed"
-        return result
+        error = "the whole-trace estimator (stemflex.solver.trace_fit) is not installed"
+        return _fit_failed(result, error, fallback)
     plot, g = result.plot, result.plot.geometry
-    fit = fit_trace(
-        x_mm,
-        plot.force_n,
-        length_mm=g.length_mm,
-        height_mm=g.height_mm,
-        spacing_mm=g.spacing_mm,
-        beams=beams,
-        model=model,
-        bar_radius_mm=settings.plots.bar_radius_mm,
-    )
+
+    def fit_with(stems: int | None) -> Any:
+        return fit_trace(
+            x_mm,
+            plot.force_n,
+            length_mm=g.length_mm,
+            height_mm=g.height_mm * settings.solver.height_factor,  # the model's h, as every solve's
+            spacing_mm=g.spacing_mm,
+            beams=stems,
+            model=model,
+            bar_radius_mm=settings.plots.bar_radius_mm,
+        )
+
+    fit = fit_with(beams)
+    if g.beams is None and beams is not None:
+        # t unknown: the stems found, or the fit's own count from the span of the trace, whichever
+        # explains the trace better (noise hides slips: the count found is then short)
+        own = fit_with(None)
+        if not own.error and (fit.error or own.residual_rms_n < fit.residual_rms_n):
+            fit, beams = own, int(own.stems_used)
+    if fit.error:
+        return _fit_failed(result, str(fit.error), fallback, int(fit.flags))
     for name in flag_names(int(fit.flags)):
         result.flag(name)
     result.fit_residual = float(fit.residual_fraction)
-    if fit.error:
-        result.flag(SOLVER_ERROR)
-        result.error = str(fit.error)
-        return result
     result.ei_n_mm2 = float(fit.ei_nmm2)
     if not fit.residual_fraction <= settings.quality.trace_residual_max:
         result.flag(TRACE_UNEXPLAINED)
@@ -466,7 +539,18 @@ def _trace_result(
     if not solved.error[0]:
         result.fx_peak_n = float(solved.fx_peak_n[0])
         result.f_peak_n = float(solved.f_peak_n[0])
-    return result
+    return True
+
+
+def _fit_failed(result: PlotResult, error: str, fallback: bool, flags: int = 0) -> bool:
+    if fallback:
+        result.error = f"whole-trace fit: {error}"
+        return False
+    for name in flag_names(flags):
+        result.flag(name)
+    result.flag(SOLVER_ERROR)
+    result.error = error
+    return True
 
 
 def _solver_failed(result: PlotResult, solved: Any) -> PlotResult:

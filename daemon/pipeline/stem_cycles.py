@@ -25,11 +25,18 @@ each cycle between two slips on its own:
   it better than any kink by 25 noise^2: a kink (the chain closing, the bar starting, stopping or
   changing speed) makes the long lines step near it, not the samples. (A fold of a dense row's
   first stem falls and jumps back up within one sample: a jump of a third of its step.)
-- **Noisy traces** (noise above 1 % of the largest force, e.g. 5 % of the peak): the one-sample
-  jump is not asked for (4.5 sqrt(2) noise levels are more than most slips), the kink test alone
-  tells slips from kinks, the lines span 0.5 s (at most 80 samples) to average the noise, and a
-  large fall is a stem however steep (its threshold, 8 noise levels, is what counts there).
-  Slips of a few percent of the peak (dense rows, deep bars) stay below the noise then.
+- **Noise**: every rule moves continuously with the noise level r (noise / largest force), none
+  switches (`noise_weight`: 0 up to r = 0.75 %, 1 from 3 %, log-linear between; 0.02 N on any
+  reference trace is below 0.75 %). With it the lines grow from 0.2 s (at most 24 samples) to 0.5 s
+  (at most 80) to average the noise, and the clean trace's lines look too (a fold's or a dense
+  row's short features; of a slip both find, the one a jump explains better); the one-sample jump
+  asked for falls to none (4.5 sqrt(2) noise levels are more than most slips); the release is
+  placed ever closer to the lines' own best pair (the largest one-sample jump near a slip is a
+  noise sample's as often as not); the kink test is weighted in with one of curved sides (two
+  quadratics with a jump against two joined anywhere without one: the bend of a rounded maximum or
+  of the first stem's rise makes long lines step), its margin falling from 25 to 9 noise^2. A slip
+  whose jump is below about 10 standard deviations of the lines' step may be lost
+  (docs/processing.md, "Noise").
 - **Stems that take over at the same force**: in dense rows the next stem can take over at the
   force the slipped one let go of, so the trace only bends there. Between two slips found about k
   spacings apart, k - 1 more are placed by the row's spacing: each at the largest step-or-kink
@@ -47,7 +54,7 @@ each cycle between two slips on its own:
 - **Large falls spread over several samples** (a load cell's filter smears a drop into a steep
   flank): the closed-form reader's stems (a fall of 15 % within half a spacing) that no slip found
   here is near are added where that fall is steep, within w samples (the smooth decline after a
-  rounded maximum falls 15 % within half a spacing too; not asked of a noisy trace).
+  rounded maximum falls 15 % within half a spacing too; w grows with the noise).
 - The samples after the last slip are the end of the row (no stem: none slipped there).
 """
 
@@ -73,9 +80,28 @@ SLIP_GAIN = 25.0  # a slip explains its samples better than any kink by this man
 GAP_REACH = 0.3  # a missed slip is looked for within this many spacings of its even place
 RATE_SAMPLES = 16  # the bar's speed (travel per sample) is read over windows of this many samples
 STEP_FRACTION = 0.2  # w spans this fraction of the spacing s of travel (within STEP_SAMPLES)
-NOISY = 0.01  # a trace whose noise is above this fraction of its largest force is noisy: then
-NOISY_STEP = (0.5, 80)  # w spans this fraction of s (at most this many samples), and a slip is
-# not asked to jump from one sample to the next (4.5 noise levels of a jump are more than its slip)
+# Noise: the rules move continuously from those of a clean trace to those of a noisy one as the
+# noise level relative to the largest force, r, grows from QUIET to NOISY (log-linear in r between:
+# `noise_weight`). A noisy trace's lines span NOISY_STEP (this fraction of s, at most this many
+# samples), its slips are not asked to jump from one sample to the next (4.5 noise levels of a jump
+# are more than most slips), a slip has to explain its samples better than a kink by NOISY_GAIN
+# noise^2 and a large fall is a stem however steep.
+QUIET = 0.0075
+NOISY = 0.03
+NOISY_STEP = (0.5, 80)
+NOISY_GAIN = 9.0
+
+
+def noise_weight(noise_n: float, largest_n: float) -> float:
+    """0 for a trace whose noise is at most QUIET of its largest force, 1 from NOISY on, log-linear in
+    between: every rule that depends on the noise level moves with it, none switches."""
+    if not (np.isfinite(noise_n) and largest_n > 0) or noise_n <= QUIET * largest_n:
+        return 0.0
+    return float(min(1.0, np.log(noise_n / (QUIET * largest_n)) / np.log(NOISY / QUIET)))
+
+
+def _blend(quiet: float, noisy: float, weight: float) -> float:
+    return quiet + weight * (noisy - quiet)
 
 
 def travel_per_sample(x_mm: np.ndarray) -> float:
@@ -251,6 +277,28 @@ def _step_over_hinge(fx: np.ndarray, release: np.ndarray, w: int) -> np.ndarray:
     return rss_hinge - rss_step
 
 
+def _jump_over_bend(fx: np.ndarray, release: np.ndarray, w: int) -> np.ndarray:
+    """`_step_over_hinge` with curved sides: two quadratics with a jump between j and j + 1 against
+    two quadratics joined without one anywhere in the 2w samples (a kink, or a change of curvature:
+    the chain closing, a rounded maximum, the bar reaching the first stem). Long lines over a curved
+    flank step where it bends; this asks the jump to explain more than a bend does."""
+    n = 2 * w
+    k = np.arange(n, dtype=float) / n  # scaled: k^2 stays of order 1
+    starts = np.clip(release - w + 1, 0, fx.size - n)
+    windows = fx[starts[:, None] + np.arange(n)]
+    cut = np.clip(release - starts + 1, 3, n - 3)[:, None]
+    right = (np.arange(n)[None, :] >= cut).astype(float)
+    d = k[None, :] - cut / n
+    one, kk = np.ones_like(right), np.broadcast_to(k, right.shape)
+    rss_step = _batched_rss(np.stack([one, kk, kk**2, right, right * d, right * d**2], axis=-1), windows)
+    p = k[2 : -3 : max(1, w // 20)]  # joins with at least three samples after them
+    h = np.maximum(k[None, :] - p[:, None], 0.0)  # (p, n)
+    kb = np.broadcast_to(k, h.shape)
+    a_bend = np.stack([np.ones(h.shape), kb, kb**2, h, h**2], axis=-1)
+    rss_bend = np.min(_batched_rss(a_bend[None, :, :, :], windows[:, None, :]), axis=1)
+    return rss_bend - rss_step
+
+
 def _batched_rss(a: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Residual sum of squares of the least-squares fits of y (..., n) by the columns of a (..., n, q)."""
     ata = np.einsum("...nq,...nr->...qr", a, a)
@@ -359,6 +407,21 @@ def _cycle_max(
     return i, value
 
 
+def trace_maximum(x_mm: np.ndarray, fx_n: np.ndarray, spacing_mm: float, settings: PeakSettings) -> float:
+    """The largest maximum of the whole trace read as one cycle (the cap fit of `_cycle_max`), N; NaN
+    where it does not stand out of the noise by settings.prominence_noise_factor noise levels."""
+    x = np.asarray(x_mm, dtype=float)
+    fx = np.asarray(fx_n, dtype=float)
+    noise = estimate_noise(fx)
+    if fx.size < CAP_SAMPLES or not np.isfinite(noise) or not np.all(np.isfinite(x)):
+        return float("nan")
+    largest = float(np.max(fx))
+    drop_n = max(CAP_FRACTION * largest, CAP_NOISE * noise)
+    top_mm = np.maximum.accumulate(x)
+    _, value = _cycle_max(fx, top_mm, 0, fx.size - 1, settings.flank_fraction * spacing_mm, drop_n)
+    return value if value > settings.prominence_noise_factor * noise else float("nan")
+
+
 def _smoothed(fx: np.ndarray, half: int) -> np.ndarray:
     """Moving mean over 2 * half + 1 samples (shorter at the ends): only to locate a maximum."""
     if half <= 0 or fx.size < 3:
@@ -368,6 +431,66 @@ def _smoothed(fx: np.ndarray, half: int) -> np.ndarray:
     lo = np.maximum(idx - half, 0)
     hi = np.minimum(idx + half + 1, fx.size)
     return (c[hi] - c[lo]) / (hi - lo)
+
+
+def _step_sigma(noise_n: float, w: int) -> float:
+    """The step of two w-sample lines read half a sample out: sigma * sqrt(2 (4w + 2) / (w (w + 1)))."""
+    return float(noise_n * np.sqrt(2.0 * (4 * w + 2) / (w * (w + 1))))
+
+
+@dataclass(frozen=True)
+class _Slips:
+    release: np.ndarray  # the last sample before each slip found at this scale
+    gain: np.ndarray  # how much better a jump explains its samples than a kink (noise^2): which scale
+    threshold_n: float
+
+
+def _slips_at_scale(
+    fx: np.ndarray,
+    x_pair: np.ndarray,
+    w: int,
+    noise: float,
+    largest: float,
+    min_mm: float,
+    settings: PeakSettings,
+    noisy: float,
+) -> _Slips:
+    """The slips that lines of w samples find: local maxima of |step| above the threshold, placed at
+    the largest one-sample jump near them, that jump from one sample to the next (asked less as the
+    noise grows) and explain their samples better than any kink."""
+    stats = _pair_stats(fx, w)
+    step = stats.step
+    step_sigma = _step_sigma(noise, w)
+    threshold = max(settings.slip_noise_factor * step_sigma, settings.slip_fraction * largest)
+    if threshold <= 0:
+        threshold = np.finfo(float).tiny
+    pairs = _local_peaks(np.abs(step), x_pair, threshold, min_mm)
+    signs = np.sign(step[pairs])
+    # on a clean trace the largest one-sample jump near the pair places the slip; with noise that
+    # is as often a noise sample's: the lines' own best pair places it, searched ever closer
+    reach = round(w // 2 * (1.0 - noisy))
+    release = np.array(
+        [_place_release(fx, int(p), float(sg), reach) for p, sg in zip(pairs, signs, strict=True)],
+        dtype=np.intp,
+    )
+    gain = np.zeros(release.size)
+    # a slip is a jump from one sample to the next: a kink (the chain closing, the bar starting or
+    # stopping) makes the long lines step near it, but not the samples themselves
+    if release.size:
+        jump = signs * (fx[release] - fx[release + 1] + stats.slope[release])
+        gain = _step_over_hinge(fx, release, w)
+        if noisy > 0:  # with noise the lines are long and the flanks they span curved
+            gain = (1.0 - noisy) * gain + noisy * _jump_over_bend(fx, release, w)
+        # where the noise is measurable its term guards, and half the floor will do (a dense row's
+        # fold jumps by a third of its step); on a trace with next to no noise the whole floor
+        # stands (the closed form's kinks jump by up to it)
+        noise_n, floor_n = JUMP_NOISE * np.sqrt(2.0) * noise, settings.slip_fraction * largest
+        jump_n = max(noise_n, JUMP_FRACTION * floor_n) if noise_n >= JUMP_FRACTION * floor_n else floor_n
+        # with noise the jump asked for falls to none (a jump the wrong way by 3 of its sigmas)
+        jump_n = _blend(jump_n, -3.0 * np.sqrt(2.0) * noise, noisy)
+        keep = (jump >= jump_n) & (gain >= _blend(SLIP_GAIN, NOISY_GAIN, noisy) * noise**2)
+        release, gain = release[keep], gain[keep]  # (in noise^2 when two scales are compared: noisy)
+    return _Slips(release, gain, threshold)
 
 
 def find_stem_cycles(
@@ -380,40 +503,32 @@ def find_stem_cycles(
     noise = estimate_noise(fx)
     min_mm = settings.min_distance_fraction * spacing_mm
     e_i, e_f = np.empty(0, np.intp), np.empty(0)
-    noisy = fx.size > 0 and noise > NOISY * float(np.max(fx))
-    w = step_samples(x, spacing_mm, *NOISY_STEP) if noisy else step_samples(x, spacing_mm)
+    noisy = noise_weight(noise, float(np.max(fx))) if fx.size else 0.0
+    fraction = _blend(STEP_FRACTION, NOISY_STEP[0], noisy)
+    w = step_samples(x, spacing_mm, fraction, round(_blend(STEP_SAMPLES[1], NOISY_STEP[1], noisy)))
     if fx.size < 2 * w + 2 or not np.isfinite(noise):
         return StemCycles(e_i, e_f, e_f, e_f, e_i, e_f, e_f, e_f, e_f, noise, float("nan"), min_mm)
     top_mm = np.maximum.accumulate(x)
+    largest = float(np.max(fx))
+    x_pair = 0.5 * (x[:-1] + x[1:])  # the travel itself: after an encoder reset stems are still apart
+    # two scales: the clean trace's lines, which keep a fold's or a dense row's short features apart,
+    # and the lines grown with the noise, which average it; the same one on a clean trace
+    scales = sorted({min(step_samples(x, spacing_mm), w), w})
+    found = [_slips_at_scale(fx, x_pair, v, noise, largest, min_mm, settings, noisy) for v in scales]
+    release = found[0].release
+    if len(found) > 1:  # a slip both find: where a jump explains the samples better (the long lines
+        # of a rounded maximum step with its curvature, next to the slip)
+        release = np.concatenate([f.release for f in found])
+        gain = np.concatenate([f.gain for f in found])
+        release = np.sort(release[_local_peaks(gain, x_pair[release], -np.inf, min_mm)])
+    threshold = found[-1].threshold_n
     stats = _pair_stats(fx, w)
     step = stats.step
-    # the step of two w-sample lines read half a sample out: sigma * sqrt(2 (4w + 2) / (w (w + 1)))
-    step_sigma = noise * np.sqrt(2.0 * (4 * w + 2) / (w * (w + 1)))
-    largest = float(np.max(fx))
-    threshold = max(settings.slip_noise_factor * step_sigma, settings.slip_fraction * largest)
-    if threshold <= 0:
-        threshold = np.finfo(float).tiny
-    x_pair = 0.5 * (x[:-1] + x[1:])  # the travel itself: after an encoder reset stems are still apart
-    pairs = _local_peaks(np.abs(step), x_pair, threshold, min_mm)
-    signs = np.sign(step[pairs])
-    release = np.array(
-        [_place_release(fx, int(p), float(sg), w // 2) for p, sg in zip(pairs, signs, strict=True)],
-        dtype=np.intp,
-    )
-    # a slip is a jump from one sample to the next: a kink (the chain closing, the bar starting or
-    # stopping) makes the long lines step near it, but not the samples themselves
-    if release.size:
-        jump = signs * (fx[release] - fx[release + 1] + stats.slope[release])
-        gain = _step_over_hinge(fx, release, w)
-        # where the noise is measurable its term guards, and half the floor will do (a dense row's
-        # fold jumps by a third of its step); on a trace with next to no noise the whole floor
-        # stands (the closed form's kinks jump by up to it)
-        noise_n, floor_n = JUMP_NOISE * np.sqrt(2.0) * noise, settings.slip_fraction * largest
-        jump_n = max(noise_n, JUMP_FRACTION * floor_n) if noise_n >= JUMP_FRACTION * floor_n else floor_n
-        release = release[((jump >= jump_n) | noisy) & (gain >= SLIP_GAIN * noise**2)]
+    step_sigma = _step_sigma(noise, w)
     with np.errstate(divide="ignore", invalid="ignore"):  # a noiseless trace: any step is a slip
         score = np.nan_to_num(np.abs(step) / step_sigma + np.abs(stats.kink) / (noise * _kink_gain(w)))
-    release = _with_large_falls(release, x, fx, t, spacing_mm, settings, fx.size if noisy else w)
+    steep = w
+    release = _with_large_falls(release, x, fx, t, spacing_mm, settings, steep)
     release = _fill_gaps(release, x_pair, score, spacing_mm)
     release = np.unique(release)  # two slips on one pair cannot be
     window_mm = settings.flank_fraction * spacing_mm
