@@ -1,11 +1,11 @@
 """Accuracy and speed of the exact-mode tables and of the whole-trace fit, against direct reference runs.
 
-Prints figures, asserts nothing. Run: .venv/bin/python benchmarks/bench_exact_tables.py [--only PART]
+Prints figures, asserts nothing (a round bar: bench_round_bar.py).
+Run: .venv/bin/python benchmarks/bench_exact_tables.py [--only PART]
 - table: exact-mode EI error off the table's nodes: the paper's 100-run validation grid (8 stems,
   shipped reference peaks) and direct runs at cell centres for rows of 1..12 stems (target 1 %).
 - chain: the argument that stems beyond the chain do not matter: at saturated nodes, direct runs of
   16 stems against the table's value (from the first run whose last stem stayed untouched).
-- radius: the round-bar correction against direct runs off its nodes (target 1 %).
 - trace: the whole-trace fit on reference traces (simulate_row) with noise, both models (EI and
   offset error, residual), and its time for a 40-stem plot of 10^4 samples beside a baseline measured
   in the same run (one np.interp of the model over the samples); ratios, since the machine is shared.
@@ -28,11 +28,6 @@ TABLE_POINTS = (
     (0.475, 0.0133, 2), (0.525, 0.0234, 5), (0.575, 0.0412, 12), (0.625, 0.0727, 3), (0.675, 0.128, 7),
     (0.725, 0.226, 12), (0.775, 0.0133, 9), (0.825, 0.0412, 4), (0.875, 0.0727, 12), (0.925, 0.128, 1),
     (0.775, 0.37, 2), (0.625, 0.56, 3), (165 / 180, 24.9 / 180, 6),
-)  # fmt: skip
-# (h/l, s/l, R/l, stems) off the radius table's nodes
-RADIUS_POINTS = (
-    (0.52, 0.018, 0.015, 6), (0.66, 0.06, 0.015, 8), (0.78, 0.17, 0.042, 6), (0.9, 0.05, 0.008, 12),
-    (0.6, 0.5, 0.03, 3),
 )  # fmt: skip
 # (h mm, s mm, stems) at l = 180 mm for the trace fit
 TRACE_GEOMETRIES = (
@@ -89,24 +84,6 @@ def bench_chain(jobs: int) -> None:
               f"{t}-stem value - 1 = {p / tab.fx_peak_hat[i, j, t - 1] - 1:+.1e}")  # fmt: skip
 
 
-def bench_radius(jobs: int) -> None:
-    tab = exact_table.shipped_table()
-    assert tab.radius is not None
-    runs = [(h, s, t, rr) for h, s, r, t in RADIUS_POINTS for rr in (0.0, r)]
-    direct = np.array(map_runs(_peak, runs, jobs)).reshape(-1, 2)
-    errs, ferrs = [], []
-    for (h, s, r, t), (p0, p) in zip(RADIUS_POINTS, direct, strict=True):
-        res = exact_table.solve(1.0, h, s, beams=t, bar_radius_mm=r, fx_peak_n=p, errors="mark")
-        factor = float(tab.radius.correction(np.array([h]), np.array([s]), np.array([r]))[0])
-        errs.append(100 * (float(res.ei_nmm2[0]) - 1.0))
-        ferrs.append(100 * (factor / (p / p0) - 1))
-        print(f"radius: h/l={h:.2f} s/l={s:.3f} R/l={r:.3f} t={t:2d}: peak(R)/peak(0) direct {p / p0:.4f}, "
-              f"table {factor:.4f} ({ferrs[-1]:+.3f} %); exact-mode EI error {errs[-1]:+.3f} %")  # fmt: skip
-    a, b = np.abs(np.array(errs)), np.abs(np.array(ferrs))
-    print(f"radius: {a.size} points: factor max |error| {np.nanmax(b):.3f} %; exact-mode EI max |error| "
-          f"{np.nanmax(a):.3f} %, mean {np.nanmean(a):.3f} %")  # fmt: skip
-
-
 def _sim(job: tuple[float, float, int]) -> tuple[np.ndarray, np.ndarray]:
     h, s, t = job
     r = simulate_row(L, h, s, t, EI)
@@ -157,9 +134,9 @@ def bench_trace(jobs: int) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--only", choices=("table", "chain", "radius", "trace"))
+    parser.add_argument("--only", choices=("table", "chain", "trace"))
     args = parser.parse_args()
-    parts = {"table": bench_table, "chain": bench_chain, "radius": bench_radius, "trace": bench_trace}
+    parts = {"table": bench_table, "chain": bench_chain, "trace": bench_trace}
     for name in [args.only] if args.only else list(parts):
         parts[name](args.jobs)
 

@@ -10,9 +10,9 @@ near (u - 1) s/l = that reach, and rows read at one s/l would interpolate across
 t is not interpolated (rows of t = 1..max_stems stems are table slices).
 Rows longer than max_stems take the max_stems slice where every surrounding node saturated (its
 longest run never touched its last stem, `table_build`); s/l beyond the last node (1.0) is the lone
-stem's limit (a stem of length l cannot reach the next one). A round bar multiplies the peak by a
-factor peak(R) / peak(0) from a second, coarser table, linear in R between its radii. Anything else
-outside the tables is flagged `outside_hifi_table` and not solved, never extrapolated.
+stem's limit (a stem of length l cannot reach the next one). A round bar is read as the point bar at
+its contact height (`contact_height`). Anything else outside the table is flagged
+`outside_hifi_table` and not solved, never extrapolated.
 
 The tables are built by `table_build` (reference runs) and written by `stemflex table`; this module
 only reads the shipped package data.
@@ -28,6 +28,7 @@ from importlib import resources
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from stemflex.solver.bar_radius import bar_radius_array, widen
+from stemflex.solver.contact_height import MAX_RADIUS_RATIO, contact_height_ratios
 from stemflex.solver.errors import ERROR_MODES, check_inputs, raise_first
 from stemflex.solver.flags import Flag
 from stemflex.solver.pchip import PchipInterpolator
@@ -36,7 +37,6 @@ from stemflex.solver.result import SolveResult
 Array = NDArray[np.float64]
 
 TABLE_FILE = "hifi_table.npz"
-RADIUS_FILE = "hifi_radius.npz"
 INTERPOLATION = "pchip"
 # beyond this s/l the table has only a few nodes towards the lone stem (s/l 0.45, 0.7, 1.0): there a
 # configuration is answered only where the stems of every surrounding node never touch (a lone stem,
@@ -109,47 +109,6 @@ def _pchip_sheared(xa: Array, rows: PchipInterpolator, a: Array, b: Array, chunk
 
 
 @dataclass(frozen=True)
-class RadiusTable:
-    """peak(R) / peak(0) of the first stem on a (h/l, s/l, R/l) grid (rows of `stems` stems)."""
-
-    height_ratios: Array
-    spacing_ratios: Array
-    radius_ratios: Array  # 0 first
-    factor: Array  # (n_h, n_s, n_r)
-    stems: int
-
-    @functools.cached_property
-    def _rows(self) -> list[PchipInterpolator]:
-        return [PchipInterpolator(np.log(self.spacing_ratios), np.log(self.factor[:, :, k]), axis=1)
-                for k in range(self.radius_ratios.size)]  # fmt: skip
-
-    def inside(self, h: Array, s: Array, r: Array) -> NDArray[np.bool_]:
-        fin: NDArray[np.bool_] = np.asarray(np.isfinite(self.factor).all(axis=2), dtype=bool)
-        ok = (h >= self.height_ratios[0]) & (h <= self.height_ratios[-1]) & (s >= self.spacing_ratios[0])
-        ok &= (r >= 0) & (r <= self.radius_ratios[-1])
-        sc = np.minimum(s, self.spacing_ratios[-1])
-        ih, js = _cell_corners(self.height_ratios, h), _cell_corners(self.spacing_ratios, sc)
-        return ok & np.logical_and.reduce([fin[ih - a, js - b] for a in (0, 1) for b in (0, 1)])
-
-    def correction(self, h: Array, s: Array, r: Array) -> Array:
-        """The factor at points inside (h/l, s/l clipped at the lone-stem limit, R/l); 1 at R = 0."""
-        sc = np.log(np.minimum(s, self.spacing_ratios[-1]))
-        logs = np.stack([_pchip_2d(self.height_ratios, rows, h, sc) for rows in self._rows])  # (n_r, m)
-        k = np.clip(np.searchsorted(self.radius_ratios, r) - 1, 0, self.radius_ratios.size - 2)
-        r0, r1 = self.radius_ratios[k], self.radius_ratios[k + 1]
-        w = (r - r0) / (r1 - r0)
-        cols = np.arange(h.size)
-        f = np.exp((1 - w) * logs[k, cols] + w * logs[k + 1, cols])  # linear in R: the peak is
-        return np.where(r == 0, 1.0, f)
-
-    @classmethod
-    def from_arrays(cls, d: Mapping[str, NDArray]) -> RadiusTable:
-        peaks = np.asarray(d["fx_peak_hat"], float)
-        hs, ss, rs = (np.asarray(d[k], float) for k in ("height_ratios", "spacing_ratios", "radius_ratios"))
-        return cls(hs, ss, rs, peaks / peaks[:, :, :1], int(d["stems"]))
-
-
-@dataclass(frozen=True)
 class ExactTable:
     """Dimensionless first-stem peaks on a (h/l, s/l, t) grid, t = 1..max_stems, and the first cycles'
     normalized traces (for `trace_fit`). Arrays (n_h, n_s, max_stems[, samples])."""
@@ -166,7 +125,6 @@ class ExactTable:
     end_y: Array  # travel from contact to the slip (or fold), / l
     folded: NDArray[np.bool_]
     trace_shape: NDArray[np.float32]  # Fx / fx_peak at end_y * j / (samples - 1)
-    radius: RadiusTable | None = None
     curve: str = "spline"
     # lone stems on a finer h/l grid: (h/l, Fx_peak, F_peak, slip travel); the peaks and end_y are
     # interpolated relative to them (most of their change with h/l is the lone stem's)
@@ -263,7 +221,7 @@ class ExactTable:
         return fx, f, u
 
     @classmethod
-    def from_arrays(cls, d: Mapping[str, NDArray], radius: RadiusTable | None = None) -> ExactTable:
+    def from_arrays(cls, d: Mapping[str, NDArray]) -> ExactTable:
         return cls(
             height_ratios=np.asarray(d["height_ratios"], float),
             spacing_ratios=np.asarray(d["spacing_ratios"], float),
@@ -277,7 +235,6 @@ class ExactTable:
             end_y=np.asarray(d["end_y"], float),
             folded=np.asarray(d["folded"]).astype(bool),
             trace_shape=np.asarray(d["trace_shape"], np.float32),
-            radius=radius,
             lone=_lone_arrays(d),
         )
 
@@ -296,10 +253,8 @@ def _package_arrays(name: str) -> dict[str, NDArray]:
 
 @functools.cache
 def shipped_table() -> ExactTable:
-    """The package's tables (solver/data/hifi_table.npz and, for a round bar, hifi_radius.npz)."""
-    has_radius = (resources.files("stemflex.solver") / "data" / RADIUS_FILE).is_file()
-    radius = RadiusTable.from_arrays(_package_arrays(RADIUS_FILE)) if has_radius else None
-    return ExactTable.from_arrays(_package_arrays(TABLE_FILE), radius)
+    """The package's table (solver/data/hifi_table.npz)."""
+    return ExactTable.from_arrays(_package_arrays(TABLE_FILE))
 
 
 def _outside_text(reason: int, h: float, s: float, t: int, r: float, tab: ExactTable) -> str:
@@ -316,9 +271,10 @@ def _outside_text(reason: int, h: float, s: float, t: int, r: float, tab: ExactT
     if reason == 5:
         return (f"outside the hifi table: s/l = {s:.4g} lies between {DENSE_SPACING_MAX:g} and the lone-stem "
                 f"limit at h/l = {h:.4g}, where the stems still touch")  # fmt: skip
-    rt = tab.radius
-    top = rt.radius_ratios[-1] if rt is not None else 0.0
-    return f"outside the hifi table: bar radius / l = {r:.4g} (table 0..{top:g})"
+    if r > MAX_RADIUS_RATIO:
+        return f"outside the hifi table: bar radius / l = {r:.4g} (checked 0..{MAX_RADIUS_RATIO:g})"
+    return (f"outside the hifi table: bar radius / l = {r:.4g} puts the contact below the table's "
+            f"h/l = {tab.height_ratios[0]:g} (centre at h/l = {h:.4g})")  # fmt: skip
 
 
 def solve(
@@ -367,21 +323,25 @@ def solve(
     fx_hat, f_hat, u = tab.peaks_hat(h_ratio, s_ratio, t)
     _, reason = tab.stems_slice(h_ratio, s_ratio, t)
     round_bar = r_ratio > 0
+    chain_change = np.zeros(n, dtype=bool)
     if round_bar.any():
-        rt = tab.radius
-        ok_r = np.zeros(n, dtype=bool) if rt is None else rt.inside(h_ratio, s_ratio, r_ratio)
-        reason = np.where((reason == 0) & round_bar & ~ok_r, 4, reason)
+        reason = np.where((reason == 0) & (r_ratio > MAX_RADIUS_RATIO), 4, reason)
         sel = np.nonzero(round_bar & (reason == 0))[0]
-        if sel.size and rt is not None:
-            c = rt.correction(h_ratio[sel], s_ratio[sel], r_ratio[sel])
-            fx_hat[sel] *= c
-            f_hat[sel] *= c  # the bar force's direction is taken as the point bar's
+        if sel.size:
+            hc = contact_height_ratios(tab, h_ratio[sel], s_ratio[sel], t[sel], r_ratio[sel])
+            u_centre = u[sel]
+            fx_hat[sel], f_hat[sel], u[sel] = tab.peaks_hat(hc, s_ratio[sel], t[sel])
+            chain_change[sel] = u[sel] != u_centre
+            _, at_contact = tab.stems_slice(np.nan_to_num(hc), s_ratio[sel], t[sel])
+            # h/l outside at the contact: the radius took it below the table's rows
+            reason[sel] = np.where(~np.isfinite(hc) | (at_contact == 1), 4, at_contact)
     flags = np.zeros(n, dtype=np.uint32)
     off = np.asarray((reason > 0) & ~np.isin(np.arange(n), list(msgs)), dtype=bool)
     for row in np.nonzero(off)[0]:
         k = int(row)
         msgs[k] = _outside_text(int(reason[k]), h_ratio[k], s_ratio[k], int(t[k]), r_ratio[k], tab)
     flags[off] = int(Flag.OUTSIDE_HIFI_TABLE)
+    flags[chain_change & ~off] |= np.uint32(Flag.ROUND_BAR_CHAIN_CHANGE)
     raise_first(msgs, n, errors)
     if inp.load_name == "ei_nmm2":
         scale = inp.load / length**2  # EI / l^2

@@ -31,6 +31,9 @@ class Flag(enum.IntFlag):
     BAR_RADIUS_IGNORED = 1 << 6
     #: whole-trace fit: the model leaves a residual above its threshold (trace_fit.UNEXPLAINED_FRACTION)
     TRACE_UNEXPLAINED = 1 << 7
+    #: exact mode, a round bar: the chain at the peak differs between the bar's centre height and its
+    #: contact height, where the contact-height reading is least sure (solver.contact_height)
+    ROUND_BAR_CHAIN_CHANGE = 1 << 8
 
 
 FLAG_NAMES: dict[Flag, str] = {
@@ -42,6 +45,7 @@ FLAG_NAMES: dict[Flag, str] = {
     Flag.OUTSIDE_HIFI_TABLE: "outside_hifi_table",
     Flag.BAR_RADIUS_IGNORED: "bar_radius_ignored",
     Flag.TRACE_UNEXPLAINED: "trace_unexplained",
+    Flag.ROUND_BAR_CHAIN_CHANGE: "round_bar_chain_change",
 }
 _BY_NAME = {name: flag for flag, name in FLAG_NAMES.items()}
 

@@ -246,52 +246,6 @@ def run_lone(height_ratios: Array, jobs: int = 1, mapper: MapRuns | None = None)
             "lone_f_peak_hat": out[:, 1], "lone_end_y": out[:, 2]}  # fmt: skip
 
 
-@dataclass(frozen=True)
-class RadiusJob:
-    height: float
-    spacing: float
-    stems: int
-    radii: tuple[float, ...]  # bar radius / l, 0 included
-    segments: int = DEFAULT_SEGMENTS
-
-
-def radius_runs(job: RadiusJob) -> Array:
-    """First-stem Fx peaks (dimensionless) of one row for every bar radius; NaN where a run failed."""
-    out = np.full(len(job.radii), np.nan)
-    for i, r in enumerate(job.radii):
-        try:
-            tr = run_row(job.height, job.spacing, job.stems, segments=job.segments, first_only=True,
-                         max_step=MAX_STEP, bar_radius=r)  # fmt: skip
-        except RowSolveError:
-            continue
-        out[i] = tr.peak_fx[0]
-    return out
-
-
-def run_radius_nodes(
-    height_ratios: Array,
-    spacing_ratios: Array,
-    radii: Array,
-    *,
-    stems: int = MAX_STEMS,
-    segments: int = DEFAULT_SEGMENTS,
-    jobs: int = 1,
-    mapper: MapRuns | None = None,
-) -> Array:
-    """(n_h, n_s, n_r) first-stem Fx peaks for rows of `stems` stems, radii / l as given (0 first)."""
-    rs = tuple(float(r) for r in radii)
-    items = [
-        RadiusJob(float(h), float(s), stems, rs, segments) for h in height_ratios for s in spacing_ratios
-    ]
-    order = sorted(range(len(items)), key=lambda k: (items[k].height + 2.0 * np.log10(items[k].spacing), k))
-    ordered = [items[k] for k in order]
-    done = mapper(radius_runs, ordered) if mapper is not None else map_runs(radius_runs, ordered, jobs)
-    out = np.empty((len(items), len(rs)))
-    for k, r in zip(order, done, strict=True):
-        out[k] = r
-    return out.reshape(len(height_ratios), len(spacing_ratios), len(rs))
-
-
 # the shipped table's nodes: h/l 0.45..0.95 in steps of 0.05, of 0.025 from 0.85 (where the chain's
 # reach below changes fastest with h/l, so the rows read at it lie far apart in s/l); s/l 0.01..0.055
 # log-spaced (x1.76), from 0.055 to 0.3 four times as dense (x1.073), then towards the lone-stem limit
@@ -316,11 +270,6 @@ FINE_FROM_HEIGHT = 0.65
 # lone stems on a fine h/l grid (every fourth node is a table node): the table interpolates the peaks
 # and slip travels relative to the lone stem's at the same h/l, which carries most of their change
 LONE_HEIGHT_RATIOS: Array = np.round(np.linspace(0.45, 0.95, 41), 5)
-# the bar-radius correction: a coarser (h/l, s/l) grid of table nodes, radius / l up to 0.05
-RADIUS_HEIGHT_RATIOS: Array = np.round(np.linspace(0.45, 0.95, 4), 4)
-RADIUS_SPACING_RATIOS: Array = np.round(np.geomspace(0.01, 1.0, 4), 4)
-RADIUS_RATIOS: Array = np.array([0.0, 0.005, 0.01, 0.02, 0.035, 0.05])
-RADIUS_STEMS = 6
 
 
 def table_arrays(

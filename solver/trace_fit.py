@@ -124,15 +124,27 @@ def hifi_unit_curve(
 ) -> UnitCurve | str:
     """The reference's whole-row curve from the exact table's first cycles, or why it is not covered.
 
-    A round bar: the point bar's curve times the peak correction factor of the radius table (the
-    shape is the point bar's; docs/hifi.md gives the error this leaves)."""
+    A round bar: the point bar's curve at the contact height (`contact_height`: exact at the first
+    peak to first order in R; the rest of the cycle keeps the peak's contact angle, and the travel
+    offset to the bar's centre is fitted)."""
+    from stemflex.solver.contact_height import MAX_RADIUS_RATIO, contact_height_ratios
     from stemflex.solver.exact_table import shipped_table
 
+    tab = shipped_table()
+    if bar_radius_ratio > 0:
+        if bar_radius_ratio > MAX_RADIUS_RATIO:
+            r = f"{bar_radius_ratio:.4g}"
+            return f"outside the hifi table: bar radius / l = {r} (checked 0..{MAX_RADIUS_RATIO:g})"
+        hc = contact_height_ratios(tab, np.array([height_ratio]), np.array([spacing_ratio]),
+                                   np.array([int(beams)]), np.array([bar_radius_ratio]))  # fmt: skip
+        if not np.isfinite(hc[0]):
+            return (f"outside the hifi table: bar radius / l = {bar_radius_ratio:.4g} puts the contact "
+                    f"below the table's h/l = {tab.height_ratios[0]:g}")  # fmt: skip
+        height_ratio = float(hc[0])
     got = _first_cycles(float(height_ratio), float(spacing_ratio))
     if got is None:
         return f"outside the hifi table: h/l = {height_ratio:.4g}, s/l = {spacing_ratio:.4g}"
     peaks, end, shape, _ = got
-    tab = shipped_table()
     T = tab.max_stems
     t = int(beams)
     sat = tab.stems_slice(np.array([height_ratio]), np.array([spacing_ratio]), np.array([0]))[1][0] == 0
@@ -142,13 +154,6 @@ def hifi_unit_curve(
     if np.any(~np.isfinite(peaks[: min(t, T)])):
         where = f"h/l = {height_ratio:.4g}, s/l = {spacing_ratio:.4g}"
         return f"outside the hifi table: no reference result near {where}"
-    scale = 1.0
-    if bar_radius_ratio > 0:
-        rt = tab.radius
-        hh, ss, rr = np.array([height_ratio]), np.array([spacing_ratio]), np.array([bar_radius_ratio])
-        if rt is None or not rt.inside(hh, ss, rr)[0]:
-            return f"outside the hifi table: bar radius / l = {bar_radius_ratio:.4g}"
-        scale = float(rt.correction(hh, ss, rr)[0])
     m = shape.shape[1]
     u = np.linspace(0.0, 1.0, m)
     sig = float(spacing_ratio)
@@ -156,7 +161,7 @@ def hifi_unit_curve(
     fs: list[Array] = []
     for kk in range(1, t + 1):
         n = min(t - kk + 1, T)  # stems from the front one to the row's end (saturated beyond T)
-        e, g = end[n - 1], peaks[n - 1] * shape[n - 1] * scale
+        e, g = end[n - 1], peaks[n - 1] * shape[n - 1]
         yl = e * u
         shift = (kk - 1) * sig
         if kk == 1:
@@ -285,7 +290,7 @@ def fit_trace(
     beams: stems in the row (None: estimated from the span of the trace that carries force);
     max_stems: fit only the first that many stem cycles (the rest of the trace is left out);
     fit_spacing: fit the spacing too (within +-25 % of spacing_mm); bar_radius_mm: a round bar
-    (exact mode scales its curve by the radius table's factor; the closed form is a point-bar model
+    (exact mode: the point bar at the contact height, `contact_height`; the closed form is a point-bar model
     and flags `bar_radius_ignored`). Never raises for bad data: the result carries an error text.
     """
     if model not in MODELS:

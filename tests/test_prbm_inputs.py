@@ -98,6 +98,7 @@ def test_flag_names_are_stable_and_round_trip() -> None:
         "outside_hifi_table",
         "bar_radius_ignored",
         "trace_unexplained",
+        "round_bar_chain_change",
     ]
     mask = Flag.HEIGHT_RATIO_OVER_0_9 | Flag.N_OUTSIDE_FIT
     assert flags_from_names(flags_text(mask)) == mask

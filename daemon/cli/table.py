@@ -10,12 +10,11 @@ from typing import Any
 
 import numpy as np
 
-HELP = "rerun the reference behind the exact-mode tables (peaks, traces, bar radius) and write them"
+HELP = "rerun the reference behind the exact-mode table (peaks and traces) and write it"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, help="peak + trace table .npz (solver/data/hifi_table.npz)")
-    parser.add_argument("--radius-out", type=Path, help="bar-radius table .npz (solver/data/hifi_radius.npz)")
     parser.add_argument("--jobs", type=int, default=2, metavar="N", help="processes (default 2)")
     parser.add_argument(
         "--max-stems", type=int, default=12, metavar="T", help="rows of 1..T stems (default 12)"
@@ -61,8 +60,8 @@ def run(args: argparse.Namespace) -> int:
     from stemflex.solver import table_build as tb
     from stemflex.solver.hifi_row import DEFAULT_SEGMENTS
 
-    if args.out is None and args.radius_out is None:
-        raise CommandError("give --out and/or --radius-out")
+    if args.out is None:
+        raise CommandError("give --out")
     if args.jobs < 1 or not 1 <= args.max_stems <= 40:
         raise CommandError(
             f"--jobs must be >= 1 and --max-stems 1..40 (jobs={args.jobs}, max-stems={args.max_stems})"
@@ -92,13 +91,4 @@ def run(args: argparse.Namespace) -> int:
         cpu = float(arrays["cpu_s"].sum())
         print(f"{len(runs)} nodes, {n_runs} reference runs in {wall:.1f} s on {args.jobs} processes "
               f"(their CPU time {cpu:.0f} s) -> {args.out}")  # fmt: skip
-    if args.radius_out is not None:
-        t0 = time.perf_counter()
-        hs, ss, rs = tb.RADIUS_HEIGHT_RATIOS, tb.RADIUS_SPACING_RATIOS, tb.RADIUS_RATIOS
-        peaks = tb.run_radius_nodes(hs, ss, rs, stems=tb.RADIUS_STEMS, mapper=mapper)
-        wall = time.perf_counter() - t0
-        np.savez_compressed(args.radius_out, height_ratios=hs, spacing_ratios=ss, radius_ratios=rs,
-                            fx_peak_hat=peaks, stems=tb.RADIUS_STEMS, segments=DEFAULT_SEGMENTS,
-                            wall_s=wall, jobs=args.jobs)  # fmt: skip
-        print(f"{peaks.size} reference runs in {wall:.1f} s on {args.jobs} processes -> {args.radius_out}")
     return 0
