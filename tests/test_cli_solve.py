@@ -154,3 +154,19 @@ def test_solve_batch_refuses_a_duplicated_header_column_and_a_directory(tmp_path
     assert out.returncode == 2 and "column 'height' appears twice in the header" in out.stderr
     out = stemflex("solve", "--batch", str(tmp_path))
     assert out.returncode == 2 and "is a directory" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_solve_batch_reads_every_line_end_as_csv_does(tmp_path: Path) -> None:
+    # LF, CRLF and a lone CR (old Mac files) end a row alike, with and without quoted cells
+    rows = ["plot,length,height,spacing,fx", "A1,180,150,20,2.0", "A2,180,140,20,2.5"]
+    outs = []
+    cases = (("lf", "\n", False), ("crlf", "\r\n", False), ("cr", "\r", False), ("cr_q", "\r", True))
+    for name, end, quote in cases:
+        text = end.join(rows) + end
+        src = tmp_path / f"{name}.csv"
+        src.write_bytes((text.replace("A1", '"A1"') if quote else text).encode())
+        dst = tmp_path / f"{name}_out.csv"
+        assert stemflex("solve", "--batch", str(src), "-o", str(dst)).returncode == 0
+        outs.append(list(csv.DictReader(dst.open(newline=""))))
+    assert [len(o) for o in outs] == [2, 2, 2, 2]
+    assert all([r["ei"] for r in o] == [r["ei"] for r in outs[0]] for o in outs) and outs[0][0]["ei"]

@@ -32,6 +32,7 @@ LOAD_COLUMNS = {"ei": "ei_nmm2", "force": "f_peak_n", "fx": "fx_peak_n"}
 GEOMETRY_COLUMNS = ("length", "height", "spacing")
 RESULT_COLUMNS = ("u", "m", "f_peak", "fx_peak", "ei", "k", "theta_deg", "flags", "error")
 
+_LINE_END = re.compile(r"\r\n|\r|\n")  # as csv.reader splits records
 _UNDECODABLE = re.compile("[\udc80-\udcff]")  # bytes that were not UTF-8 (decoded with surrogateescape)
 
 
@@ -84,8 +85,7 @@ def read_table(path: Path) -> Table:
             raise CommandError(f"{path}: not a readable CSV file: {exc}") from None
         lines = None
     else:
-        raw = [line[:-1] if line.endswith("\r") else line for line in text.split("\n")]
-        raw = [line for line in raw if line]
+        raw = [line for line in _LINE_END.split(text) if line]  # the line ends csv.reader knows
         records = [line.split(",") for line in raw]
         lines = list(raw[1:])
     if not records:
