@@ -15,6 +15,7 @@ import types
 from collections.abc import Sequence
 
 from stemflex.config.errors import StemflexError
+from stemflex.daemon.cli._blas import POOL_COMMANDS, one_blas_thread
 from stemflex.daemon.version import software_version
 
 # command name -> module of this package that implements it, in the order `--help` lists them
@@ -69,6 +70,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if hasattr(stream, "reconfigure"):
             stream.reconfigure(errors="backslashreplace")
     chosen = next((a for a in argv if not a.startswith("-")), None)
+    if chosen in POOL_COMMANDS:
+        one_blas_thread()  # before the command's module imports numpy
     only = chosen if chosen in COMMANDS and not {"-h", "--help"} & set(argv[: argv.index(chosen)]) else None
     parser = build_parser(only)
     args = parser.parse_args(argv)

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
 from stemflex.daemon.cli import CommandError
+from stemflex.daemon.cli._blas import one_blas_thread
 from stemflex.daemon.compute.executor import CLUSTER_ENV
 
 if TYPE_CHECKING:
@@ -201,19 +202,8 @@ def _print_summary(summary: dict) -> None:
     )
 
 
-def one_blas_thread() -> None:
-    """One BLAS thread in this process, unless numpy is loaded already or the user chose: replay's
-    parallelism is one recording per process, and an idle BLAS pool spins after each of the small
-    solves and fits (measured: 10-25 % of a replay's CPU time on 2 cores)."""
-    if "numpy" not in sys.modules:
-        from stemflex.solver.parallel import ONE_BLAS_THREAD
-
-        for name, value in ONE_BLAS_THREAD.items():
-            os.environ.setdefault(name, value)
-
-
 def run(args: argparse.Namespace) -> int:
-    one_blas_thread()
+    one_blas_thread()  # when called without `main` (which does it first)
     from stemflex.daemon.cli._files import EXIT_DIRECTORY, FileProblem, check_all
     from stemflex.daemon.compute.executor import ExecutorError
     from stemflex.daemon.replay.archive import ArchiveError, expand_inputs
