@@ -254,22 +254,24 @@ def run_lone(height_ratios: Array, jobs: int = 1, mapper: MapRuns | None = None)
 # ln(peak) jumps in slope there by 0.2 (u 6 -> 5) to 0.6 (u 3 -> 2) per unit ln s/l, so a cell of
 # width w holding a kink is off by up to slope jump * w / 4 (measured: 1.9 % on the validation grid at
 # x1.33)
-TABLE_HEIGHT_RATIOS: Array = np.round(np.concatenate([np.linspace(0.45, 0.85, 9), [0.875, 0.9, 0.925, 0.95]]),
+TABLE_HEIGHT_RATIOS: Array = np.round(np.concatenate([np.linspace(0.4, 0.85, 10), [0.875, 0.9, 0.925, 0.95]]),
                                       4)  # fmt: skip
 _LOG_SPACINGS = np.geomspace(0.01, 0.3, 7)
+_DENSE_MIDS = np.sqrt(_LOG_SPACINGS[1:3] * _LOG_SPACINGS[2:4])  # s/l 0.0234, 0.0413
 TABLE_SPACING_RATIOS: Array = np.sort(np.concatenate([
-    _LOG_SPACINGS[:3], np.geomspace(_LOG_SPACINGS[3], 0.3, 25), np.geomspace(0.3, 0.45, 7)[1:], [0.7, 1.0]]))
+    _LOG_SPACINGS[:3], _DENSE_MIDS, np.geomspace(_LOG_SPACINGS[3], 0.3, 25), np.geomspace(0.3, 0.45, 7)[1:],
+    [0.7, 1.0]]))
 # (the nodes from 0.3 to 0.45 only support the interpolation below 0.3: exact mode reads the rows of
-# deeper bars at larger s/l, see exact_table). The fine spacings are run from h/l 0.65 up (bars
-# shallow enough that the front stem slips rather than folds, where the kinks are large); below, a
-# row's nodes between the coarse ones (x1.33 from 0.055) are filled from its run nodes along ln s/l
-# (`_fill_in_s`: what the row's PCHIP gives there; measured within 0.22 % of 4 such nodes run)
+# deeper bars at larger s/l, see exact_table). Every node is run from h/l 0.45 (filling the fine
+# spacings of the rows below 0.65 from their coarse nodes was off by up to 3 %, docs/hifi.md); the
+# row 0.40, there for a round bar's contact below its centre, has its nodes between the coarse ones
+# (x1.33 from 0.055) filled from its run nodes along ln s/l (`_fill_in_s`)
 COARSE_SPACING_RATIOS: Array = np.sort(np.concatenate([
-    _LOG_SPACINGS, np.sqrt(_LOG_SPACINGS[3:-1] * _LOG_SPACINGS[4:]), [0.45, 0.7, 1.0]]))
-FINE_FROM_HEIGHT = 0.65
+    _LOG_SPACINGS, _DENSE_MIDS, np.sqrt(_LOG_SPACINGS[3:-1] * _LOG_SPACINGS[4:]), [0.45, 0.7, 1.0]]))
+FINE_FROM_HEIGHT = 0.45
 # lone stems on a fine h/l grid (every fourth node is a table node): the table interpolates the peaks
 # and slip travels relative to the lone stem's at the same h/l, which carries most of their change
-LONE_HEIGHT_RATIOS: Array = np.round(np.linspace(0.45, 0.95, 41), 5)
+LONE_HEIGHT_RATIOS: Array = np.round(np.linspace(0.4, 0.95, 45), 5)
 
 
 def table_arrays(

@@ -43,11 +43,28 @@ def test_round_bar_ei_within_1_percent_of_direct_runs(runs) -> None:
     points, direct = runs
     err, flags = _round_bar_errors(points, direct)
     solved = np.isfinite(err)
-    assert solved.sum() >= 0.9 * len(points)  # only spacings between the dense rows and the lone stem
-    assert np.all(flags[~solved] & Flag.OUTSIDE_HIFI_TABLE)
+    assert solved.sum() >= 30
+    # not solved: only spacings between the dense rows and the lone stem (where stems may touch)
+    s = points[:, 1]
+    assert np.all(flags[~solved] & Flag.OUTSIDE_HIFI_TABLE) and np.all((s[~solved] > 0.3) & (s[~solved] < 1))
     # the round bar raises the peak by up to 20 % here, so a reading that ignored it would be far off
     assert np.max(direct[:, 1] / direct[:, 0]) > 1.1
-    assert np.max(np.abs(err[solved])) < 0.01
+    plain = ~(flags & Flag.ROUND_BAR_CHAIN_CHANGE).astype(bool)
+    assert np.max(np.abs(err[solved & plain])) < 0.01
+
+
+def test_a_chain_that_changes_between_the_heights_is_flagged() -> None:
+    # h/l 0.9, s/l 0.09, 6 stems: the point bar's chain at its peak is 5 stems at h, 6 at the contact
+    # height h_c = h - 0.0245 l * sin(theta*); the round bar keeps 5 (the contact comes down from h
+    # while the chain forms), so the first-order reading is off by a few per cent there (docs/hifi.md)
+    h, s, r, t = 0.9, 0.09, 0.0245, 6
+    direct = run_row(h, s, t, first_only=True, bar_radius=r)
+    res = exact_table.solve(1.0, h, s, beams=t, bar_radius_mm=r, fx_peak_n=direct.peak_fx[0], errors="mark")
+    assert direct.peak_in_contact[0] == 5 and res.u[0] == 6
+    assert res.flags[0] & Flag.ROUND_BAR_CHAIN_CHANGE
+    assert abs(res.ei_nmm2[0] - 1.0) < 0.05  # still a few per cent, not the 9 % a point bar would read
+    point = exact_table.solve(1.0, h, s, beams=t, fx_peak_n=direct.peak_fx[0], errors="mark")
+    assert point.ei_nmm2[0] > 1.08
 
 
 def test_a_contact_below_the_table_is_flagged_not_extrapolated() -> None:

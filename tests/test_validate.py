@@ -56,7 +56,7 @@ def test_validate_cli_json_and_png(tmp_path: Path) -> None:
         assert models[name]["runs"] == 100, name
     # exact mode on the wide table (h/l 0.45-0.95, s/l 0.01-0.3, 1-12 stems), against the 100 shipped
     # reference runs (all off the table's nodes, run directly, not from the table): every one within
-    # 1 %, its target (measured: max 0.83 %, mean 0.14 %, docs/hifi.md); the mean bound catches a
+    # 1 %, its target (measured: max 0.68 %, mean 0.11 %, docs/hifi.md); the mean bound catches a
     # table that got worse everywhere while staying under the max
     assert models["hifi"]["max_abs_pct"] < 1.0 and models["hifi"]["mean_abs_pct"] < 0.25
     # the closed form describes the slip state: fed that force it is far closer than fed the peak
@@ -77,7 +77,8 @@ def test_shipped_grid_and_table_are_what_the_current_code_computes() -> None:
     # a table node (h/l 0.85, s/l 0.17, 3 stems), rerun with the table's run settings
     from stemflex.solver.table_build import MAX_STEP
 
-    i, j, t = 8, int(np.argmin(np.abs(table.spacing_ratios - 0.17))), 3
+    i, t = int(np.argmin(np.abs(table.height_ratios - 0.85))), 3
+    j = int(np.argmin(np.abs(table.spacing_ratios - 0.17)))
     assert table.height_ratios[i] == 0.85 and table.spacing_ratios[j] == pytest.approx(0.1702, abs=1e-4)
     tr = run_row(table.height_ratios[i], table.spacing_ratios[j], t, first_only=True, max_step=MAX_STEP)
     assert table.fx_peak_hat[i, j, t - 1] == pytest.approx(tr.peak_fx[0], rel=1e-9)
