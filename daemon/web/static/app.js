@@ -101,6 +101,7 @@ const FLAG_TEXT = {
   not_converged: "the model's solution did not converge",
   outside_hifi_table: "outside the exact model's table",
   trace_unexplained: "the model does not explain the trace (whole-trace fit)",
+  trace_fit_failed: "the whole-trace fit failed: EI from the first peaks",
   round_bar_chain_change: "round bar: the stems in contact change with its radius (exact model least sure)",
   bar_radius_ignored: "the bar's radius is not modelled (point-bar model)",
 };
