@@ -189,15 +189,6 @@ def reader_table(seeds: int) -> None:
         print(f"no EI at {label}, {names[key]}: " + "; ".join(f"{k} ({v})" for k, v in tally.items()))
 
 
-def _jumps_n(p: reference_traces.ReferenceTrace) -> np.ndarray:
-    """The reference's own jump at each slip (N): Fx of the state before it minus the state after."""
-    out = []
-    for xs in p.slip_x_mm:
-        i = np.nonzero(np.abs(p.x_mm - xs) <= 1e-9)[0]
-        out.append(p.fx_n[i[0]] - p.fx_n[i[-1]])
-    return np.abs(np.array(out))
-
-
 def limit_table(seeds: int) -> None:
     """Slips found against their jump D over the standard deviation sigma_D of the reader's step
     statistic (two lines of w samples, w as the reader chose it for the trace): the detection limit.
@@ -217,7 +208,7 @@ def limit_table(seeds: int) -> None:
     below: dict[tuple[str, float, float], int] = {}  # slips under 10 sigma_D (20 at a fold)
     for name in reference_traces.names():
         p = reference_traces.load(name)
-        jumps = _jumps_n(p)
+        jumps = p.slip_jumps_n()
         for f in (0.005, 0.01, 0.02, 0.03, 0.05):
             for seed in range(seeds):
                 x, fx, t = p.played(f * float(p.peak_fx_n[0]), seed, 200.0 if seed % 2 else 400.0)

@@ -43,6 +43,14 @@ class ReferenceTrace:
                 x[i] = x[i - 1] + 1e-6
         return Trace(x, self.fx_n)
 
+    def slip_jumps_n(self) -> np.ndarray:
+        """The reference's own jump at each slip (N): |Fx of the state before it - the state after|."""
+        out = []
+        for xs in self.slip_x_mm:
+            i = np.nonzero(np.abs(self.x_mm - xs) <= 1e-9)[0]
+            out.append(self.fx_n[i[0]] - self.fx_n[i[-1]])
+        return np.abs(np.array(out))
+
     def sampled(self, step_mm: float, noise_n: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
         """(x, Fx) every step_mm of travel with Gaussian noise of noise_n (N), on to 10 % of l past
         the trace's end (the bar travels on after the last stem: Fx 0, as the emulators play it)."""

@@ -44,15 +44,6 @@ def _played(p: reference_traces.ReferenceTrace, fraction: float, seed: int):
     return (*p.played(fraction * float(p.peak_fx_n[0]), seed, speed_mm_s=speed), speed)
 
 
-def _jumps(p: reference_traces.ReferenceTrace) -> np.ndarray:
-    """The reference's own jump at each slip (N): Fx of the state before it minus the state after."""
-    out = []
-    for xs in p.slip_x_mm:
-        i = np.nonzero(np.abs(p.x_mm - xs) <= 1e-9)[0]
-        out.append(p.fx_n[i[0]] - p.fx_n[i[-1]])
-    return np.abs(np.array(out))
-
-
 def _sigma_d(sigma: float, spacing_mm: float, mm_per_sample: float, ratio: float) -> float:
     """sigma_D of the step lines the reader uses at noise `ratio` of the largest force (its rule as
     documented: 0.2 -> 0.5 of the spacing, at most 24 -> 80 samples, from 0.75 % to 3 %)."""
@@ -64,7 +55,7 @@ def _sigma_d(sigma: float, spacing_mm: float, mm_per_sample: float, ratio: float
 def _above_limit(p: reference_traces.ReferenceTrace, fraction: float, speed: float) -> np.ndarray:
     """Per slip but the last (the bar stops at the end of its travel there): above the limit?"""
     sigma = fraction * float(p.peak_fx_n[0])
-    z = _jumps(p) / _sigma_d(sigma, p.spacing_mm, speed / 1000.0, fraction)
+    z = p.slip_jumps_n() / _sigma_d(sigma, p.spacing_mm, speed / 1000.0, fraction)
     return (z >= np.where(p.fold, FOLD_LIMIT, LIMIT))[:-1]
 
 
