@@ -96,12 +96,9 @@ def test_session_recorded_live_and_scored_by_replay(field: Path) -> None:
     saved = json.loads((field / "scores.json").read_text())
     truth = saved["truth"]
     assert truth == {p.plot_id: pytest.approx(float(np.mean(p.ei_nmm2)), rel=1e-12) for p in plots}
-    # the replay with the default model's settings is the live result
-    from stemflex.config.processing import SolverSettings
-
-    default = {"auto": "first_m_auto", "prbm": "first_m_prbm", "hifi": "first_m_hifi"}[SolverSettings().model]
+    # the replay with the default settings is the live result
     for pid, row in live.items():
-        got = saved["ei"][default][pid]
+        got = saved["ei"]["default"][pid]
         want = float(row["ei_n_mm2"]) if row["ei_n_mm2"] else math.nan
         assert (math.isnan(got) and math.isnan(want)) or got == pytest.approx(want, rel=1e-6)
     # the SOCEM method recomputed here from the logged stem maxima: the 5 highest, their mean into the PRBM

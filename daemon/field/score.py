@@ -10,9 +10,11 @@ Methods (rows of the table):
 - ``first_m_prbm``: the paper's first m = t + 1 - u stem values (the release) into the PRBM;
 - ``first_m_prbm_max``: the first m maxima into the PRBM (`solver.peak_value=max`);
 - ``first_m_hifi``: the first m maxima into exact mode (`solver.model=hifi`);
+  (every first-m method sets `solver.estimator=peaks`: the default, auto, fits the whole trace)
 - ``first_m_auto``: exact mode where its table answers, else the PRBM (`solver.model=auto`);
 - ``trace_prbm``, ``trace_hifi``: the whole-trace fit with each model (`solver.estimator=trace`), where
   this build has that setting (else the row says it is not available);
+- ``default``: a replay with the default settings (must give the live rows);
 - ``live``: the daemon's own plots.csv as written in the field (its default settings).
 Figures per method: plots with an EI, median and 90th percentile of |EI error|, bias (mean signed
 error), Spearman rank correlation of EI with the truth across plots, plots without EI, and how many
@@ -42,16 +44,20 @@ class Method:
     replay: bool = True
 
 
+# the first-m methods name their estimator: the default (auto) fits the whole trace in exact mode
+PEAKS = "solver.estimator=peaks"
 METHODS = (
-    Method("socem_top5_prbm", "SOCEM: mean of the 5 highest maxima, PRBM", ("solver.model=prbm",)),
+    Method("socem_top5_prbm", "SOCEM: mean of the 5 highest maxima, PRBM", ("solver.model=prbm", PEAKS)),
     Method("sawtooth_prbm", "closed-form reader (a 15 % fall per stem), first m, PRBM",
-           ("peaks.reader=drops", "solver.model=prbm")),
-    Method("first_m_prbm", "paper: first m releases, PRBM", ("solver.model=prbm",)),
-    Method("first_m_prbm_max", "first m maxima, PRBM", ("solver.model=prbm", "solver.peak_value=max")),
-    Method("first_m_hifi", "first m maxima, exact mode", ("solver.model=hifi",)),
-    Method("first_m_auto", "first m, auto (exact mode inside its table, else PRBM)", ("solver.model=auto",)),
+           ("peaks.reader=drops", "solver.model=prbm", PEAKS)),
+    Method("first_m_prbm", "paper: first m releases, PRBM", ("solver.model=prbm", PEAKS)),
+    Method("first_m_prbm_max", "first m maxima, PRBM", ("solver.model=prbm", "solver.peak_value=max", PEAKS)),
+    Method("first_m_hifi", "first m maxima, exact mode", ("solver.model=hifi", PEAKS)),
+    Method("first_m_auto", "first m, auto (exact mode inside its table, else PRBM)",
+           ("solver.model=auto", PEAKS)),
     Method("trace_prbm", "whole-trace fit, PRBM", ("solver.model=prbm", "solver.estimator=trace")),
     Method("trace_hifi", "whole-trace fit, exact mode", ("solver.model=hifi", "solver.estimator=trace")),
+    Method("default", "replay with the default settings", ()),
     Method("live", "live daemon's plots.csv (its default settings)", replay=False),
 )  # fmt: skip
 
