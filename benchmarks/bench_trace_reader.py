@@ -7,11 +7,13 @@ x s = 10.4, 23.1, 40.0 mm; tests/data/reference_traces.npz) are played by the SO
 wrote is then replayed (`stemflex replay`'s code) with other settings, so every column below comes
 from the same recorded samples:
 
-- `drops`: the closed-form reader (peaks.reader = "drops"), exact mode: the baseline in the same run;
-- `cycles`: the stem reader (the default), exact mode fed each stem's maximum (the live rows);
-- `prbm release` / `prbm max`: the closed form fed each stem's release force / its maximum;
-- `auto`: solver.model = "auto" (exact mode inside its table, the PRBM outside);
+- `live (default)`: the live rows (the default: the whole-trace fit in exact mode, t from the plan);
+- `cycles, first m`: the stem reader (the default reader), exact mode fed the first m maxima;
+- `drops, first m`: the closed-form reader (peaks.reader = "drops"), the same: the baseline;
+- `prbm release` / `prbm max`: the closed form fed the first m release forces / maxima;
+- `auto, first m`: solver.model = "auto" (exact mode inside its table, the PRBM outside);
 - `trace`: solver.estimator = "trace" with exact mode, when stemflex.solver.trace_fit exists.
+The first-m columns set solver.estimator = "peaks" (the default, auto, fits the whole trace).
 
 Also the reader alone (no daemon: the samples the daemon's plot holds, drawn offline at many phases
 of the sample grid) against the reference's own slips and EI, at noise of 0.02 N and of 0.5 ... 5 %
@@ -61,11 +63,13 @@ def _stems(row: dict[str, str]) -> int:
 
 def live_table(seed: int) -> None:
     plots = [reference_traces.load(n) for n in reference_traces.names()]
+    peaks = "solver.estimator=peaks"  # the readers compared on their first m (the default fits the trace)
     variants = {
-        "drops": ("peaks.reader=drops",),
-        "prbm release": ("solver.model=prbm",),
-        "prbm max": ("solver.model=prbm", "solver.peak_value=max"),
-        "auto": ("solver.model=auto",),
+        "cycles, first m": (peaks,),
+        "drops, first m": ("peaks.reader=drops", peaks),
+        "prbm release": ("solver.model=prbm", peaks),
+        "prbm max": ("solver.model=prbm", "solver.peak_value=max", peaks),
+        "auto, first m": ("solver.model=auto", peaks),
     }
     if importlib.util.find_spec("stemflex.solver.trace_fit") is not None:
         variants["trace"] = ("solver.estimator=trace",)
@@ -78,7 +82,7 @@ def live_table(seed: int) -> None:
             result = replay_recording([session.mcap], SettingsChange(sets=sets))
             replays[name] = {r["plot_id"]: r for r in result.rows}
     print(f"live: {len(plots)} plots through the daemon in {took:.0f} s (seed {seed}, noise {NOISE_N} N)")
-    names = ["cycles", *variants]
+    names = ["live (default)", *variants]
     print("EI error % (stems found of 8):")
     print("| h/l | s mm | folds | " + " | ".join(names) + " |")
     print("|---|---|---|" + "---|" * len(names))
@@ -99,7 +103,7 @@ def live_table(seed: int) -> None:
             f"| {p.height_mm / p.length_mm:.3f} | {p.spacing_mm:.1f} | {folds} | " + " | ".join(cells) + " |"
         )
     print(
-        f"cycles + hifi (live rows): max |EI error| {100 * worst:.2f} %, plots without EI: {missing}"
+        f"live rows (the default): max |EI error| {100 * worst:.2f} %, plots without EI: {missing}"
         " (target < 1 %, 0)"
     )
 
