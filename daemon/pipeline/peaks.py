@@ -105,15 +105,21 @@ def _flank_value(fx_n: np.ndarray, top_mm: np.ndarray, j: int, window_mm: float)
     return float(np.polyval(coef, 0.5))
 
 
+def reader_inputs(
+    x_mm: np.ndarray, fx_n: np.ndarray, t_s: np.ndarray, spacing_mm: float, settings: PeakSettings
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """What both stem readers start from: travel (mm), force (N) and time (s) as float arrays, the
+    trace's noise level (N) and the smallest travel between two stems (mm)."""
+    fx = np.asarray(fx_n, dtype=float)
+    min_mm = settings.min_distance_fraction * spacing_mm
+    return np.asarray(x_mm, dtype=float), fx, np.asarray(t_s, dtype=float), estimate_noise(fx), min_mm
+
+
 def find_stem_peaks(
     x_mm: np.ndarray, fx_n: np.ndarray, t_s: np.ndarray, spacing_mm: float, settings: PeakSettings
 ) -> StemPeaks:
     """Every stem peak of one plot's trace (samples in time order, x interpolated at force times)."""
-    x = np.asarray(x_mm, dtype=float)
-    fx = np.asarray(fx_n, dtype=float)
-    t = np.asarray(t_s, dtype=float)
-    noise = estimate_noise(fx)
-    min_mm = settings.min_distance_fraction * spacing_mm
+    x, fx, t, noise, min_mm = reader_inputs(x_mm, fx_n, t_s, spacing_mm, settings)
     empty = np.empty(0)
     if fx.size < 3 or not np.isfinite(noise):
         return StemPeaks(np.empty(0, np.intp), empty, empty, empty, empty, noise, float("nan"), min_mm)

@@ -65,7 +65,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from stemflex.config.processing import PeakSettings
-from stemflex.daemon.pipeline.peaks import estimate_noise, find_stem_peaks
+from stemflex.daemon.pipeline.peaks import estimate_noise, find_stem_peaks, reader_inputs
 
 STEP_SAMPLES = (4, 24)  # bounds of w, the samples of each one-sided line in the step statistic
 SMOOTH_HALF = 2  # the largest sample of a cycle is located on a moving mean of 5 samples
@@ -497,11 +497,7 @@ def find_stem_cycles(
     x_mm: np.ndarray, fx_n: np.ndarray, t_s: np.ndarray, spacing_mm: float, settings: PeakSettings
 ) -> StemCycles:
     """Every stem of one plot's trace (samples in time order, x interpolated at force times)."""
-    x = np.asarray(x_mm, dtype=float)
-    fx = np.asarray(fx_n, dtype=float)
-    t = np.asarray(t_s, dtype=float)
-    noise = estimate_noise(fx)
-    min_mm = settings.min_distance_fraction * spacing_mm
+    x, fx, t, noise, min_mm = reader_inputs(x_mm, fx_n, t_s, spacing_mm, settings)
     e_i, e_f = np.empty(0, np.intp), np.empty(0)
     noisy = noise_weight(noise, float(np.max(fx))) if fx.size else 0.0
     fraction = _blend(STEP_FRACTION, NOISY_STEP[0], noisy)
