@@ -8,14 +8,13 @@ Timeouts here are bounds for a hung run (``HUNG_S``), never a measured quantity.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Any
 
+from stemflex.daemon.service.bar_seen import wait_bar_seen
 from stemflex.daemon.service.control_socket import request
 
 HUNG_S = 60.0
-STANDING_SAMPLES = 5  # positions the daemon must have taken at a place to call the bar standing there
 
 
 def daemon_status(socket: Path | str, timeout_s: float = HUNG_S) -> dict[str, Any]:
@@ -27,29 +26,9 @@ def wait_daemon_sees(
     socket: Path | str, position_mm: float, tolerance_mm: float, timeout_s: float = HUNG_S,
     *, beyond: bool = False,
 ) -> None:
-    """Until the daemon's pipeline has taken ``STANDING_SAMPLES`` more positions after one within
-    ``tolerance_mm`` of ``position_mm`` (the device's frame, mm; ``beyond``: or past it). Called
-    while the bar stands there, so every sample the device sent before has been logged and
-    processed by then (the pipeline takes a source's records in order); the tolerance lets a
-    sample just before the bar stopped, which prints the same, count as the first."""
-    deadline = time.monotonic() + timeout_s
-    first: int | None = None
-    pipeline: dict[str, Any] = {}
-    while time.monotonic() < deadline:
-        pipeline = daemon_status(socket)["pipeline"]
-        seen, count = pipeline.get("position_mm"), int(pipeline["samples"]["position"])
-        off = None if seen is None else float(seen) - position_mm
-        if off is not None and (abs(off) <= tolerance_mm or (beyond and off > 0)):
-            first = count if first is None else first
-            if count - first >= STANDING_SAMPLES:
-                return
-        else:
-            first = None
-        time.sleep(0.02)
-    raise TimeoutError(
-        f"the daemon did not see the bar at {position_mm:.3f} mm within {timeout_s:g} s "
-        f"(last seen {pipeline.get('position_mm')})"
-    )
+    """Until the daemon's pipeline has seen the bar stand at ``position_mm`` (device frame, mm):
+    `stemflex.daemon.service.bar_seen.wait_bar_seen` over this socket."""
+    wait_bar_seen(lambda: daemon_status(socket), position_mm, tolerance_mm, timeout_s, beyond=beyond)
 
 
 def device_position_mm(emulator: Any, bar_mm: float) -> float:

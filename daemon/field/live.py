@@ -31,7 +31,6 @@ FIRST_PAUSE_S = 7.0  # the bar stands after the device is plugged in: the daemon
 PAUSE_S = 2.5  # the bar stands between plots: tare, then the next plot's start
 HUNG_S = 120.0  # a bound for a hung daemon or device, never a measured quantity
 POSITION_STEP_MM = 0.254  # the SOCEM prints its travel in 0.01 in
-STANDING_SAMPLES = 5  # positions the daemon must have taken where the bar stands
 SETTINGS = "[plots]\nidle_end_s = 0\n"
 
 
@@ -207,20 +206,9 @@ def _drive(session: Session, emulator: object, request: object, control: Path) -
 
 
 def _wait_seen(emulator: object, request: object, control: Path, bar_mm: float) -> None:
-    """Until the daemon has taken STANDING_SAMPLES positions after one at ``bar_mm`` (the bar stands
-    there): every sample the device sent before has then been logged and processed."""
+    """Until the daemon has seen the bar stand at ``bar_mm`` (`service.bar_seen`): every sample the
+    device sent before has then been logged and processed."""
+    from stemflex.daemon.service.bar_seen import wait_bar_seen
+
     at = bar_mm - float(emulator.encoder_zero_mm)  # type: ignore[attr-defined]
-    deadline = time.monotonic() + HUNG_S
-    first: int | None = None
-    while time.monotonic() < deadline:
-        pipeline = _ask(request, control, "status")["pipeline"]
-        assert isinstance(pipeline, dict)
-        seen, count = pipeline.get("position_mm"), int(pipeline["samples"]["position"])
-        if seen is not None and abs(float(seen) - at) <= POSITION_STEP_MM + 1e-6:
-            first = count if first is None else first
-            if count - first >= STANDING_SAMPLES:
-                return
-        else:
-            first = None
-        time.sleep(0.02)
-    raise TimeoutError(f"the daemon did not see the bar at {at:.2f} mm within {HUNG_S:g} s")
+    wait_bar_seen(lambda: _ask(request, control, "status"), at, POSITION_STEP_MM + 1e-6, HUNG_S)
