@@ -45,23 +45,6 @@ DENSE_SPACING_MAX = 0.3
 LONE_KEYS = ("lone_height_ratios", "lone_fx_peak_hat", "lone_f_peak_hat", "lone_end_y")
 
 
-def _pchip_2d(xa: Array, rows: PchipInterpolator, a: Array, b: Array, chunk: int = 4096) -> Array:
-    """Tensor PCHIP on a grid at points (a, b): `rows` (PCHIP along b of every row at xa), then along
-    a through those values, point by point. Same result as RegularGridInterpolator(method="pchip"),
-    whose second pass is a Python loop over the points (0.4-0.6 ms each); here the second pass is one
-    PchipInterpolator over all points' columns, its local cubics read per point."""
-    out = np.empty(a.size)
-    for lo in range(0, a.size, chunk):
-        sl = slice(lo, lo + chunk)
-        cols = rows(b[sl])  # (len(xa), m)
-        c = PchipInterpolator(xa, cols, axis=0).c  # (4, len(xa) - 1, m)
-        i = np.clip(np.searchsorted(xa, a[sl]) - 1, 0, xa.size - 2)
-        t = a[sl] - xa[i]
-        k = np.arange(t.size)
-        out[sl] = ((c[0, i, k] * t + c[1, i, k]) * t + c[2, i, k]) * t + c[3, i, k]
-    return out
-
-
 def _cell_corners(axis: Array, v: Array) -> NDArray[np.intp]:
     """Index of the upper node of the cell holding each value (1..len - 1)."""
     return np.clip(np.searchsorted(axis, v), 1, axis.size - 1)
@@ -95,7 +78,9 @@ def _rows_at(rows: PchipInterpolator, b: Array) -> Array:
 
 def _pchip_sheared(xa: Array, rows: PchipInterpolator, a: Array, b: Array, chunk: int = 4096) -> Array:
     """PCHIP along a (h/l) through the rows' values, each row read at its own b (n_rows, m: ln s/l
-    from `sheared_spacings`), point by point (the second pass of `_pchip_2d`)."""
+    from `sheared_spacings`), point by point: one PchipInterpolator over all points' columns, its
+    local cubics read per point (RegularGridInterpolator(method="pchip") would loop in Python over
+    the points, 0.4-0.6 ms each)."""
     out = np.empty(a.size)
     for lo in range(0, a.size, chunk):
         sl = slice(lo, lo + chunk)
