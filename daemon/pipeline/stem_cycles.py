@@ -443,6 +443,7 @@ class _Slips:
     release: np.ndarray  # the last sample before each slip found at this scale
     gain: np.ndarray  # how much better a jump explains its samples than a kink (noise^2): which scale
     threshold_n: float
+    stats: _PairStats  # the lines' step, slope and kink at every pair of samples, at this scale
 
 
 def _slips_at_scale(
@@ -490,7 +491,7 @@ def _slips_at_scale(
         jump_n = _blend(jump_n, -3.0 * np.sqrt(2.0) * noise, noisy)
         keep = (jump >= jump_n) & (gain >= _blend(SLIP_GAIN, NOISY_GAIN, noisy) * noise**2)
         release, gain = release[keep], gain[keep]  # (in noise^2 when two scales are compared: noisy)
-    return _Slips(release, gain, threshold)
+    return _Slips(release, gain, threshold, stats)
 
 
 def find_stem_cycles(
@@ -517,14 +518,12 @@ def find_stem_cycles(
         release = np.concatenate([f.release for f in found])
         gain = np.concatenate([f.gain for f in found])
         release = np.sort(release[_local_peaks(gain, x_pair[release], -np.inf, min_mm)])
-    threshold = found[-1].threshold_n
-    stats = _pair_stats(fx, w)
+    threshold, stats = found[-1].threshold_n, found[-1].stats  # the longest scale: w
     step = stats.step
     step_sigma = _step_sigma(noise, w)
     with np.errstate(divide="ignore", invalid="ignore"):  # a noiseless trace: any step is a slip
         score = np.nan_to_num(np.abs(step) / step_sigma + np.abs(stats.kink) / (noise * _kink_gain(w)))
-    steep = w
-    release = _with_large_falls(release, x, fx, t, spacing_mm, settings, steep)
+    release = _with_large_falls(release, x, fx, t, spacing_mm, settings, w)
     release = _fill_gaps(release, x_pair, score, spacing_mm)
     release = np.unique(release)  # two slips on one pair cannot be
     window_mm = settings.flank_fraction * spacing_mm
