@@ -117,3 +117,36 @@ def test_a_real_enospc_mid_file_loses_no_record_that_was_held(tmp_path: Path) ->
         assert not is_complete(w.files[0]) and is_complete(w.files[-1])
         got, gaps = _indices(w.files)  # the first is footerless: the scan reads its complete chunks
         assert got == list(range(total)) and gaps == [] and w.lost_raw == 0
+
+
+def test_a_chunk_torn_by_a_full_disk_is_cut_off_so_its_records_are_in_one_file(tmp_path: Path) -> None:
+    """The first chunk meets a disk with room for a part of it: the write is short, then ENOSPC.
+    The torn chunk is uncompressed, so its first records would frame for a scan; they are held
+    for the next file, so the first file must end before the chunk, not inside it."""
+    mount = tmp_path / "tiny"
+    with small_tmpfs(mount, 4 * 1024 * 1024) as mounted:
+        if not mounted:
+            pytest.skip("this machine does not let the test mount a tmpfs (a real ENOSPC is needed)")
+        filler = mount / "filler"
+        filler.write_bytes(b"\0" * (shutil.disk_usage(mount).free - 24 * 1024))
+        # a chunk of 64 kB (filled in milliseconds, before a timed flush) meets 24 kB of room
+        settings = RecordingSettings(
+            min_free_bytes=0, flush_interval_s=1.0, compression="none", chunk_bytes=64 * 1024,
+            resume_interval_s=0.05,
+        )  # fmt: skip
+        w = LogWriter(settings, mount, META)
+        total = 0
+        while w.healthy:
+            w.write_raw("can0", can_record(total))
+            total += 1
+        scan = McapScan(w.files[0])
+        list(scan.messages())
+        assert scan.report.damage == []  # it ends at a whole record: the torn chunk's part is gone
+        filler.unlink()
+        deadline = time.monotonic() + HUNG_S
+        while not w.healthy:
+            assert time.monotonic() < deadline, "the recording did not resume"
+            time.sleep(0.02)
+        w.close()
+        got, gaps = _indices(w.files)
+        assert got == list(range(total)) and gaps == [] and w.lost_raw == 0

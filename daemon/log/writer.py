@@ -99,7 +99,10 @@ class _CountedFile:
     without a system call, and a chunk closed by the Writer shows as bytes written. The file is
     unbuffered (the Writer hands it whole records, a chunk at a time), so ``chunks`` counts the
     chunk records that reached the OS: after a failed write, the messages of a chunk that got
-    there are known to be in the file, those of one that did not are known not to be."""
+    there are known to be in the file, those of one that did not are known not to be. A record
+    torn by a failed write is cut off again (the file starts empty, so ``written`` is where it
+    began): a torn uncompressed chunk still frames messages a scan reads, and they are held for
+    the next file, so left in this one they would be in two."""
 
     def __init__(self, fh: Any) -> None:
         self.fh = fh
@@ -109,12 +112,25 @@ class _CountedFile:
     def write(self, data: Any) -> int:
         view = memoryview(data).cast("B")
         done = 0
-        while done < len(view):  # a raw file may write less than asked (a disk running full)
-            done += self.fh.write(view[done:])
+        try:
+            while done < len(view):  # a raw file may write less than asked (a disk running full)
+                done += self.fh.write(view[done:])
+        except OSError:
+            if done:
+                self._cut_torn_record()
+            raise
         self.written += len(view)
         if len(view) and view[0] == _CHUNK_OPCODE:
             self.chunks += 1
         return done
+
+    def _cut_torn_record(self) -> None:
+        """Back to the end of the last whole record (shrinking a file always finds room)."""
+        try:
+            os.ftruncate(self.fh.fileno(), self.written)
+            self.fh.seek(self.written)
+        except OSError as exc:
+            log.error("could not cut a torn record off the end of the file: %s", exc)
 
     def tell(self) -> int:
         return self.fh.tell()
