@@ -40,7 +40,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import reference_traces
-from reference_session import play
+from reference_session import play, started
 from stemflex.config.processing import PeakSettings, ProcessingSettings, SolverSettings
 from stemflex.daemon.pipeline.plot_result import compute_plot_result
 from stemflex.daemon.pipeline.tracker import FinishedPlot, PlotGeometry
@@ -75,7 +75,7 @@ def live_table(seed: int) -> None:
         variants["trace"] = ("solver.estimator=trace",)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        session = play(Path(tmp), plots, SETTINGS, noise_n=NOISE_N, seed=seed)
+        session = play(Path(tmp), [started(p) for p in plots], SETTINGS, noise_n=NOISE_N, seed=seed)
         took = time.perf_counter() - t0
         replays = {}
         for name, sets in variants.items():

@@ -2,9 +2,10 @@
 subprocess, each plot started (with its geometry and t) and ended on the control socket (the
 requests `stemflex plot start/end` send; a CLI subprocess per plot is too slow on a loaded machine).
 
-Used by tests/test_e2e_reference.py and benchmarks/bench_trace_reader.py. The bar travels at
-200 mm/s and the emulator prints 1000 lines/s, so the daemon sees a sample every 0.2 mm of travel
-(positions printed in 0.01 in, forces in 1 mN), with Gaussian noise on the force.
+Used by tests/test_e2e_reference.py, tests/test_friction_calibration.py and
+benchmarks/bench_trace_reader.py. The bar travels at 200 mm/s and the emulator prints 1000 lines/s,
+so the daemon sees a sample every 0.2 mm of travel (positions printed in 0.01 in, forces in 1 mN),
+with Gaussian noise on the force.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 from daemon_harness import Daemon
 from gated_drive import HUNG_S, travel, wait_held
 from reference_traces import ReferenceTrace
+from replay_support import TracePlot
 from stemflex.daemon.results.plots_csv import read_rows
 from stemflex.daemon.service.control_socket import request
 from stemflex.drivers.emulators.player import PlayerConfig
@@ -34,9 +36,16 @@ class Session:
     csv: Path
 
 
+def started(trace: ReferenceTrace) -> TracePlot:
+    """A reference trace as a plot: its name for the id, started with its geometry and t."""
+    overrides = {"length_mm": trace.length_mm, "height_mm": trace.height_mm,
+                 "spacing_mm": trace.spacing_mm, "beams": trace.stems}  # fmt: skip
+    return TracePlot(trace.name, trace.trace(), overrides)
+
+
 def play(
     workdir: Path,
-    plots: list[ReferenceTrace],
+    plots: list[TracePlot],
     settings_toml: str,
     *,
     noise_n: float,
@@ -44,10 +53,11 @@ def play(
     speed_mm_s: float = SPEED_MM_S,
     rate_hz: float = RATE_HZ,
 ) -> Session:
-    """One daemon run over every plot in turn (plot id = the reference trace's name). The bar is
-    gated: each plot is opened while the bar is held at its start, the bar released, the plot ended
-    once the daemon has seen the bar stand at its end (however long the machine takes)."""
-    runs = [PlotRun(p.trace(), PAUSE_S) for p in plots]
+    """One daemon run over every plot in turn, each started with its overrides (geometry, t, masses,
+    friction: what `stemflex plot start` gives). The bar is gated: each plot is opened while the bar
+    is held at its start, the bar released, the plot ended once the daemon has seen the bar stand at
+    its end (however long the machine takes)."""
+    runs = [PlotRun(p.trace, PAUSE_S) for p in plots]
     config = PlayerConfig(rate_hz=rate_hz, speed_mm_s=speed_mm_s, noise_n=noise_n, seed=seed, gated=True)
     emulator = SocemEmulator(runs, config)
     port = emulator.start()
@@ -58,9 +68,8 @@ def play(
             daemon.start()
             for i, p in enumerate(plots):
                 wait_held(daemon.socket, emulator, i, RESOLUTION_MM)
-                geometry = {"length_mm": p.length_mm, "height_mm": p.height_mm, "spacing_mm": p.spacing_mm}
-                request(daemon.socket, "plot_start", plot_id=p.name, overrides={**geometry, "beams": p.stems},
-                        timeout_s=HUNG_S)
+                request(daemon.socket, "plot_start", plot_id=p.plot_id, overrides=dict(p.overrides),
+                        timeout_s=HUNG_S)  # fmt: skip
                 travel(daemon.socket, emulator, i, RESOLUTION_MM)
                 request(daemon.socket, "plot_end", timeout_s=HUNG_S)
             rc, _ = daemon.terminate()

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import reference_traces
-from reference_session import play
+from reference_session import play, started
 from stemflex.daemon.replay.reprocess import SettingsChange, replay_recording
 from stemflex.solver import models
 
@@ -44,7 +44,7 @@ def session(tmp_path_factory: pytest.TempPathFactory):
     plots = [reference_traces.load(n) for n in NAMES]
     return plots, play(
         tmp_path_factory.mktemp("reference"),
-        plots,
+        [started(p) for p in plots],
         SETTINGS,
         noise_n=0.02,
         seed=3,

@@ -3,9 +3,11 @@
 
 The log: three lone wheat-like stems (l 600, h 450, s 20 mm; EI 45,000 / 50,000 / 55,000 N*mm^2;
 heads 2.5 / 2.0 / 3.0 g, stems 1.0 / 0.8 / 1.2 g) drawn by the reference with a bar friction of 0.2
-(`stemflex simulate`, 12 segments, bar steps of 8 mm: about a second each) and recorded in the live
-order (`replay_support.record_session`: SOCEM lines of 0.01 in and 1 mN into the pipeline and the
-MCAP log). C3's masses are declared at its plot start, the others' are given only in KNOWN.csv.
+(`stemflex simulate`, 12 segments, bar steps of 8 mm: about a second each), played by the SOCEM
+emulator on a pty into `stemflex run` (`reference_session.play`: lines of 0.01 in and 1 mN,
+0.5 mN of noise, each plot started and ended on the control socket); the calibration reads the log
+the live daemon wrote. C3's masses are declared at its plot start, the others' are given only in
+KNOWN.csv.
 
 Truths: the reference's own inputs (EI, masses, mu 0.2), never the calibration's output.
 Tolerance on mu: a plot's mu_p is off the truth by (ln of its EI replayed at the true mu over the known
@@ -14,10 +16,10 @@ measured from the grid's two points). Exact mode with loads reads EI within 0.13
 (docs/hifi.md) and the SOCEM's 1 mN print is 0.5 % of these 0.19-0.24 N peaks: 0.63 % of EI, 0.011 of
 mu; the grid 0.1, 0.3 puts the truth halfway between its points, where the interpolation error is
 largest, and that error is measured here against a replay at 0.2 (0.14 % of EI, 0.0025 of mu, is
-asserted below 0.3 %): 0.015 in all, on the median. One plot is off by more on its own: C1's flat,
-1 mN-stepped top is read as several peaks (flagged peak_count_mismatch) and its first is 1.4 % low, so
-its mu_p is 0.022 low; the median of the plots is what a calibration keeps for that reason. EI at the
-calibrated value: the issue's 2 %, every plot.
+asserted below 0.3 %): 0.015 in all, on the median. One plot can be off by more on its own (recorded
+without noise, C1's flat top in 1 mN steps was read as several peaks, the first 1.4 % low: its mu_p
+0.022 low); the median of the plots is what a calibration keeps for that reason. EI at the calibrated
+value: the issue's 2 %, every plot.
 """
 
 from __future__ import annotations
@@ -26,10 +28,12 @@ import contextlib
 import io
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from replay_support import Session, TracePlot, record_session
+from reference_session import play
+from replay_support import TracePlot
 from stemflex.daemon.cli import main as cli_main
 from stemflex.daemon.replay.friction_calibration import plot_mu
 from stemflex.daemon.results.plots_csv import read_rows
@@ -41,7 +45,13 @@ PLOTS = {"C1": (45_000.0, 2.5, 1.0), "C2": (50_000.0, 2.0, 0.8), "C3": (55_000.0
 DECLARED = {"C3"}  # masses at the plot start; the others' only in KNOWN.csv
 GRID = "0.1,0.3"
 MU_TOL = 0.015
+NOISE_N = 0.0005  # the emulator's force noise (N): a quarter of the SOCEM's 1 mN print's step
 EI_TOL = 0.02
+
+
+@dataclass(frozen=True)
+class Recorded:
+    files: list[Path]  # the logs the live daemon wrote
 
 
 def _cli(*args: str) -> tuple[int, str, str]:
@@ -52,7 +62,7 @@ def _cli(*args: str) -> tuple[int, str, str]:
 
 
 @pytest.fixture(scope="module")
-def session(tmp_path_factory: pytest.TempPathFactory) -> Session:
+def session(tmp_path_factory: pytest.TempPathFactory) -> Recorded:
     folder = tmp_path_factory.mktemp("calibration")
     plots = []
     for pid, (ei, head, stem) in PLOTS.items():
@@ -65,7 +75,9 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Session:
         loads = {"head_mass_g": head, "stem_mass_g": stem} if pid in DECLARED else {}
         plots.append(TracePlot(pid, Trace.from_csv(csv), {**GEOMETRY, **loads}))
     (folder / "live").mkdir()
-    return record_session(folder / "live", plots)
+    live = play(folder / "live", plots, "", noise_n=NOISE_N, seed=11)
+    assert set(live.rows) == set(PLOTS), live.rows  # every plot recorded and ended live
+    return Recorded([live.mcap])
 
 
 def _known(path: Path, rows: dict[str, float] | None = None) -> Path:
@@ -78,12 +90,12 @@ def _known(path: Path, rows: dict[str, float] | None = None) -> Path:
     return path
 
 
-def _calibrate(session: Session, known: Path, *extra: str) -> tuple[int, str, str]:
+def _calibrate(session: Recorded, known: Path, *extra: str) -> tuple[int, str, str]:
     return _cli("calibrate-friction", *map(str, session.files), "--known", str(known), "--grid", GRID,
                 "--jobs", "1", *extra)  # fmt: skip
 
 
-def _replayed_at(session: Session, mu: float, out: Path) -> dict[str, float]:
+def _replayed_at(session: Recorded, mu: float, out: Path) -> dict[str, float]:
     """Each plot's EI from a plain `stemflex replay` at ``mu`` with the true masses (N*mm^2)."""
     masses = [f"--override={pid}:{k}={v:g}" for pid, (_, head, stem) in PLOTS.items()
               for k, v in (("head_mass_g", head), ("stem_mass_g", stem))]  # fmt: skip
@@ -94,7 +106,7 @@ def _replayed_at(session: Session, mu: float, out: Path) -> dict[str, float]:
     return {r["plot_id"]: float(r["ei_n_mm2"]) for r in read_rows(out)}
 
 
-def test_the_calibration_finds_the_friction_the_reference_drew(session: Session, tmp_path: Path) -> None:
+def test_the_calibration_finds_the_friction_the_reference_drew(session: Recorded, tmp_path: Path) -> None:
     rc, out, err = _calibrate(session, _known(tmp_path / "known.csv"), "--json")
     assert rc == 0, err
     got = json.loads(out)
@@ -138,7 +150,7 @@ def test_the_calibration_finds_the_friction_the_reference_drew(session: Session,
           + f"; calibration {got['seconds']:.1f} s")  # fmt: skip
 
 
-def test_a_known_ei_outside_the_grid_is_reported_not_clipped(session: Session, tmp_path: Path) -> None:
+def test_a_known_ei_outside_the_grid_is_reported_not_clipped(session: Recorded, tmp_path: Path) -> None:
     # C2 far stiffer than any mu of the grid reads it, C3 far softer: neither is clipped to the grid's end
     known = _known(tmp_path / "known.csv", {"C2": 50_000.0 * 1.2, "C3": 55_000.0 * 0.8})
     rc, out, err = _calibrate(session, known, "--json")
@@ -171,7 +183,7 @@ def test_a_known_ei_outside_the_grid_is_reported_not_clipped(session: Session, t
     ],
 )
 def test_a_bad_known_csv_is_refused_naming_file_line_and_field(
-    session: Session, tmp_path: Path, text: str, words: str
+    session: Recorded, tmp_path: Path, text: str, words: str
 ) -> None:
     known = tmp_path / "known.csv"
     known.write_text(text)
@@ -195,7 +207,7 @@ def test_a_bad_known_csv_is_refused_naming_file_line_and_field(
     ],
 )
 def test_what_the_calibration_sets_itself_is_refused(
-    session: Session, tmp_path: Path, args: tuple[str, ...], words: str
+    session: Recorded, tmp_path: Path, args: tuple[str, ...], words: str
 ) -> None:
     known = _known(tmp_path / "known.csv")
     files = map(str, session.files)
