@@ -21,6 +21,7 @@ from stemflex.daemon.pipeline import output_topics as topics
 from stemflex.daemon.pipeline.loads_ahead import EiPrior, interleave, nodes_for
 from stemflex.daemon.pipeline.loads_bound import compute_bounded
 from stemflex.daemon.pipeline.output_topics import CalibrationMessage, RejectedRecord
+from stemflex.daemon.pipeline.plot_record import PROCESSING_ERROR
 from stemflex.daemon.pipeline.plot_result import PlotResult, plot_event
 from stemflex.daemon.pipeline.sink import PipelineSink
 from stemflex.daemon.pipeline.tracker import (
@@ -414,7 +415,7 @@ class Pipeline:
             log.exception("computing plot %s failed", plot.plot_id)
             solver = self.processing.solver
             result = PlotResult(plot=plot, peaks=None, model=solver.model, estimator=solver.estimator)
-            result.flag("processing_error")
+            result.flag(PROCESSING_ERROR)
             result.error = f"{type(exc).__name__}: {exc}"
         self.last_processing_s = time.process_time() - started
         self.ei_prior.add(result.ei_n_mm2)

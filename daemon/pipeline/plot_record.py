@@ -35,6 +35,7 @@ PLOT_INTERRUPTED = "plot_interrupted"  # ended by shutdown or by the source goin
 PLOT_TOO_LONG = "plot_too_long"  # still open after plots.max_plot_s: ended by the pipeline
 GEOMETRY_INVALID = "geometry_invalid"
 SOLVER_ERROR = "solver_error"
+PROCESSING_ERROR = "processing_error"  # computing the plot raised: a row with the error (pipeline.core)
 TRACE_UNEXPLAINED = "trace_unexplained"  # the whole-trace fit's residual above quality.trace_residual_max
 TRACE_FIT_FAILED = "trace_fit_failed"  # estimator auto: the whole-trace fit failed, the first m peaks used
 ZERO_OFFSET_HIGH = "zero_offset_high"  # free-bar force above quality.zero_offset_max_fraction of the peak
@@ -61,6 +62,7 @@ PLOT_FLAGS = (
     PLOT_TOO_LONG,
     GEOMETRY_INVALID,
     SOLVER_ERROR,
+    PROCESSING_ERROR,
     TRACE_UNEXPLAINED,
     TRACE_FIT_FAILED,
     ZERO_OFFSET_HIGH,
