@@ -101,42 +101,12 @@ setInterval(() => { $("clock").textContent = localTime(Date.now()); }, 1000);
 $("clock").textContent = localTime(Date.now());
 
 // -- what the numbers are -----------------------------------------------------------------
-// every flag the pipeline and the solver set (daemon/pipeline/plot_result.py, solver/flags.py)
-const FLAG_TEXT = {
-  too_few_peaks: "fewer stem peaks than the model needs",
-  peak_count_mismatch: "not as many peaks as stems declared",
-  peak_pattern_mismatch: "the peaks are not m equal ones, then decreasing",
-  peak_spread_high: "the m peaks used differ a lot from each other",
-  spacing_mismatch: "the stem spacing from the peaks differs from the one declared",
-  noise_high: "the force signal is noisy",
-  dropout: "a device delivered nothing for a while during the plot",
-  sensor_saturation: "the load cell reached its limit",
-  encoder_backwards: "the bar travelled backwards",
-  no_position: "no bar travel recorded",
-  no_samples: "no force recorded",
-  rejected_records: "some device records could not be read",
-  tare_in_plot: "the load cell was tared during the plot",
-  plot_interrupted: "the plot was cut short (daemon stopped)",
-  plot_too_long: "the plot was open far too long",
-  geometry_invalid: "the plot's geometry cannot be solved",
-  solver_error: "the model could not be solved",
-  processing_error: "the plot could not be processed",
-  deflection_over_50deg: "stem deflection above 50° (outside the model's validated range)",
-  "height_ratio_over_0.9": "bar height above 0.9 of the stem length (outside the model's validated range)",
-  n_outside_fit: "outside the range of the model's fitted constants",
-  no_contact: "the first stem does not reach the second (no interaction)",
-  not_converged: "the model's solution did not converge",
-  outside_hifi_table: "outside the exact model's table",
-  trace_unexplained: "the model does not explain the trace (whole-trace fit)",
-  trace_fit_failed: "the whole-trace fit failed: EI from the first peaks",
-  round_bar_chain_change: "round bar: the stems in contact change with its radius (exact model least sure)",
-  bar_radius_ignored: "the bar's radius is not modelled (point-bar model)",
-  zero_offset_high: "the free bar pushed on the load cell before the plot (a tare was due)",
-  loads_not_modelled: "masses or friction given, but the model that solved the plot does not take them",
-  loads_pending: "the masses' or friction's correction was not ready in time: a replay of the log applies it",
-  friction_unresolved: "the trace does not tell the bar's friction apart from EI: the declared friction used",
-};
-function flagText(f) { return FLAG_TEXT[f] || f.replace(/_/g, " "); }
+// the flags' words and what to do about them: static/flags.js (FLAGS), the one table of both
+function flagText(f) { return FLAGS[f] ? FLAGS[f].text : f.replace(/_/g, " "); }
+// a flag the table lacks counts as one a new run can help with
+function againHelps(f) { return !FLAGS[f] || !!FLAGS[f].again; }
+// the advice with the result's own values in it, as plots.csv writes them ({bar_friction} -> 0.150)
+function adviceText(f, r) { return FLAGS[f].advice.replace(/\{(\w+)\}/g, (_, key) => fixed(r[key] || 0, 3)); }
 const VERDICT_TEXT = { good: "good", doubtful: "doubtful", failed: "failed" };
 // the same words as `stemflex figure` (daemon/results/model_curve.py)
 const MODEL_NAME = { prbm: "closed form (PRBM)", hifi: "exact mode (hifi)" };
@@ -276,7 +246,7 @@ function nextStep() {
   const s = lastStatus || {};
   const plan = s.plan;
   const next = plan && plan.next;
-  const say = (kind, text) => { el.dataset.kind = kind; el.textContent = text; };
+  const say = (kind, text, again) => { el.dataset.kind = kind; el.dataset.again = again ? "1" : ""; el.textContent = text; };
   if (!connected) return say("bad", "No connection to the daemon: check that stemflex runs and the tablet is on the cart's network.");
   if (field(s, "device_ok") === false) return say("bad", "Check the device: " + (field(s, "device_message") || "no device answers") + ". No plot until it answers.");
   if ((s.warnings || []).length) return say("bad", "Read the red warning above first: " + s.warnings[0]);
@@ -285,12 +255,26 @@ function nextStep() {
   const r = lastCard && lastCard.result;
   const thenNext = next ? "Next: " + next + ": bring the bar to the row's start, then press Start next." : plan ? "The plan is done." : "Next: type the next plot's id and press Start.";
   if (r && openPlot && r.plot_id === openPlot.plot_id) {
-    if (lastCard.verdict === "failed") return say("bad", r.plot_id + " failed (" + (r.error || (r.flags || []).map(flagText)[0] || "no EI") + "): measure it again (type " + r.plot_id + ", Start), or go on. " + thenNext);
-    if (lastCard.verdict === "doubtful") return say("warn", r.plot_id + " is doubtful (" + (r.flags || []).map(flagText).join("; ") + "): measure it again if the row was disturbed. " + thenNext);
-    return say("ok", r.plot_id + " is good. " + thenNext);
+    return say(...resultStep(lastCard, thenNext));
   }
   if (openPlot && openPlot.ended) return say("idle", openPlot.plot_id + " ended; its result comes in a moment.");
   return say("idle", thenNext);
+}
+
+// after a result: [kind, sentence, whether it says to measure again]. Measuring again is said only
+// where a flag is one a new run can help with (FLAGS[f].again; a failed plot without flags too); the
+// other flags' advice (what helps where the same start again gives the same) is said beside it
+function resultStep(card, thenNext) {
+  const r = card.result || {}, flags = r.flags || [], id = r.plot_id;
+  if (card.verdict === "good") return ["ok", id + " is good. " + thenNext, false];
+  const failed = card.verdict === "failed";
+  const again = flags.some(againHelps) || (failed && !flags.length);
+  const covered = (f) => (FLAGS[f].covered_by || []).some((g) => flags.includes(g));
+  const advice = flags.filter((f) => !againHelps(f) && !covered(f)).map((f) => adviceText(f, r));
+  const what = failed ? id + " failed (" + (r.error || flags.map(flagText)[0] || "no EI") + ")"
+    : id + " is doubtful (" + flags.map(flagText).join("; ") + ")";
+  const todo = again ? [failed ? "measure it again (type " + id + ", Start), or go on" : "measure it again if the row was disturbed"] : [];
+  return [failed ? "bad" : "warn", what + ": " + [...todo, ...advice].join("; ") + ". " + thenNext, again];
 }
 
 // -- controls -----------------------------------------------------------------------------
