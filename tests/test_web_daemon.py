@@ -4,7 +4,8 @@ One daemon for the module: the SOCEM emulator on a pty plays the plots; the daem
 page (`--web 127.0.0.1:0`, a bearer token from STEMFLEX_CONTROL__TOKEN) and the Foxglove server.
 Plot W1 is driven through the HTTP API (httpx: a real client on a real socket), W2 by clicking in
 headless Chromium (Debian's `chromium` + `chromedriver`, driven by Selenium), W3 twice through the
-API with its bar friction fitted (the page's card read in Chromium). What the API and the page show
+API with its bar friction fitted (the page's card read in Chromium), W4 started in Chromium with the
+start form's friction fit box ticked (and its what-next line read). What the API and the page show
 is checked against what the daemon wrote to plots.csv, read directly from the file.
 
 The emulator plays the large-deflection reference's trace of an 8-stem row (tests/data/, made with
@@ -477,6 +478,108 @@ def test_browser_shows_the_bar_friction_of_the_csv_row(session: Session, tmp_pat
         for name in VIEWS:
             _shot(driver, folder, name, "friction")
             assert driver.find_element(By.ID, "r-friction").text == text  # the same at every width
+    finally:
+        for entry in driver.get_log("browser"):  # type: ignore[attr-defined]
+            print("BROWSER", entry)
+        driver.quit()  # type: ignore[attr-defined]
+
+
+# what the page's controls send, the daemon not asked: each POST's path and body kept, answered ok
+RECORD_CONTROLS = """
+window.sentControls = [];
+window.daemonFetch = window.daemonFetch || window.fetch;
+window.fetch = (url, opts) => {
+  if (!opts || opts.method !== "POST") return window.daemonFetch(url, opts);
+  window.sentControls.push([url, JSON.parse(opts.body)]);
+  const json = {headers: {"Content-Type": "application/json"}};
+  return Promise.resolve(new Response('{"ok": true, "result": {}}', json));
+};
+"""
+
+
+def test_browser_asks_for_the_friction_fit_and_says_what_to_do_next(session: Session, tmp_path: Path) -> None:
+    """The start form's friction fit box: untouched it sends nothing (the settings' plots.bar_friction_fit,
+    shown beside it, applies); ticked, a plot's bar_friction_fit=1 and its row has the fit tried (W4).
+    The what-next line asks to measure again only where a flag is one a new run can help with; a plot
+    flagged friction_unresolved alone gets the declared friction and the calibration instead."""
+    from selenium.webdriver.common.by import By
+
+    folder = Path(os.environ.get("SCREENSHOTS_DIR") or tmp_path)
+    folder.mkdir(parents=True, exist_ok=True)
+    driver = _browser()
+    try:
+        driver.execute_cdp_cmd("Emulation.setTimezoneOverride", {"timezoneId": BROWSER_ZONE})
+        driver.get(session.url + f"?token={TOKEN}")
+        _wait_for(lambda: driver.find_element(By.ID, "conn").text == "live", "live page")
+        assert _HTTP.get(session.url + "api/status", headers=AUTH).json()["bar_friction_fit_default"] is False
+        box = driver.find_element(By.ID, "in-friction-fit")
+        shown = driver.find_element(By.ID, "fit-default")
+        _wait_for(lambda: shown.text == "settings: off", "the settings' default beside the box")
+        assert not box.is_selected()
+        driver.find_element(By.ID, "in-plot-id").send_keys("W4")
+        for key, el in (("length_mm", "in-length"), ("height_mm", "in-height"), ("spacing_mm", "in-spacing")):
+            driver.find_element(By.ID, el).send_keys(str(GEOMETRY[key]))
+        driver.find_element(By.ID, "in-beams").send_keys("8")
+        start = {"plot_id": "W4", **GEOMETRY}
+
+        def sent(script: str) -> list:
+            return driver.execute_script(RECORD_CONTROLS + script + "; return window.sentControls")
+
+        assert sent('$("btn-start").click()') == [["/api/plot/start", start]]  # untouched: not sent
+        box.click()
+        assert sent('$("btn-start").click()') == [["/api/plot/start", {**start, "bar_friction_fit": 1}]]
+        assert sent('$("btn-start-next").onclick()') == [["/api/plot/next", {}]]  # the plan's path as it was
+        # settings with the fit on: the ticked box asks for nothing, unticked it asks for no fit
+        on = 'showFitDefault({bar_friction_fit_default: true}); $("btn-start").click(); '
+        on += '$("in-friction-fit").checked = false; $("btn-start").click(); '
+        on += '$("in-friction-fit").checked = true; showFitDefault(lastStatus)'
+        assert sent(on) == [["/api/plot/start", start], ["/api/plot/start", {**start, "bar_friction_fit": 0}]]
+        driver.execute_script("window.fetch = window.daemonFetch")
+        assert box.is_selected()
+
+        k = session.held()
+        driver.find_element(By.ID, "btn-start").click()
+        _wait_for(lambda: "started W4" in driver.find_element(By.ID, "message").text, "W4 started")
+        travel(session.daemon.socket, session.emulator, k, RESOLUTION_MM)
+        driver.find_element(By.ID, "btn-end").click()
+        _wait_for(lambda: [r for r in read_rows(session.csv) if r["plot_id"] == "W4"], "W4's row")
+        (row,) = [r for r in read_rows(session.csv) if r["plot_id"] == "W4"]
+        flags = [f for f in row["flags"].split(";") if f]
+        # no masses, no friction declared: a correction pending is the fit's (docs/hifi.md)
+        assert row["bar_friction_fitted"] or {"friction_unresolved", "loads_pending"} & set(flags), row
+        _wait_for(lambda: driver.find_element(By.ID, "result-plot").text == "W4", "W4's card")
+        line = driver.find_element(By.ID, "next-step")
+        _wait_for(lambda: line.get_attribute("data-kind") in ("ok", "warn", "bad"), "W4's next step")
+        assert line.text.startswith("W4 "), line.text
+        table = driver.execute_script("return FLAGS")
+        again = any(table[f].get("again") for f in flags) or (not flags and not row["ei_n_mm2"])
+        rerun = ("measure it again if the row was disturbed", "measure it again (type W4, Start)")
+        assert any(r in line.text for r in rerun) == again, (line.text, flags)
+        assert line.get_attribute("data-again") == ("1" if again else "")
+        if "friction_unresolved" in flags:
+            assert f"declared bar friction {row['bar_friction']}" in line.text, line.text
+        _view(driver, "desktop")  # the layout is _shot's elsewhere (W4 may have no EI: pending)
+        driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", box)
+        driver.save_screenshot(str(folder / "web-desktop-fit.png"))  # the box, ticked, under the card
+
+        def step(verdict: str, flags: list[str], **values: object) -> list:
+            card = {"verdict": verdict, "result": {"plot_id": "X1", "flags": flags, **values}}
+            return driver.execute_script("return resultStep(arguments[0], 'Next: X2.')", card)
+
+        kind, text, again = step("doubtful", ["friction_unresolved"], bar_friction=0.15)
+        assert (kind, again) == ("warn", False) and "measure it again" not in text, text
+        assert "declared bar friction 0.150" in text and "stemflex calibrate-friction" in text, text
+        assert text.endswith(" Next: X2."), text
+        kind, text, again = step("doubtful", ["friction_unresolved", "noise_high"], bar_friction=0.15)
+        assert again and "measure it again if the row was disturbed" in text and "0.150" in text, text
+        assert step("doubtful", ["encoder_backwards"])[2] is True
+        kind, text, again = step("doubtful", ["near_buckling"], head_mass_g=2.5, stem_mass_g=0.75)
+        assert not again and "weigh the heads" in text and "head 2.500 g, stem 0.750 g" in text, text
+        kind, text, again = step("failed", ["geometry_invalid"])
+        assert (kind, again) == ("bad", False) and "measure it again" not in text, text
+        kind, text, again = step("failed", [], error="no stem slip found")
+        assert again and "measure it again (type X1, Start)" in text, text
+        assert step("good", [])[:2] == ["ok", "X1 is good. Next: X2."]
     finally:
         for entry in driver.get_log("browser"):  # type: ignore[attr-defined]
             print("BROWSER", entry)

@@ -1,5 +1,6 @@
-"""What the operator's screen shows of the daemon: sources, recording, open plot, plan, watchdog, and
-the warnings that must not be missed, as one JSON object (``GET /api/status`` and the live stream).
+"""What the operator's screen shows of the daemon: sources, recording, open plot, plan, watchdog, the
+warnings that must not be missed and the settings' default of a plot's friction fit, as one JSON
+object (``GET /api/status`` and the live stream).
 
 Built from the service's own ``status()`` (the dict `stemflex status --json` prints, kept whole
 under ``daemon``) and the acquisition's per-source status. Units: s, bytes, records/s.
@@ -90,6 +91,9 @@ def screen_status(service: Any, rejected_by_source: dict[str, int] | None = None
             **(status.get("watchdog") or {}),
         },
         **{key: status.get(key) for key in SCREEN_FIELDS},
+        # plots.bar_friction_fit: what a plot start without its own bar_friction_fit does (the start
+        # form's box shows it)
+        "bar_friction_fit_default": bool(service.settings.plots.bar_friction_fit),
         "warnings": warnings(status, sources, recording),
         "daemon": status,
     }

@@ -234,6 +234,7 @@ function showStatus(s) {
   $("rec-size").textContent = bytes(rec.size_bytes) + (rec.messages != null ? " · " + rec.messages.toLocaleString("en-US") + " messages" : "");
   $("disk-free").textContent = bytes(s.disk_free_bytes) + (s.disk_low ? " (LOW)" : "");
   $("disk-free").className = s.disk_low ? "bad" : "";
+  showFitDefault(s);
   const wd = s.watchdog || {};
   $("watchdog").textContent = wd.healthy ? "watchdog ok" : "watchdog: " + (wd.problem || "unhealthy");
   $("watchdog").className = "badge " + (wd.healthy ? "ok" : "bad");
@@ -312,8 +313,20 @@ $("btn-start").onclick = () => {
   if (!id) { $("message").className = "message bad"; $("message").textContent = "enter a plot id (or use Start next)"; return; }
   const body = { plot_id: id };
   for (const [key, el] of START_FIELDS) { const v = num(el); if (v !== null) body[key] = v; }
+  const fit = $("in-friction-fit").checked;
+  if (fit !== fitDefault) body.bar_friction_fit = fit ? 1 : 0;  // else plots.bar_friction_fit applies
   control("plot/start", body);
 };
+// the friction fit box shows the settings' plots.bar_friction_fit until the operator changes it;
+// a daemon that does not report it: off (a tick asks for the fit, nothing else is sent)
+let fitDefault = false, fitTouched = false;
+$("in-friction-fit").onchange = () => { fitTouched = true; };
+function showFitDefault(s) {
+  const d = field(s, "bar_friction_fit_default");
+  $("fit-default").textContent = d === undefined ? "" : "settings: " + (d ? "on" : "off");
+  fitDefault = !!d;
+  if (!fitTouched) $("in-friction-fit").checked = fitDefault;
+}
 $("btn-start-next").onclick = () => control("plot/next", {});
 $("btn-next").onclick = () => control("plot/next", {});
 $("btn-end").onclick = () => control("plot/end", {});
