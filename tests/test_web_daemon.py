@@ -431,10 +431,13 @@ def _friction_shown(driver, row: dict[str, str], attempt: str) -> str:
     masses = driver.find_element(By.ID, "r-masses").text
     assert row["head_mass_g"] == row["stem_mass_g"] == "0.000" and masses.startswith("none declared"), attempt
     text = driver.find_element(By.ID, "r-friction").text
-    assert f"{row['bar_friction']} declared" in text, (attempt, text, row["bar_friction"])
+    unresolved = "friction_unresolved" in row["flags"].split(";")
+    # the friction EI was solved at first: the declared one, or (fitted, told apart) the fitted one
+    solved_at_fit = bool(row["bar_friction_fitted"]) and not unresolved
+    declared = f"declared {row['bar_friction']}" if solved_at_fit else f"{row['bar_friction']} declared"
+    assert declared in text, (attempt, text, row["bar_friction"])
     if row["bar_friction_fitted"]:
         assert f"fitted {row['bar_friction_fitted']} ± {row['bar_friction_se']}" in text, (attempt, text)
-    unresolved = "friction_unresolved" in row["flags"].split(";")
     assert ("not told apart" in text) == unresolved, (attempt, text, row["flags"])
     flags = [li.get_attribute("title") for li in driver.find_elements(By.CSS_SELECTOR, "#r-flags li[title]")]
     assert flags == [f for f in row["flags"].split(";") if f], (attempt, flags, row["flags"])
@@ -559,6 +562,8 @@ def test_browser_asks_for_the_friction_fit_and_says_what_to_do_next(session: Ses
         if "friction_unresolved" in flags:
             assert f"declared bar friction {row['bar_friction']}" in line.text, line.text
         _view(driver, "desktop")  # the layout is _shot's elsewhere (W4 may have no EI: pending)
+        driver.execute_script("window.scrollTo(0, 0)")
+        driver.save_screenshot(str(folder / "web-desktop-fit-next.png"))  # the line and the card
         driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", box)
         driver.save_screenshot(str(folder / "web-desktop-fit.png"))  # the box, ticked, under the card
 
