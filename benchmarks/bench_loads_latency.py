@@ -20,7 +20,7 @@ direct runs are made first (their CPU counted apart). --cold-twice replays the s
 the ratios kept on disk (a restart): the cost once a season's geometries are known.
 
     nice python benchmarks/bench_loads_latency.py [--plots N] [--seed S] [--direct-segments 24]
-        [--ratio-segments 12] [--cold-twice]
+        [--ratio-segments 12] [--cold-twice] [--no-prefetch] [--baseline]
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ import itertools
 import math
 import resource
 import statistics
+import sys
 import tempfile
 import threading
 import time
@@ -37,6 +38,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from socem_device import RATE_HZ, Device, feed
 from stemflex.config.processing import ProcessingSettings
 from stemflex.config.sources import CalibrationSettings, socem_settings
 from stemflex.daemon.log.control_events import ControlEvent
@@ -46,16 +50,10 @@ from stemflex.daemon.pipeline.loads_bound import LIVE_LOADS_BOUND_S
 from stemflex.daemon.pipeline.loads_worker import RatioWorker
 from stemflex.daemon.results.memory_sink import MemorySink
 from stemflex.drivers.chain import SignalChain
-from stemflex.drivers.record_batch import BATCH_WINDOW_S, RecordBatch
-from stemflex.drivers.records import RawRecord, RecordKind
 from stemflex.solver import loads_exact, models
 from stemflex.solver.hifi_row import run_row
 from stemflex.solver.loads import StemLoads
 from stemflex.solver.loads_store import RatioStore
-
-RATE_HZ = 400.0
-NOISE_N = 0.0005  # the load cell's noise (as tests/test_live_loads.py plays it)
-WALL0 = 1_780_000_000_000_000_000
 
 
 @dataclass
@@ -109,45 +107,6 @@ def saw_tooth(p: Plot) -> tuple[np.ndarray, np.ndarray]:
     return x, f
 
 
-class Device:
-    """SOCEM lines (``in|N|ms``: 0.01 in, 0.001 N) at 400 Hz, the force with the load cell's noise."""
-
-    def __init__(self, seed: int = 3) -> None:
-        self.mono = 10**9
-        self.x_mm = 0.0
-        self.n = 0
-        self._rng = np.random.default_rng(seed)
-
-    def records(self, travel_mm: np.ndarray, force_n: np.ndarray) -> list[RawRecord]:
-        out = []
-        noisy = force_n + self._rng.normal(0.0, NOISE_N, force_n.size)
-        for d, fx in zip(travel_mm.tolist(), noisy.tolist(), strict=True):
-            self.mono += round(1e9 / RATE_HZ)
-            self.n += 1
-            line = f"{(self.x_mm + d) / 25.4:.2f}|{fx:.3f}|{self.n * 1000 // int(RATE_HZ)}".encode()
-            out.append(RawRecord(RecordKind.SERIAL_LINE, self.mono, self.mono + WALL0, line))
-        if travel_mm.size:
-            self.x_mm += float(travel_mm[-1])
-        return out
-
-    def still(self, seconds: float) -> list[RawRecord]:
-        n = int(seconds * RATE_HZ)
-        return self.records(np.zeros(n), np.zeros(n))
-
-    def now(self) -> tuple[int, int]:
-        return self.mono + 1, self.mono + 1 + WALL0
-
-
-def feed(pipeline: Pipeline, records: list[RawRecord], real_time: bool) -> None:
-    """The records in 20 ms batches; real_time: at the pace the device sends them."""
-    step = max(int(BATCH_WINDOW_S * RATE_HZ), 1)
-    start = time.monotonic()
-    for i in range(0, len(records), step):
-        if real_time:
-            time.sleep(max(start + i / RATE_HZ - time.monotonic(), 0.0))
-        pipeline.on_raw_batch(RecordBatch.from_records([("socem", r) for r in records[i : i + step]]))
-
-
 def overrides_of(p: Plot) -> dict[str, float | int]:
     """The plot start's (and the plan row's) geometry and loads."""
     return {"length_mm": p.length_mm, "height_mm": p.height_mm, "spacing_mm": p.spacing_mm, "beams": p.stems,
@@ -156,13 +115,16 @@ def overrides_of(p: Plot) -> dict[str, float | int]:
 
 
 def session(
-    plots: list[Plot], data: Path, pause_s: float, plan: bool, settle: bool = True
+    plots: list[Plot], data: Path, pause_s: float, plan: bool, settle: bool = True, prefetch: bool = True
 ) -> list[tuple[Plot, float, dict[str, str]]]:
     """The plots through a live-like pipeline; (plot, plot end wall s, row) each. plan: the plots
-    are a plan's rows, the next PLAN_AHEAD's nodes asked at each start (as the daemon does)."""
+    are a plan's rows, the next PLAN_AHEAD's nodes asked at each start (as the daemon does);
+    prefetch: the open plot solved ahead while the bar travels (`loads_prefetch`, as the daemon does)."""
     sink = MemorySink(keep_samples=False)
     chain = SignalChain([socem_settings("/dev/null")], CalibrationSettings())
     pipeline = Pipeline(ProcessingSettings(), sink, chain=chain)
+    if not prefetch:
+        pipeline.prefetch.enabled = False
     pipeline.loads_bound_s = LIVE_LOADS_BOUND_S
     store = RatioStore(data)
     store.load()
@@ -198,7 +160,8 @@ def session(
     return out
 
 
-def report(rows: list[tuple[Plot, float, dict[str, str]]], label: str) -> None:
+def report(rows: list[tuple[Plot, float, dict[str, str]]], label: str) -> float:
+    """Prints the session's plots and figures; returns the median plot end -> row (s)."""
     print(f"{label}:\nplot  l mm   h/l   s mm  t  EI true  head g stem g  mu     end ms  EI err %  flags")
     errors, lat = [], []
     for p, took, row in rows:
@@ -217,6 +180,7 @@ def report(rows: list[tuple[Plot, float, dict[str, str]]], label: str) -> None:
     if errors:
         print(f"|EI error| against direct runs: max {max(errors):.3f} %, "
               f"mean {statistics.mean(errors):.3f} % over {len(errors)} plots with an EI")  # fmt: skip
+    return statistics.median(lat)
 
 
 def exact_mode_at_the_direct_peaks(plots: list[Plot]) -> None:
@@ -230,8 +194,10 @@ def exact_mode_at_the_direct_peaks(plots: list[Plot]) -> None:
         errors.append(100.0 * (float(got.ei_n_mm2[0]) / p.ei_n_mm2 - 1.0))
     shown = ", ".join(f"{e:+.3f}" for e in errors)
     done = [abs(e) for e in errors if math.isfinite(e)]
-    print(f"exact mode fed the direct peaks: EI error % {shown}"
-          + (f"; max |error| {max(done):.3f} %" if done else ""))
+    print(
+        f"exact mode fed the direct peaks: EI error % {shown}"
+        + (f"; max |error| {max(done):.3f} %" if done else "")
+    )
 
 
 def children_cpu_s() -> float:
@@ -248,8 +214,20 @@ def main() -> None:
     parser.add_argument("--no-plan", action="store_true", help="plots started one by one, no plan ahead")
     parser.add_argument("--data", type=Path, help="the folder of the ratios kept (default: a new one)")
     parser.add_argument("--no-settle", action="store_true", help="close without the pending plots' nodes")
-    parser.add_argument("--ratio-segments", type=int, default=loads_exact.RATIO_SEGMENTS,
-                        help="segments of the correction runs (the shipped choice: RATIO_SEGMENTS)")
+    parser.add_argument(
+        "--ratio-segments",
+        type=int,
+        default=loads_exact.RATIO_SEGMENTS,
+        help="segments of the correction runs (the shipped choice: RATIO_SEGMENTS)",
+    )
+    parser.add_argument(
+        "--no-prefetch", action="store_true", help="no solve of the open plot ahead (loads_prefetch)"
+    )
+    parser.add_argument(
+        "--baseline",
+        action="store_true",
+        help="first the same cold session without the solve ahead, in the same run",
+    )
     parser.add_argument("--cold-twice", action="store_true", help="run the session again from the disk cache")
     args = parser.parse_args()
     plots = design(args.plots, args.seed)
@@ -258,13 +236,22 @@ def main() -> None:
     for p in plots:
         p.peak_n = direct_peak(p, args.direct_segments)
     print(f"direct runs ({args.direct_segments} segments): {time.process_time() - t0:.1f} s CPU")
+    base = math.nan
+    if args.baseline:
+        with tempfile.TemporaryDirectory() as tmp:
+            loads_exact.forget_kept()
+            rows = session(plots, Path(tmp), args.pause, not args.no_plan, not args.no_settle, prefetch=False)
+            base = report(rows, "baseline, cold, no solve ahead of the plot end")
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data if args.data is not None else Path(tmp)
         loads_exact.forget_kept()
         c0, p0 = children_cpu_s(), time.process_time()
         label = "cold (a new season: no ratio kept)" if args.data is None else f"the ratios kept in {data}"
-        report(session(plots, data, args.pause, not args.no_plan, not args.no_settle), label)
+        rows = session(plots, data, args.pause, not args.no_plan, not args.no_settle, not args.no_prefetch)
+        median = report(rows, label)
         print(f"  CPU: worker {children_cpu_s() - c0:.1f} s, daemon process {time.process_time() - p0:.1f} s")
+        if args.baseline:
+            print(f"median plot end -> row against the baseline: x{median / base:.3f}")
         exact_mode_at_the_direct_peaks(plots)
         if args.cold_twice:
             loads_exact.forget_kept()  # a restart: only the disk holds the ratios

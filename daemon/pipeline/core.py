@@ -20,6 +20,7 @@ from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.pipeline import output_topics as topics
 from stemflex.daemon.pipeline.loads_ahead import EiPrior, interleave, nodes_for
 from stemflex.daemon.pipeline.loads_bound import compute_bounded
+from stemflex.daemon.pipeline.loads_prefetch import LoadsPrefetch
 from stemflex.daemon.pipeline.output_topics import CalibrationMessage, RejectedRecord
 from stemflex.daemon.pipeline.plot_record import PROCESSING_ERROR
 from stemflex.daemon.pipeline.plot_result import PlotResult, plot_event
@@ -104,6 +105,7 @@ class Pipeline:
         # live: the worker process of the loads' reference runs, asked at each plot start (loads_ahead)
         self.loads_worker: RatioWorker | None = None
         self.ei_prior = EiPrior()  # the session's recent EIs: where a plot's loads nodes are asked
+        self.prefetch = LoadsPrefetch()  # live: the open plot's solve run ahead for its nodes
         # live with a plan: the next plots' start overrides (their nodes asked after the open plot's)
         self.upcoming: Callable[[], list[Mapping[str, float | int]]] | None = None
 
@@ -128,6 +130,9 @@ class Pipeline:
         cut = self._advance_plot(batch, out) if self.plot is not None else None
         if cut is None:
             self._emit_batch(batch, out, 0, n)
+            if self.plot is not None and self.loads_worker is not None:
+                wall = int(batch.host_wall_ns[-1])
+                self.prefetch.poll(self.plot, self.processing, self.loads_worker, int(mono[-1]), wall)
         else:
             end_record, reason, end_t_s, until = cut
             self._emit_batch(batch, out, 0, end_record + 1)
@@ -365,9 +370,7 @@ class Pipeline:
             friction_fit=plot_friction_fit(event.overrides),
             before=self._recent,
         )
-        start = plot_event(
-            "start", event.plot_id, event.t_mono_ns, event.t_wall_ns, "", geometry, 0
-        )
+        start = plot_event("start", event.plot_id, event.t_mono_ns, event.t_wall_ns, "", geometry, 0)
         self.sink.emit(topics.PLOT, start.to_json(), event.t_mono_ns)
         if self.loads_worker is not None:
             self._ask_ahead(self.plot)

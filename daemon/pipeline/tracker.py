@@ -65,6 +65,11 @@ def plot_friction_fit(overrides: Mapping[str, float | int]) -> bool | None:
     return None if value is None else bool(value)
 
 
+def fits_friction(own: bool | None, default: bool) -> bool:
+    """A plot's own ``bar_friction_fit`` where it has one, else the settings' ``default``."""
+    return default if own is None else own
+
+
 def plot_attempt(overrides: Mapping[str, float | int]) -> int:
     """The measure of the plot id this start is: 1, or a named re-measure's count."""
     return int(overrides.get(ATTEMPT_KEY, 1))
@@ -97,7 +102,7 @@ class FinishedPlot:
 
     def fits_friction(self, default: bool) -> bool:
         """Whether this plot's bar friction is fitted to its trace (``default``: plots.bar_friction_fit)."""
-        return default if self.friction_fit is None else self.friction_fit
+        return fits_friction(self.friction_fit, default)
 
     def position_at_force(self) -> np.ndarray:
         """Bar travel (mm) at each force sample, linear between position samples (held at the ends).
