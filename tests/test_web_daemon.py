@@ -23,6 +23,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -223,6 +224,25 @@ def _browser() -> object:
     return chromium(1600, 1400)
 
 
+def _screens(tmp_path: Path) -> Path:
+    """Where a test's pictures go: SCREENSHOTS_DIR=docs/screens takes the ones docs/web.md shows."""
+    folder = Path(os.environ.get("SCREENSHOTS_DIR") or tmp_path)
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def _page(session: Session) -> Any:
+    """Chromium on the live page, in the browser's zone (not the host's UTC)."""
+    driver: Any = _browser()
+    try:
+        driver.execute_cdp_cmd("Emulation.setTimezoneOverride", {"timezoneId": BROWSER_ZONE})
+        driver.get(session.url + f"?token={TOKEN}")
+    except BaseException:
+        driver.quit()
+        raise
+    return driver
+
+
 # the screens the page is made for: (width, height) in CSS px, touch; a tablet is 800 x 1280 upright
 VIEWS = {
     "desktop": (1440, 900, False),
@@ -298,13 +318,9 @@ def test_browser_live_trace_controls_result_and_history(session: Session, tmp_pa
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
-    # SCREENSHOTS_DIR=docs/screens: the pictures docs/web.md shows are taken here
-    folder = Path(os.environ.get("SCREENSHOTS_DIR") or tmp_path)
-    folder.mkdir(parents=True, exist_ok=True)
-    driver = _browser()
+    folder = _screens(tmp_path)
+    driver = _page(session)
     try:
-        driver.execute_cdp_cmd("Emulation.setTimezoneOverride", {"timezoneId": BROWSER_ZONE})
-        driver.get(session.url + f"?token={TOKEN}")
         wait = WebDriverWait(driver, HUNG_S, poll_frequency=0.05)
         wait.until(lambda d: d.find_element(By.ID, "conn").text == "live")
         wait.until(lambda d: d.find_elements(By.CSS_SELECTOR, '#history tbody tr[data-plot-id="W1"]'))
@@ -451,13 +467,10 @@ def test_browser_shows_the_bar_friction_of_the_csv_row(session: Session, tmp_pat
     from the kept runs. Each time the card's masses and friction are the CSV row's."""
     from selenium.webdriver.common.by import By
 
-    folder = Path(os.environ.get("SCREENSHOTS_DIR") or tmp_path)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = _screens(tmp_path)
     start = {"plot_id": "W3", **GEOMETRY, "bar_friction_fit": 1}
-    driver = _browser()
+    driver = _page(session)
     try:
-        driver.execute_cdp_cmd("Emulation.setTimezoneOverride", {"timezoneId": BROWSER_ZONE})
-        driver.get(session.url + f"?token={TOKEN}")
         _wait_for(lambda: driver.find_element(By.ID, "conn").text == "live", "live page")
         _measure(session, start)
         _wait_for(lambda: [r for r in read_rows(session.csv) if r["plot_id"] == "W3"], "W3's row")
@@ -507,12 +520,9 @@ def test_browser_asks_for_the_friction_fit_and_says_what_to_do_next(session: Ses
     flagged friction_unresolved alone gets the declared friction and the calibration instead."""
     from selenium.webdriver.common.by import By
 
-    folder = Path(os.environ.get("SCREENSHOTS_DIR") or tmp_path)
-    folder.mkdir(parents=True, exist_ok=True)
-    driver = _browser()
+    folder = _screens(tmp_path)
+    driver = _page(session)
     try:
-        driver.execute_cdp_cmd("Emulation.setTimezoneOverride", {"timezoneId": BROWSER_ZONE})
-        driver.get(session.url + f"?token={TOKEN}")
         _wait_for(lambda: driver.find_element(By.ID, "conn").text == "live", "live page")
         assert _HTTP.get(session.url + "api/status", headers=AUTH).json()["bar_friction_fit_default"] is False
         box = driver.find_element(By.ID, "in-friction-fit")
