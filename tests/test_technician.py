@@ -194,6 +194,36 @@ def test_masses_and_friction_given_at_the_start_reach_the_csv(live) -> None:
     assert rows["D-1"]["head_mass_g"] == "0.000"  # the settings' default: today's results
 
 
+def _logged_starts(daemon: Daemon, ids: set[str]) -> dict[str, dict[str, float | int]]:
+    """The overrides of the plot starts of ``ids`` as the daemon's log holds them (raw first: what a
+    replay applies), once they are all in a flushed chunk."""
+    from stemflex.daemon.log.control_events import ControlEvent
+    from stemflex.daemon.log.inputs import read_inputs
+
+    deadline = time.monotonic() + HUNG_S
+    while True:
+        found: dict[str, dict[str, float | int]] = {}
+        for path in sorted(daemon.data_dir.glob("*.mcap")):
+            for item in read_inputs(path):
+                event = item.payload
+                if isinstance(event, ControlEvent) and event.kind == "plot_start" and event.plot_id in ids:
+                    found[str(event.plot_id)] = dict(event.overrides)
+        if set(found) == ids:
+            return found
+        assert time.monotonic() < deadline, f"plot starts not logged: {sorted(ids - set(found))}"
+        time.sleep(0.2)
+
+
+def test_the_friction_fit_asked_at_a_start_is_logged_with_that_plot_only(live) -> None:
+    daemon, _ = live
+    for pid, option in (("F-1", "--bar-friction-fit"), ("F-2", "--no-bar-friction-fit"), ("F-3", None)):
+        daemon.cli("plot", "start", pid, *([option] if option else []))
+        daemon.cli("plot", "end")
+    starts = _logged_starts(daemon, {"F-1", "F-2", "F-3"})
+    assert starts["F-1"].get("bar_friction_fit") == 1 and starts["F-2"].get("bar_friction_fit") == 0
+    assert "bar_friction_fit" not in starts["F-3"]  # not given: plots.bar_friction_fit applies
+
+
 def test_status_shows_the_force_and_a_device_that_works(live) -> None:
     daemon, url = live
     status = daemon_status(daemon.socket)

@@ -14,6 +14,7 @@ from stemflex.daemon.log.batches import input_batches
 from stemflex.daemon.log.reader import McapScan, read_settings_json
 from stemflex.daemon.pipeline.core import Pipeline
 from stemflex.daemon.pipeline.plot_result import LOADS_NOT_MODELLED, _takes_loads
+from stemflex.daemon.pipeline.tracker import plot_friction_fit
 from stemflex.daemon.replay.reprocess import override_event, parse_overrides, replay_settings
 from stemflex.daemon.results.memory_sink import MemorySink
 from stemflex.daemon.results.plots_csv import read_rows
@@ -60,6 +61,16 @@ def test_plan_rows_bring_masses_and_friction_and_refuse_a_length_in_cm() -> None
         PlotPlan.parse("plot_id,length,height\nB1,180,200\n", "plan.csv")
     with pytest.raises(PlanError, match=r"bar_friction must be a finite number in \[0, 2\]"):
         PlotPlan.parse("plot_id,bar_friction\nB1,3\n", "plan.csv")
+
+
+def test_plan_rows_ask_for_the_friction_fit_per_plot_or_leave_it_to_the_settings() -> None:
+    plan = PlotPlan.parse("plot_id,bar_friction,bar_friction_fit\nA1,0.15,1\nA2,0.15,0\nA3,0.15,\n")
+    fits = [e.overrides.get("bar_friction_fit") for e in plan.entries]
+    assert fits == [1, 0, None] and plan.extra_columns == []  # a switch, not a column carried to the CSV
+    assert [plot_friction_fit(e.overrides) for e in plan.entries] == [True, False, None]
+    for cell in ("yes", "2"):
+        with pytest.raises(PlanError, match=r"plan.csv:2 column bar_friction_fit: .*be 1 \(fit .*\) or 0"):
+            PlotPlan.parse(f"plot_id,bar_friction_fit\nB1,{cell}\n", "plan.csv")
 
 
 def test_replay_overrides_are_held_to_a_crop_as_a_start_is(tmp_path: Path) -> None:

@@ -24,6 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help="mass of one stem without its head (sample mean), g (default: plots.stem_mass_g)")
     start.add_argument("--bar-friction", type=float, metavar="MU",
                        help="friction coefficient of the bar on the stems (default: plots.bar_friction)")
+    start.add_argument("--bar-friction-fit", action=argparse.BooleanOptionalAction, default=None,
+                       help="fit the bar's friction to this plot's trace, or not "
+                            "(default: plots.bar_friction_fit)")
     start.add_argument("--remeasure", action="store_true",
                        help="measure a plot id that has a row already again (its row's attempt: 2, 3, ...)")
     add_socket_argument(start)
@@ -51,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
         for key, value in overrides.items():
             if value <= 0 and key in ("length_mm", "height_mm", "spacing_mm", "beams"):
                 raise CommandError(f"--{key.removesuffix('_mm')} must be positive, got {value}")
+        if args.bar_friction_fit is not None:
+            overrides["bar_friction_fit"] = int(args.bar_friction_fit)
         fields = {"remeasure": True} if args.remeasure else {}
         result = ask(args, "plot_start", plot_id=args.plot_id, overrides=overrides, **fields)
         if result.get("ended"):

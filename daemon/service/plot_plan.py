@@ -37,7 +37,7 @@ from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.results.csv_rows import numbered_rows
 from stemflex.daemon.results.plots_csv import COLUMNS
 
-# accepted header spellings -> override key (units mm; beams a count)
+# accepted header spellings -> override key (units mm, g; beams a count, bar_friction_fit 0 or 1)
 GEOMETRY_COLUMNS = {
     "length": "length_mm",
     "length_mm": "length_mm",
@@ -50,6 +50,7 @@ GEOMETRY_COLUMNS = {
     "head_mass_g": "head_mass_g",
     "stem_mass_g": "stem_mass_g",
     "bar_friction": "bar_friction",
+    "bar_friction_fit": "bar_friction_fit",  # 1 fits the plot's bar friction to its trace, 0 does not
 }
 
 
@@ -77,6 +78,9 @@ def _number(text: str, key: str, where: str) -> float | int:
     try:
         value = float(text)
     except ValueError:
+        if key == FIT_KEY:  # a switch typed as a word (yes, true): say what it takes
+            raise PlanError(f"{where}: {key} must be 1 (fit the bar's friction) or 0 (do not), "
+                            f"got {text[:40]!r}") from None  # fmt: skip
         raise PlanError(f"{where}: {key} is not a number: {text[:40]!r}") from None
     if value <= 0 and not (key in (*LOAD_KEYS, FIT_KEY) and value == 0):
         raise PlanError(f"{where}: {key} must be positive, got {text[:40]!r}")
