@@ -38,7 +38,7 @@ from stemflex.daemon.results.csv_rows import numbered_rows
 from stemflex.daemon.results.plots_csv import COLUMNS
 
 # accepted header spellings -> override key (units mm, g; beams a count, bar_friction_fit 0 or 1)
-GEOMETRY_COLUMNS = {
+OVERRIDE_COLUMNS = {
     "length": "length_mm",
     "length_mm": "length_mm",
     "height": "height_mm",
@@ -155,7 +155,7 @@ class PlotPlan:
             raise PlanError(f"{source}: a column name appears twice in the header")
         id_col = keys.index("plot_id")
         extra_columns = [
-            h for h, k in zip(header, keys, strict=True) if k != "plot_id" and k not in GEOMETRY_COLUMNS
+            h for h, k in zip(header, keys, strict=True) if k != "plot_id" and k not in OVERRIDE_COLUMNS
         ]
         reserved = {c.lower() for c in COLUMNS}
         for name in extra_columns:
@@ -181,9 +181,9 @@ class PlotPlan:
             for name, key, cell in zip(header, keys, row, strict=True):
                 if key == "plot_id":
                     continue
-                if key in GEOMETRY_COLUMNS:
+                if key in OVERRIDE_COLUMNS:
                     if cell.strip():
-                        target = GEOMETRY_COLUMNS[key]
+                        target = OVERRIDE_COLUMNS[key]
                         if target in overrides:
                             raise PlanError(f"{where}: {target} given twice ({name})")
                         overrides[target] = _number(cell.strip(), target, f"{where} column {name}")
