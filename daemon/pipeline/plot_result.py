@@ -486,8 +486,8 @@ def _flag_stems(
             result.flag(PEAK_SPREAD_HIGH)
     if used and not _fits_pattern(settings, plot, values[:stems], mean, stems, model):
         result.flag(PEAK_PATTERN_MISMATCH)
-    if len(peaks) >= 2:
-        steps = np.diff(peaks.positions(result.quantity))
+    if len(peaks) >= 2:  # the slips are s apart; a maximum before its slip (a head's) is not
+        steps = np.diff(peaks.release_x_mm)
         steps = steps[steps > 0]  # not across an encoder reset (a device replugged mid-plot)
         result.spacing_estimated_mm = float(np.median(steps)) if steps.size else math.nan
         if not abs(result.spacing_estimated_mm / plot.geometry.spacing_mm - 1.0) <= q.spacing_tolerance:
