@@ -122,9 +122,8 @@ def session(
     prefetch: the open plot solved ahead while the bar travels (`loads_prefetch`, as the daemon does)."""
     sink = MemorySink(keep_samples=False)
     chain = SignalChain([socem_settings("/dev/null")], CalibrationSettings())
-    pipeline = Pipeline(ProcessingSettings(), sink, chain=chain)
-    if not prefetch:
-        pipeline.prefetch.enabled = False
+    processing = ProcessingSettings.model_validate({"solver": {"loads_solve_ahead": prefetch}})
+    pipeline = Pipeline(processing, sink, chain=chain)
     pipeline.loads_bound_s = LIVE_LOADS_BOUND_S
     store = RatioStore(data)
     store.load()

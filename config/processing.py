@@ -135,6 +135,11 @@ class SolverSettings(StrictModel):
     height_factor: float = Field(
         1.0, gt=0, description="factor on h (the paper's Fig. 9 correction is 1.0085)"
     )
+    loads_solve_ahead: StrictBool = Field(
+        True,
+        description="live, masses or friction declared: solve the open plot every 0.5 s while the bar "
+        "travels, so its end finds the loads' reference runs it reads done; false: the end asks for them",
+    )
 
 
 class QualitySettings(StrictModel):

@@ -54,10 +54,11 @@ def records() -> tuple[dict[str, float | int], list[RawRecord], list[RawRecord]]
     return overrides, stand, moving
 
 
-def _pipeline(worker: RatioWorker | None) -> tuple[Pipeline, MemorySink]:
+def _pipeline(worker: RatioWorker | None, ahead: bool = True) -> tuple[Pipeline, MemorySink]:
     sink = MemorySink(keep_samples=False)
     chain = SignalChain([socem_settings("/dev/null")], CalibrationSettings())
-    pipeline = Pipeline(ProcessingSettings(), sink, chain=chain)
+    processing = ProcessingSettings.model_validate({"solver": {"loads_solve_ahead": ahead}})
+    pipeline = Pipeline(processing, sink, chain=chain)
     if worker is not None:  # live: the worker, a bound of 0 s (read what is kept, wait for nothing)
         pipeline.loads_worker, pipeline.loads_bound_s = worker, 0.0
         pipeline.ei_prior = EiPrior(8.0 * EI)
@@ -91,9 +92,7 @@ def test_the_plot_end_finds_kept_the_nodes_its_solve_ahead_asked_for(records) ->
         loads_exact.forget_kept()
         worker = RatioWorker().start()
         try:
-            live, sink = _pipeline(worker)
-            if not ahead:
-                live.prefetch.enabled = False
+            live, sink = _pipeline(worker, ahead)
             _plot(live, overrides, stand, moving, True)
             assert live.prefetch.wait_idle(HUNG_S), "the solve ahead did not end"
             assert (live.prefetch.solves > 0) == ahead

@@ -324,7 +324,18 @@ class Pipeline:
             "ignored_events": dict(self.ignored_events),
             "gaps": self.gaps,
             "last_processing_s": self.last_processing_s,
+            "loads": self._loads_status(),
         }
+
+    def _loads_status(self) -> dict[str, Any] | None:
+        """The loads' reference runs of the live worker (None without one: a replay, or no loads):
+        how many wait, are computed or failed, and how often the open plot was solved ahead."""
+        worker = self.loads_worker
+        if worker is None:
+            return None
+        counts = dict(worker.counts)
+        return {"runs_waiting": worker.waiting(), "runs_computed": counts["computed"],
+                "runs_failed": counts["failed"], "solves_ahead": self.prefetch.solves}  # fmt: skip
 
     # -- internals ----------------------------------------------------------------------------
     def _clock(self, mono_ns: int, wall_ns: int) -> None:

@@ -36,12 +36,11 @@ PREFETCH_EVERY_S = 0.5  # the open plot is solved ahead this often at most (wall
 
 
 class LoadsPrefetch:
-    """One background solve of the open plot at a time; ``solves``: how many were started.
-    ``enabled`` False: none (a baseline to measure it against)."""
+    """One background solve of the open plot at a time; ``solves``: how many were started. Off
+    with ``solver.loads_solve_ahead = false`` (a baseline to measure it against)."""
 
     def __init__(self, every_s: float = PREFETCH_EVERY_S) -> None:
         self.every_s = every_s
-        self.enabled = True
         self.solves = 0
         self._running = threading.Event()
         self._last_mono = -float("inf")
@@ -56,8 +55,9 @@ class LoadsPrefetch:
         end_wall_ns: int,
     ) -> None:
         """Start a solve of ``plot`` as it stands (its samples up to ``end_mono_ns``) when one is due:
-        the plot has loads, no friction fit, new samples since the last, and no solve runs."""
-        if not self.enabled or plot.loads.none:
+        the plot has loads, no friction fit, new samples since the last, no solve runs, and the
+        settings' ``solver.loads_solve_ahead``."""
+        if not settings.solver.loads_solve_ahead or plot.loads.none:
             return
         if fits_friction(plot.friction_fit, settings.plots.bar_friction_fit):
             return
