@@ -192,6 +192,20 @@ def hifi_unit_curve(
     return UnitCurve(y, f, _rise(y[:m], f[:m]), slips, 0)
 
 
+def cycle_maxima(curve: UnitCurve) -> Array:
+    """Per stem, the curve's largest force over that stem's own cycle (from the slip before it to its
+    own), in the curve's units: what a reader of the stems' maxima sees. Not the first-cycle peak of
+    the row from that stem on where the force falls before the slip (a dense row, a long travel):
+    then a cycle's largest force is at its start, the previous stem's slip."""
+    edges = np.concatenate([[-np.inf], curve.slips])
+    out = np.full(curve.slips.size, np.nan)
+    for k in range(curve.slips.size):
+        inside = (curve.y > edges[k] + 1e-7) & (curve.y <= edges[k + 1] + 1e-7)
+        if np.any(inside):
+            out[k] = float(np.max(curve.f[inside]))
+    return out
+
+
 def _bins(x: Array, fx: Array, width: float) -> tuple[Array, Array, int]:
     """Mean x and Fx per bin of travel (empty bins dropped) and the number of samples used."""
     ok = np.isfinite(x) & np.isfinite(fx)

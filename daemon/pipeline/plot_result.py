@@ -208,10 +208,31 @@ def expected_pattern(
     settings: ProcessingSettings, plot: FinishedPlot, stems: int, model: str | None = None
 ) -> np.ndarray:
     """The model's peaks of a row of ``stems`` stems relative to the first (EI cancels): stem k is
-    frontmost with stems - k + 1 stems ahead of the bar, so m ones, then the decreasing end of the row."""
+    frontmost with stems - k + 1 stems ahead of the bar, so m ones, then the decreasing end of the row.
+    Exact mode: each stem's largest force over its own cycle (`trace_fit.cycle_maxima`), which in a
+    dense row is below the first-cycle peak of the stems from it on (its force falls before its slip)."""
     ahead = np.arange(stems, 0, -1)
     solved = _solve(settings, plot, ahead, model, ei_n_mm2=1.0)
+    if (model or settings.solver.model) == "hifi":
+        visible = _visible_maxima(settings, plot, stems)
+        if visible is not None:
+            return visible
     return solved.fx_peak_n / solved.fx_peak_n[0]
+
+
+def _visible_maxima(settings: ProcessingSettings, plot: FinishedPlot, stems: int) -> np.ndarray | None:
+    """Exact mode's stems' maxima relative to the first, from the table's whole-row curve (weightless:
+    heads and friction move them by a few hundredths, inside the pattern's tolerance); None outside."""
+    from stemflex.solver.trace_fit import cycle_maxima, hifi_unit_curve
+
+    g = plot.geometry
+    length = g.length_mm
+    curve = hifi_unit_curve(g.height_mm * settings.solver.height_factor / length, g.spacing_mm / length,
+                            stems, settings.plots.bar_radius_mm / length)  # fmt: skip
+    if isinstance(curve, str):
+        return None
+    peaks = cycle_maxima(curve)
+    return peaks / peaks[0] if np.all(np.isfinite(peaks)) and peaks[0] > 0 else None
 
 
 def _fits_pattern(
