@@ -135,6 +135,12 @@ class SolverSettings(StrictModel):
     height_factor: float = Field(
         1.0, gt=0, description="factor on h (the paper's Fig. 9 correction is 1.0085)"
     )
+    loads_approximate_live: StrictBool = Field(
+        True,
+        description="live, a loads' correction not ready by the plot end's bound: stood in for by the "
+        "correction across geometries (flag loads_approximate; a replay computes it); false: no EI "
+        "(loads_pending)",
+    )
     loads_solve_ahead: StrictBool = Field(
         True,
         description="live, masses or friction declared: solve the open plot every 0.5 s while the bar "

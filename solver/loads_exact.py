@@ -62,6 +62,11 @@ _COLLECT: contextvars.ContextVar[list[RatioKey] | None] = contextvars.ContextVar
 # and the monotonic deadline (None: none), returns the ratio or raises (CorrectionPending past it)
 Fetch = Callable[["RatioKey", "float | None"], "LoadedPeak"]
 _FETCH: contextvars.ContextVar[Fetch | None] = contextvars.ContextVar("loads_fetch", default=None)
+# the keys a node past the deadline was stood in for by the correction across geometries
+# (`approximating`; None: no stand-in, the node is pending)
+_STOOD_IN: contextvars.ContextVar[list[RatioKey] | None] = contextvars.ContextVar(
+    "loads_stood_in", default=None
+)
 
 
 def forget_kept() -> None:
@@ -198,18 +203,52 @@ def _ratio_cached(h: float, s: float, t: int, w: float, q: float, mu: float, seg
         return LoadedPeak(1.0, 1.0)
     deadline = _DEADLINE.get()
     fetch = _FETCH.get()
-    if fetch is not None:
-        got = fetch(key, deadline)
-    else:
-        if deadline is not None and time.monotonic() >= deadline:  # a bound of 0 s starts none
-            raise pending_error(key)
-        try:
-            got = compute_ratio(key)
-        except (ValueError, RowSolveError) as exc:
-            keep_failure(key, exc)
+    try:
+        if fetch is not None:
+            got = fetch(key, deadline)
+        else:
+            if deadline is not None and time.monotonic() >= deadline:  # a bound of 0 s starts none
+                raise pending_error(key)
+            try:
+                got = compute_ratio(key)
+            except (ValueError, RowSolveError) as exc:
+                keep_failure(key, exc)
+                raise
+    except CorrectionPending:
+        stand_in = _stand_in(key)
+        if stand_in is None:
             raise
+        return stand_in  # not kept: the node's own runs replace it
     keep(key, got)
     return got
+
+
+@contextlib.contextmanager
+def approximating() -> Iterator[list[RatioKey]]:
+    """Within the block a node past the deadline is stood in for by the correction across geometries
+    (`loads_surrogate`) where it reaches (inside its fitted nodes and the checked loads), never kept;
+    the yielded list holds the nodes stood in for (empty: the result is exact mode's own)."""
+    keys: list[RatioKey] = []
+    token = _STOOD_IN.set(keys)
+    try:
+        yield keys
+    finally:
+        _STOOD_IN.reset(token)
+
+
+def _stand_in(key: RatioKey) -> LoadedPeak | None:
+    stood_in = _STOOD_IN.get()
+    _h, _s, _t, w, q, mu, _segments = key
+    if stood_in is None or w > CHECKED_HEAD or q > CHECKED_STEM or mu > CHECKED_MU:
+        return None
+    from stemflex.solver.loads_surrogate import shipped
+
+    surrogate = shipped()
+    got = None if surrogate is None or surrogate.reference != REFERENCE_VERSION else surrogate.ratio(key)
+    if got is None:
+        return None
+    stood_in.append(key)
+    return LoadedPeak(*got)
 
 
 def direct_correction(

@@ -124,11 +124,7 @@ class RatioStore:
         """The merge and the atomic write (the caller holds both locks)."""
         merged = {**self.read(), **self._new}
         tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
-        data = {
-            "format": _FORMAT,
-            "reference": loads_exact.REFERENCE_VERSION,
-            "ratios": {key_text(k): [r.fx_ratio, r.f_ratio] for k, r in sorted(merged.items())},
-        }
+        data = document(merged)
         with open(tmp, "w", encoding="utf-8") as out:
             out.write(json.dumps(data, indent=0) + "\n")
             out.flush()
@@ -136,6 +132,21 @@ class RatioStore:
         os.replace(tmp, self.path)
         self._new.clear()
         return len(merged)
+
+
+def read_ratios(path: Path) -> dict[RatioKey, LoadedPeak]:
+    """The ratios of a file in this layout at any path (ValueError if it is not one): what the
+    correction across geometries is fitted to (`loads_surrogate_fit`)."""
+    return _parse(json.loads(Path(path).read_text(encoding="utf-8")))
+
+
+def document(ratios: dict[RatioKey, LoadedPeak]) -> dict[str, Any]:
+    """The JSON document of ``ratios`` in this layout (this reference version)."""
+    return {
+        "format": _FORMAT,
+        "reference": loads_exact.REFERENCE_VERSION,
+        "ratios": {key_text(k): [r.fx_ratio, r.f_ratio] for k, r in sorted(ratios.items())},
+    }
 
 
 def _parse(data: Any) -> dict[RatioKey, LoadedPeak]:

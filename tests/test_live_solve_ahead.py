@@ -45,8 +45,8 @@ TOLERANCE = 0.02
 RUNS_S = 600.0  # a bound for the worker's hung runs (a row node is seconds of CPU), not a measure
 
 
-def _simulate(out: Path, capsys: pytest.CaptureFixture[str]) -> dict:
-    args = ["simulate", *ROW, "--ei", str(EI), *LOADS, "--segments", "12", "--step", "8", "--json"]
+def _simulate(out: Path, capsys: pytest.CaptureFixture[str], row: tuple[str, ...] = ROW) -> dict:
+    args = ["simulate", *row, "--ei", str(EI), *LOADS, "--segments", "12", "--step", "8", "--json"]
     capsys.readouterr()
     assert cli_main([*args, "-o", str(out)]) == 0
     return dict(json.loads(capsys.readouterr().out))
@@ -137,3 +137,51 @@ def test_the_live_plot_end_reads_what_its_solve_ahead_asked_for(
           f"{base_after['runs_computed'] - base_before['runs_computed']} runs after the end, live row "
           f"{base['ei_n_mm2'] or 'pending'} ({base['flags']}), "
           f"replay {float(base_replayed['ei_n_mm2']) / EI - 1:+.2%}")
+
+
+def test_a_new_geometry_past_the_bound_reads_the_fit_across_geometries_live(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A 5-stem row of the same stems (s 12 mm), the solve ahead off, ended as soon as the bar stands:
+    its end needs the row's nodes, whose runs (each seconds of CPU, several of them: beyond the plot
+    end's 2 s bound) it cannot wait for, so the correction across geometries (`loads_surrogate`,
+    fitted to rows of 5-8 stems) stands in. The live row has its EI, flagged loads_approximate,
+    within 0.6 % of what the replay of its log reads from the nodes' own runs (the daemon's worker
+    made them after the end; the fit's held-out maximum at these loads is 0.55 %), and both are
+    within 2 % of the simulated EI."""
+    row = ("--length", "600", "--height", "450", "--spacing", "12", "--beams", "5")
+    sim = tmp_path / "sim5.csv"
+    _simulate(sim, capsys, row)
+    workdir = tmp_path / "new"
+    workdir.mkdir()
+    config = workdir / "stemflex.toml"
+    config.write_text("[plots]\nidle_end_s = 0\n[solver]\nloads_solve_ahead = false\n")
+    player = PlayerConfig(rate_hz=1000.0, speed_mm_s=200.0, noise_n=0.0005, seed=3, gated=True)
+    emulator = SocemEmulator([PlotRun(Trace.from_csv(sim), 0.5)], player)
+    port = emulator.start()
+    try:
+        with Daemon(workdir, ["--config", str(config), "--profile", "socem", "--port", port]) as daemon:
+            daemon.start()
+            wait_held(daemon.socket, emulator, 0, RESOLUTION_MM)
+            daemon.cli("plot", "start", "A1", *row, *LOADS)
+            travel(daemon.socket, emulator, 0, RESOLUTION_MM)
+            daemon.cli("plot", "end")
+            (live,) = read_rows(daemon.data_dir / "plots.csv")
+            deadline = time.monotonic() + RUNS_S
+            while "loads' correction of plot A1 computed" not in daemon.output():  # its nodes' own runs
+                assert time.monotonic() < deadline, f"not computed within {RUNS_S} s\n{daemon.output()}"
+                time.sleep(0.5)
+            rc, _ = daemon.terminate(timeout_s=HUNG_S)
+            assert rc == 0, daemon.output()
+    finally:
+        emulator.stop()
+    flags = set(live["flags"].split(";"))
+    assert "loads_pending" not in flags and live["ei_n_mm2"], live
+    assert "loads_approximate" in flags, live  # the row's nodes were not kept by the end
+    replayed = _replay(daemon.data_dir, daemon.data_dir / "replayed.csv")  # the worker's ratios beside
+    assert "loads_approximate" not in replayed["flags"] and replayed["ei_n_mm2"], replayed
+    assert abs(float(replayed["ei_n_mm2"]) / EI - 1.0) <= TOLERANCE, replayed
+    assert abs(float(live["ei_n_mm2"]) / float(replayed["ei_n_mm2"]) - 1.0) < 0.006, (live, replayed)
+    print(f"live {float(live['ei_n_mm2']) / EI - 1:+.2%} ({live['flags']}), replay "
+          f"{float(replayed['ei_n_mm2']) / EI - 1:+.2%}: the stand-in "
+          f"{float(live['ei_n_mm2']) / float(replayed['ei_n_mm2']) - 1:+.3%} off the nodes' own runs")

@@ -3,8 +3,10 @@
 Shown: once the first stem has slipped, the live pipeline asks the worker process for the nodes its
 end will read, so a plot end that may not wait at all (a live bound of 0 s) finds them kept and
 gives the loaded EI a replay of the same records gives, to the bit; the same plot end without the
-solve ahead is pending. The nodes the plot start asks for are put out of the way (a prior EI 8 times
-the stem's: none of its nodes is one the end reads), so what the end finds kept is the solve ahead's.
+solve ahead is pending, or, with the correction across geometries standing in for the missing nodes
+(`solver.loads_approximate_live`, the default), within 0.25 % of that EI, flagged loads_approximate.
+The nodes the plot start asks for are put out of the way (a prior EI 8 times the stem's: none of its
+nodes is one the end reads), so what the end finds kept is the solve ahead's.
 
 The plot: a lone wheat-like stem the reference drew (l 800 mm, h 560 mm, EI 35,000 N*mm^2, head 2 g,
 stem 1 g, bar friction 0.2, 12 segments: `test_loads_time_bound._lone_stem_plot`), as SOCEM lines at
@@ -23,7 +25,7 @@ from stemflex.daemon.log.control_events import ControlEvent
 from stemflex.daemon.pipeline.core import Pipeline
 from stemflex.daemon.pipeline.loads_ahead import EiPrior
 from stemflex.daemon.pipeline.loads_worker import RatioWorker
-from stemflex.daemon.pipeline.plot_result import LOADS_PENDING
+from stemflex.daemon.pipeline.plot_result import LOADS_APPROXIMATE, LOADS_PENDING
 from stemflex.daemon.results.memory_sink import MemorySink
 from stemflex.drivers.chain import SignalChain
 from stemflex.drivers.records import RawRecord
@@ -33,6 +35,9 @@ from test_loads_time_bound import _lone_stem_plot, _wait_warm_done
 EI = 35_000.0
 SPEED_MM_S = 200.0
 HUNG_S = 120.0  # a bound for a hung wait, never a measured quantity
+# the stand-in's EI against exact mode's own: the lone stem's held-out C error is 0.15 % at most at the
+# checked loads (solver/data/loads_surrogate.json), and EI moves by less than C does here (w 0.36)
+APPROXIMATE = 0.0025
 
 
 @pytest.fixture(scope="module")
@@ -54,10 +59,13 @@ def records() -> tuple[dict[str, float | int], list[RawRecord], list[RawRecord]]
     return overrides, stand, moving
 
 
-def _pipeline(worker: RatioWorker | None, ahead: bool = True) -> tuple[Pipeline, MemorySink]:
+def _pipeline(
+    worker: RatioWorker | None, ahead: bool = True, approximate: bool = True
+) -> tuple[Pipeline, MemorySink]:
     sink = MemorySink(keep_samples=False)
     chain = SignalChain([socem_settings("/dev/null")], CalibrationSettings())
-    processing = ProcessingSettings.model_validate({"solver": {"loads_solve_ahead": ahead}})
+    solver = {"loads_solve_ahead": ahead, "loads_approximate_live": approximate}
+    processing = ProcessingSettings.model_validate({"solver": solver})
     pipeline = Pipeline(processing, sink, chain=chain)
     if worker is not None:  # live: the worker, a bound of 0 s (read what is kept, wait for nothing)
         pipeline.loads_worker, pipeline.loads_bound_s = worker, 0.0
@@ -88,11 +96,11 @@ def test_the_plot_end_finds_kept_the_nodes_its_solve_ahead_asked_for(records) ->
     replayed = _end(replay, replay_sink, moving)
     assert abs(float(replayed["ei_n_mm2"]) / EI - 1.0) < 0.02, replayed  # the reference's EI, the 2 %
 
-    for ahead in (False, True):
+    for ahead, approximate in ((False, False), (False, True), (True, True)):
         loads_exact.forget_kept()
         worker = RatioWorker().start()
         try:
-            live, sink = _pipeline(worker, ahead)
+            live, sink = _pipeline(worker, ahead, approximate)
             _plot(live, overrides, stand, moving, True)
             assert live.prefetch.wait_idle(HUNG_S), "the solve ahead did not end"
             assert (live.prefetch.solves > 0) == ahead
@@ -102,8 +110,12 @@ def test_the_plot_end_finds_kept_the_nodes_its_solve_ahead_asked_for(records) ->
         _wait_warm_done()
         if ahead:  # every node the end reads was kept: the replay's EI and flags, with no wait
             assert row["ei_n_mm2"] == replayed["ei_n_mm2"] and row["flags"] == replayed["flags"], row
+        elif approximate:  # the missing nodes stood in for by the correction across geometries
+            assert LOADS_APPROXIMATE in row["flags"].split(";"), row
+            assert abs(float(row["ei_n_mm2"]) / float(replayed["ei_n_mm2"]) - 1.0) < APPROXIMATE, row
         else:
             assert row["ei_n_mm2"] == "" and LOADS_PENDING in row["flags"].split(";"), row
-        print(f"solve ahead {ahead}: {live.prefetch.solves} solves, EI {row['ei_n_mm2'] or 'pending'} "
+        print(f"solve ahead {ahead}, stand-in {approximate}: {live.prefetch.solves} solves, EI "
+              f"{row['ei_n_mm2'] or 'pending'} "
               f"(replay {replayed['ei_n_mm2']}), worker {worker.counts}")  # fmt: skip
     loads_exact.forget_kept()

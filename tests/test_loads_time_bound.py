@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from stemflex.config.processing import ProcessingSettings
 from stemflex.daemon.pipeline.loads_bound import compute_bounded
-from stemflex.daemon.pipeline.plot_result import LOADS_PENDING, compute_plot_result
+from stemflex.daemon.pipeline.plot_result import LOADS_APPROXIMATE, LOADS_PENDING, compute_plot_result
 from stemflex.daemon.pipeline.tracker import FinishedPlot, PlotGeometry
 from stemflex.solver import loads_exact
 from stemflex.solver.errors import SolverError
@@ -32,6 +32,8 @@ from stemflex.solver.loads_exact import CorrectionPending, direct_correction, ti
 # a lone stem (s/l 1), h/l 0.7; loads no other test keeps (the key is rounded to 1e-6)
 H, S, T, SEGMENTS = 0.7, 1.0, 1, 8
 W, Q, MU = 0.412347, 0.123457, 0.171717
+# the live plot end without the fit across geometries standing in: a node past the bound is pending
+NO_STAND_IN = ProcessingSettings.model_validate({"solver": {"loads_approximate_live": False}})
 
 
 def test_bound_refuses_then_no_bound_computes_then_the_kept_value_ignores_the_bound() -> None:
@@ -84,7 +86,7 @@ def _wait_warm_done() -> None:
 
 
 def test_the_live_plot_end_is_pending_past_the_bound_then_uses_what_the_background_kept() -> None:
-    plot, settings = _lone_stem_plot(), ProcessingSettings()
+    plot, settings = _lone_stem_plot(), NO_STAND_IN
     loads_exact.forget_kept()
     _wait_warm_done()
     pending = compute_bounded(plot, settings, 0.0)  # nothing kept, no wait: pending at once
@@ -99,4 +101,9 @@ def test_the_live_plot_end_is_pending_past_the_bound_then_uses_what_the_backgrou
     loads_exact.forget_kept()  # cold again: a bound long enough gets the result of its thread
     waited = compute_bounded(plot, settings, 120.0)
     assert waited.ei_n_mm2 == unbounded.ei_n_mm2 and LOADS_PENDING not in waited.flags
+    _wait_warm_done()
+    loads_exact.forget_kept()  # cold, the default settings: the fit across geometries stands in
+    approximate = compute_bounded(plot, ProcessingSettings(), 0.0)
+    assert LOADS_APPROXIMATE in approximate.flags and LOADS_PENDING not in approximate.flags
+    assert abs(approximate.ei_n_mm2 / unbounded.ei_n_mm2 - 1.0) < 0.0025  # its held-out C: 0.15 % at most
     _wait_warm_done()

@@ -30,7 +30,7 @@ from stemflex.solver import loads_exact
 from stemflex.solver.hifi_row import run_row
 from stemflex.solver.loads_exact import CorrectionPending
 from stemflex.solver.loads_store import RatioStore
-from test_loads_time_bound import _lone_stem_plot, _wait_warm_done
+from test_loads_time_bound import NO_STAND_IN, _lone_stem_plot, _wait_warm_done
 
 LONE = (0.7, 1.0, 1, 0.412347, 0.123457, 0.171717, 8)  # a lone stem: a fraction of a second
 SLOW = (0.75, 0.025, 3, 0.5, 0.2, 0.2, 8)  # 3 close stems: seconds (2.6 s of CPU measured)
@@ -91,7 +91,7 @@ def test_a_hung_run_kills_and_restarts_the_worker() -> None:
 
 
 def test_the_live_plot_end_with_a_worker_is_pending_then_exactly_the_unbounded_result() -> None:
-    plot, settings = _lone_stem_plot(), ProcessingSettings()
+    plot, settings = _lone_stem_plot(), NO_STAND_IN
     loads_exact.forget_kept()
     alone = compute_plot_result(plot, settings)  # every run in this process: what a replay gives
     assert abs(alone.ei_n_mm2 / 35_000.0 - 1.0) < 0.02, alone.ei_n_mm2

@@ -4,7 +4,9 @@ Why: exact mode with loads needs reference runs the first time a geometry is met
 seconds for a row of 8 close stems: docs/hifi.md). The live loop must not stop for them: it logs the
 devices and pings the watchdog. Live, the runs happen in a worker process (`loads_worker`), asked
 for a plot's nodes at its start (`loads_ahead`); the plot end reads the kept nodes and waits for the
-missing ones ``LIVE_LOADS_BOUND_S`` at most. A correction not ready by then gives the plot no loaded
+missing ones ``LIVE_LOADS_BOUND_S`` at most. A correction not ready by then is stood in for by the
+correction across geometries where it reaches (`loads_surrogate`: EI within 0.6 % of the nodes' own
+runs, flagged ``loads_approximate``); else the plot gets no loaded
 EI (flags ``solver_error`` and ``loads_pending``, the solver's message says so in the /result message
 and the daemon's log; a replay of the log, which has no bound, applies it) and the solve goes on in a
 background thread that only waits for the worker, so the next plots of that geometry find the nodes
@@ -17,7 +19,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from stemflex.config.processing import ProcessingSettings
@@ -67,6 +69,9 @@ def compute_bounded(
     left = max(bound_s - (time.monotonic() - started), 0.0)  # the bound is the plot end's, in all
     if worker is None and done is not None and done.wait(left) and done.result is not None:
         return done.result
+    approximate = _approximate(plot, settings, fetch)
+    if approximate is not None:
+        return approximate
     result.flag(LOADS_PENDING)  # the row says why it has no EI (the error is in /result only)
     log.warning("plot %s: no loaded EI live (%s); its reference runs go on in the background",
                 plot.plot_id, result.error)  # fmt: skip
@@ -77,6 +82,26 @@ class _Solve(threading.Event):
     """Set when the background solve of one plot has ended; ``result`` None if it failed."""
 
     result: PlotResult | None = None
+
+
+def _approximate(plot: FinishedPlot, settings: ProcessingSettings, fetch: Any) -> PlotResult | None:
+    """The plot solved with its missing nodes stood in for by the correction across geometries
+    (`loads_surrogate`), flagged ``loads_approximate``; None where one of them is beyond its reach
+    or the settings do not want it (``solver.loads_approximate_live``). Nothing waits: the kept nodes
+    are read, the missing ones are already asked of the worker or the background solve."""
+    from stemflex.daemon.pipeline.plot_result import LOADS_APPROXIMATE, compute_plot_result
+    from stemflex.solver.loads_exact import approximating, fetching, time_bound
+
+    if not settings.solver.loads_approximate_live:
+        return None
+    with time_bound(0.0), fetching(fetch), approximating() as stood_in:
+        result = compute_plot_result(plot, settings)
+    if pending(result) or not stood_in:
+        return None
+    result.flag(LOADS_APPROXIMATE)
+    log.info("plot %s: EI live with %d correction node(s) stood in for across geometries (a replay "
+             "computes them)", plot.plot_id, len(stood_in))  # fmt: skip
+    return result
 
 
 def _warm(

@@ -41,6 +41,9 @@ TRACE_FIT_FAILED = "trace_fit_failed"  # estimator auto: the whole-trace fit fai
 ZERO_OFFSET_HIGH = "zero_offset_high"  # free-bar force above quality.zero_offset_max_fraction of the peak
 LOADS_NOT_MODELLED = "loads_not_modelled"  # masses or friction given, the model does not take them
 LOADS_PENDING = "loads_pending"  # live: the loads' correction overran the time bound, a replay applies it
+# live: the loads' correction of some nodes overran the time bound and was stood in for by the
+# correction across geometries (`loads_surrogate`); a replay computes those nodes
+LOADS_APPROXIMATE = "loads_approximate"
 # plots.bar_friction_fit: the trace does not tell the friction apart (plots.bar_friction used instead)
 FRICTION_UNRESOLVED = "friction_unresolved"
 
@@ -68,6 +71,7 @@ PLOT_FLAGS = (
     ZERO_OFFSET_HIGH,
     LOADS_NOT_MODELLED,
     LOADS_PENDING,
+    LOADS_APPROXIMATE,
     FRICTION_UNRESOLVED,
 )
 

@@ -55,6 +55,8 @@ const FLAGS = {
     "advice": "weigh the heads and check the declared masses and friction (head {head_mass_g} g, stem {stem_mass_g} g, friction {bar_friction})"},
   "loads_pending": {"text": "the masses' or friction's correction was not ready in time: a replay of the log applies it",
     "advice": "a replay of the log (stemflex replay) gives its EI; a re-measure once the correction's runs are done (they go on in the background) gets it live"},
+  "loads_approximate": {"text": "the masses' or friction's correction of this new geometry came from the fit across geometries (within 0.6 % of its own runs): a replay of the log computes it",
+    "advice": "EI is within 0.6 % of exact mode's; a replay of the log (stemflex replay) gives exact mode's own"},
   "friction_unresolved": {"text": "the trace does not tell the bar's friction apart from EI: the declared friction used",
     "advice": "EI used the declared bar friction {bar_friction}; keep a calibrated value in plots.bar_friction (stemflex calibrate-friction, docs/hifi.md)"}
 };
