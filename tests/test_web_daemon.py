@@ -17,23 +17,21 @@ checks are of what the screen shows and which controls it takes, against plots.c
 from __future__ import annotations
 
 import json
-import os
 import struct
 import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import httpx
 import pytest
-from browser import chromium
 from daemon_harness import Daemon, stop_both
 from gated_drive import HUNG_S, device_position_mm, plot_end_mm, travel, wait_daemon_sees, wait_held
 from stemflex.daemon.results.plots_csv import read_rows
 from stemflex.daemon.service.control_socket import ControlError, request
 from stemflex.drivers.emulators.player import PlayerConfig
 from stemflex.drivers.emulators.trace import PlotRun, Trace
+from web_page import BROWSER_ZONE, VIEWS, close_page, open_page, screens_folder, shot, view, wait_for
 
 REFERENCE_TRACE = Path(__file__).parent / "data" / "reference_row_l180_h160_s25_t8_ei2e5.csv"
 TOKEN = "field-cart-7f3a-token"
@@ -111,13 +109,6 @@ def _covered(events: list[tuple[float, str, dict]], plot_id: str) -> float:
     return max((x for d in traces for x in d["x"] + d["tail_x"]), default=0.0)
 
 
-def _wait_for(condition, what: str) -> None:
-    deadline = time.monotonic() + HUNG_S
-    while not condition():
-        assert time.monotonic() < deadline, f"no {what} within {HUNG_S} s"
-        time.sleep(0.02)
-
-
 def test_api_status_controls_token_and_plots(session: Session) -> None:
     url, daemon = session.url, session.daemon
     # read-only: the token in a header or in the URL; nothing without it
@@ -133,7 +124,7 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
         return float(_HTTP.get(url + f"api/status?token={TOKEN}").json()["sources"][0]["rate_hz"])
 
     # how close to the device's rate: host-time figures, bench_web's matter
-    _wait_for(lambda: rate_hz() > 0, "device rate on the status")
+    wait_for(lambda: rate_hz() > 0, "device rate on the status")
     assert status["recording"]["file"].endswith(".mcap") and status["recording"]["size_bytes"] > 0
     assert status["plan"] == {"index": 0, "total": 3, "next": "W1", "current": None}
     assert status["open_plot"] is None
@@ -156,9 +147,9 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
     travel_mm = session.trace.length_mm
     # the whole travel reached the screens while the plot was open, and the live peaks after it
     end_mm = travel_mm - 2 * TRACE_BUCKET_MM
-    _wait_for(lambda: _covered(events, "W1") >= end_mm, "the trace's end on the stream")
+    wait_for(lambda: _covered(events, "W1") >= end_mm, "the trace's end on the stream")
     covered_at = len(events)
-    _wait_for(lambda: any(n == "peaks" for _, n, _ in events[covered_at:]), "live peaks after the travel")
+    wait_for(lambda: any(n == "peaks" for _, n, _ in events[covered_at:]), "live peaks after the travel")
     reply = _HTTP.post(url + "api/plot/end", json={}, headers=AUTH)
     assert reply.json() == {"ok": True, "result": {"ended": "W1"}}
     deadline = time.monotonic() + HUNG_S
@@ -220,91 +211,6 @@ def test_api_status_controls_token_and_plots(session: Session) -> None:
     assert got["model_curve"] is not None
 
 
-def _browser() -> object:
-    return chromium(1600, 1400)
-
-
-def _screens(tmp_path: Path) -> Path:
-    """Where a test's pictures go: SCREENSHOTS_DIR=docs/screens takes the ones docs/web.md shows."""
-    folder = Path(os.environ.get("SCREENSHOTS_DIR") or tmp_path)
-    folder.mkdir(parents=True, exist_ok=True)
-    return folder
-
-
-def _page(session: Session) -> Any:
-    """Chromium on the live page, in the browser's zone (not the host's UTC)."""
-    driver: Any = _browser()
-    try:
-        driver.execute_cdp_cmd("Emulation.setTimezoneOverride", {"timezoneId": BROWSER_ZONE})
-        driver.get(session.url + f"?token={TOKEN}")
-    except BaseException:
-        driver.quit()
-        raise
-    return driver
-
-
-# the screens the page is made for: (width, height) in CSS px, touch; a tablet is 800 x 1280 upright
-VIEWS = {
-    "desktop": (1440, 900, False),
-    "tablet-portrait": (800, 1280, True),
-    "tablet-landscape": (1280, 800, True),
-}
-BROWSER_ZONE = "Europe/Zurich"  # not the host's UTC: the page must say which time it shows
-MIN_TOUCH_PX = 44  # the smallest touch target (Apple HIG, WCAG 2.5.5)
-
-
-def _view(driver, name: str) -> None:
-    width, height, touch = VIEWS[name]
-    driver.execute_cdp_cmd(
-        "Emulation.setDeviceMetricsOverride",
-        {"width": width, "height": height, "deviceScaleFactor": 1, "mobile": False},
-    )
-    driver.execute_cdp_cmd("Emulation.setTouchEmulationEnabled", {"enabled": touch, "maxTouchPoints": 5})
-    # the charts redraw for the new size on the next animation frame
-    driver.execute_script("window.dispatchEvent(new Event('resize'))")
-    driver.execute_async_script("requestAnimationFrame(() => requestAnimationFrame(arguments[0]))")
-
-
-def _check_layout(driver, name: str) -> None:
-    """What a tablet in either orientation needs: buttons a finger hits, a history table whose id and
-    EI are in view without scrolling sideways, local times with their zone."""
-    from selenium.webdriver.common.by import By
-
-    width = VIEWS[name][0]
-    assert driver.execute_script("return window.innerWidth") == width
-    view_h = driver.execute_script("return window.innerHeight")
-    buttons = driver.find_elements(By.CSS_SELECTOR, ".actions .buttons button")
-    assert [b.text for b in buttons] == ["Start", "Start next", "End", "End + next", "Tare"]
-    for button in buttons:
-        r = button.rect
-        assert r["height"] >= MIN_TOUCH_PX, (name, button.text, r)
-        # in view without scrolling (the page is at its top)
-        assert r["y"] >= 0 and r["y"] + r["height"] <= view_h, (name, button.text, r, view_h)
-    wrap = driver.find_element(By.CSS_SELECTOR, ".table-wrap")
-    widths = "return [arguments[0].scrollWidth, arguments[0].clientWidth]"
-    scroll_w, client_w = driver.execute_script(widths, wrap)
-    assert scroll_w <= client_w, (name, scroll_w, client_w)  # nothing scrolls away sideways
-    box = wrap.rect
-    row = driver.find_element(By.CSS_SELECTOR, "#history tbody tr")
-    for cls in ("c-id", "c-ei"):
-        cell = row.find_element(By.CSS_SELECTOR, "td." + cls)
-        r = cell.rect
-        inside = box["x"] <= r["x"] and r["x"] + r["width"] <= box["x"] + box["width"] + 0.5
-        assert inside, (name, cls, r, box)
-        assert cell.text and cell.text != "–"
-    for cell in row.find_elements(By.CSS_SELECTOR, "td:not(.c-flags)"):  # no number cut short
-        inner = driver.execute_script("return [arguments[0].scrollWidth, arguments[0].clientWidth]", cell)
-        assert inner[0] <= inner[1], (name, cell.text, inner)
-    assert driver.execute_script("return document.documentElement.scrollWidth") <= width  # the page itself
-
-
-def _shot(driver, folder: Path, name: str, state: str) -> None:
-    _view(driver, name)
-    driver.execute_script("window.scrollTo(0, 0)")
-    _check_layout(driver, name)
-    driver.save_screenshot(str(folder / f"web-{name}-{state}.png"))
-
-
 def _local_hms(iso_utc: str) -> str:
     """The CSV's UTC start time in the browser's zone, as the page should print it (hh:mm:ss ZONE)."""
     from datetime import datetime
@@ -318,8 +224,8 @@ def test_browser_live_trace_controls_result_and_history(session: Session, tmp_pa
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
-    folder = _screens(tmp_path)
-    driver = _page(session)
+    folder = screens_folder(tmp_path)
+    driver = open_page(session.url, TOKEN)
     try:
         wait = WebDriverWait(driver, HUNG_S, poll_frequency=0.05)
         wait.until(lambda d: d.find_element(By.ID, "conn").text == "live")
@@ -336,8 +242,8 @@ def test_browser_live_trace_controls_result_and_history(session: Session, tmp_pa
         k = session.held()
         wait.until(lambda d: "Next: W2" in d.find_element(By.ID, "next-step").text)
         for name in VIEWS:
-            _shot(driver, folder, name, "idle")
-        _view(driver, "desktop")
+            shot(driver, folder, name, "idle")
+        view(driver, "desktop")
         driver.find_element(By.ID, "in-plot-id").send_keys("W2")
         for key, el in (("length_mm", "in-length"), ("height_mm", "in-height"), ("spacing_mm", "in-spacing")):
             driver.find_element(By.ID, el).send_keys(str(GEOMETRY[key]))
@@ -354,9 +260,9 @@ def test_browser_live_trace_controls_result_and_history(session: Session, tmp_pa
         # open, the bar at the row's start (quick: the layout is checked idle and after the plot;
         # a plot held open here for tens of seconds stalls the daemon's command handling)
         for name in VIEWS:
-            _view(driver, name)
+            view(driver, name)
             driver.save_screenshot(str(folder / f"web-{name}-running.png"))
-        _view(driver, "desktop")
+        view(driver, "desktop")
         # the bar is let go; half way along the row the trace as it grows
         player = session.emulator.player
         player.release()
@@ -401,12 +307,12 @@ def test_browser_live_trace_controls_result_and_history(session: Session, tmp_pa
         wait.until(lambda d: d.find_elements(By.CSS_SELECTOR, '#history tbody tr[data-plot-id="W2"]'))
         assert driver.find_element(By.ID, "plan-next").text == "W3"
         for name in VIEWS:
-            _shot(driver, folder, name, "after")
-        _view(driver, "tablet-portrait")  # the history, further down on an upright tablet
+            shot(driver, folder, name, "after")
+        view(driver, "tablet-portrait")  # the history, further down on an upright tablet
         history_panel = driver.find_element(By.CSS_SELECTOR, "section.history")
         driver.execute_script("arguments[0].scrollIntoView({block: 'start'})", history_panel)
         driver.save_screenshot(str(folder / "web-tablet-portrait-after-history.png"))
-        _view(driver, "desktop")
+        view(driver, "desktop")
         stats = driver.execute_script("return window.stemflexStats")
         assert stats["updates"] > 0 and stats["draws"] > 0
         # a history row opens its trace, with the solving model's curve
@@ -418,9 +324,7 @@ def test_browser_live_trace_controls_result_and_history(session: Session, tmp_pa
         assert history.get_attribute("data-curve-model") == w1["model"]
         assert int(history.get_attribute("data-used")) == int(w1["m"])
     finally:
-        for entry in driver.get_log("browser"):
-            print("BROWSER", entry)
-        driver.quit()
+        close_page(driver)
 
 
 def _measure(session: Session, start: dict) -> None:
@@ -467,13 +371,13 @@ def test_browser_shows_the_bar_friction_of_the_csv_row(session: Session, tmp_pat
     from the kept runs. Each time the card's masses and friction are the CSV row's."""
     from selenium.webdriver.common.by import By
 
-    folder = _screens(tmp_path)
+    folder = screens_folder(tmp_path)
     start = {"plot_id": "W3", **GEOMETRY, "bar_friction_fit": 1}
-    driver = _page(session)
+    driver = open_page(session.url, TOKEN)
     try:
-        _wait_for(lambda: driver.find_element(By.ID, "conn").text == "live", "live page")
+        wait_for(lambda: driver.find_element(By.ID, "conn").text == "live", "live page")
         _measure(session, start)
-        _wait_for(lambda: [r for r in read_rows(session.csv) if r["plot_id"] == "W3"], "W3's row")
+        wait_for(lambda: [r for r in read_rows(session.csv) if r["plot_id"] == "W3"], "W3's row")
         (first,) = [r for r in read_rows(session.csv) if r["plot_id"] == "W3"]
         _friction_shown(driver, first, "first")
         if "loads_pending" in first["flags"].split(";"):
@@ -484,7 +388,7 @@ def test_browser_shows_the_bar_friction_of_the_csv_row(session: Session, tmp_pat
                 assert time.monotonic() < deadline, f"the fit's runs not done within {FIT_RUNS_S} s"
                 time.sleep(0.5)
         _measure(session, {**start, "remeasure": True})
-        _wait_for(lambda: len([r for r in read_rows(session.csv) if r["plot_id"] == "W3"]) == 2, "W3 again")
+        wait_for(lambda: len([r for r in read_rows(session.csv) if r["plot_id"] == "W3"]) == 2, "W3 again")
         again = [r for r in read_rows(session.csv) if r["plot_id"] == "W3"][1]
         assert again["attempt"] == "2" and again["bar_friction_fitted"] and again["bar_friction_se"], again
         assert "loads_pending" not in again["flags"], again  # the runs were kept: fitted within the bound
@@ -492,12 +396,10 @@ def test_browser_shows_the_bar_friction_of_the_csv_row(session: Session, tmp_pat
         shown = driver.find_element(By.ID, "ei").text.replace(",", "")
         assert abs(float(shown) - float(again["ei_n_mm2"])) <= 0.55, (shown, again["ei_n_mm2"])
         for name in VIEWS:
-            _shot(driver, folder, name, "friction")
+            shot(driver, folder, name, "friction")
             assert driver.find_element(By.ID, "r-friction").text == text  # the same at every width
     finally:
-        for entry in driver.get_log("browser"):  # type: ignore[attr-defined]
-            print("BROWSER", entry)
-        driver.quit()  # type: ignore[attr-defined]
+        close_page(driver)
 
 
 # what the page's controls send, the daemon not asked: each POST's path and body kept, answered ok
@@ -520,14 +422,14 @@ def test_browser_asks_for_the_friction_fit_and_says_what_to_do_next(session: Ses
     flagged friction_unresolved alone gets the declared friction and the calibration instead."""
     from selenium.webdriver.common.by import By
 
-    folder = _screens(tmp_path)
-    driver = _page(session)
+    folder = screens_folder(tmp_path)
+    driver = open_page(session.url, TOKEN)
     try:
-        _wait_for(lambda: driver.find_element(By.ID, "conn").text == "live", "live page")
+        wait_for(lambda: driver.find_element(By.ID, "conn").text == "live", "live page")
         assert _HTTP.get(session.url + "api/status", headers=AUTH).json()["bar_friction_fit_default"] is False
         box = driver.find_element(By.ID, "in-friction-fit")
         shown = driver.find_element(By.ID, "fit-default")
-        _wait_for(lambda: shown.text == "settings: off", "the settings' default beside the box")
+        wait_for(lambda: shown.text == "settings: off", "the settings' default beside the box")
         assert not box.is_selected()
         driver.find_element(By.ID, "in-plot-id").send_keys("W4")
         for key, el in (("length_mm", "in-length"), ("height_mm", "in-height"), ("spacing_mm", "in-spacing")):
@@ -552,17 +454,17 @@ def test_browser_asks_for_the_friction_fit_and_says_what_to_do_next(session: Ses
 
         k = session.held()
         driver.find_element(By.ID, "btn-start").click()
-        _wait_for(lambda: "started W4" in driver.find_element(By.ID, "message").text, "W4 started")
+        wait_for(lambda: "started W4" in driver.find_element(By.ID, "message").text, "W4 started")
         travel(session.daemon.socket, session.emulator, k, RESOLUTION_MM)
         driver.find_element(By.ID, "btn-end").click()
-        _wait_for(lambda: [r for r in read_rows(session.csv) if r["plot_id"] == "W4"], "W4's row")
+        wait_for(lambda: [r for r in read_rows(session.csv) if r["plot_id"] == "W4"], "W4's row")
         (row,) = [r for r in read_rows(session.csv) if r["plot_id"] == "W4"]
         flags = [f for f in row["flags"].split(";") if f]
         # no masses, no friction declared: a correction pending is the fit's (docs/hifi.md)
         assert row["bar_friction_fitted"] or {"friction_unresolved", "loads_pending"} & set(flags), row
-        _wait_for(lambda: driver.find_element(By.ID, "result-plot").text == "W4", "W4's card")
+        wait_for(lambda: driver.find_element(By.ID, "result-plot").text == "W4", "W4's card")
         line = driver.find_element(By.ID, "next-step")
-        _wait_for(lambda: line.get_attribute("data-kind") in ("ok", "warn", "bad"), "W4's next step")
+        wait_for(lambda: line.get_attribute("data-kind") in ("ok", "warn", "bad"), "W4's next step")
         assert line.text.startswith("W4 "), line.text
         table = driver.execute_script("return FLAGS")
         again = any(table[f].get("again") for f in flags) or (not flags and not row["ei_n_mm2"])
@@ -571,7 +473,7 @@ def test_browser_asks_for_the_friction_fit_and_says_what_to_do_next(session: Ses
         assert line.get_attribute("data-again") == ("1" if again else "")
         if "friction_unresolved" in flags:
             assert f"declared bar friction {row['bar_friction']}" in line.text, line.text
-        _view(driver, "desktop")  # the layout is _shot's elsewhere (W4 may have no EI: pending)
+        view(driver, "desktop")  # the layout is _shot's elsewhere (W4 may have no EI: pending)
         driver.execute_script("window.scrollTo(0, 0)")
         driver.save_screenshot(str(folder / "web-desktop-fit-next.png"))  # the line and the card
         driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", box)
@@ -596,9 +498,7 @@ def test_browser_asks_for_the_friction_fit_and_says_what_to_do_next(session: Ses
         assert again and "measure it again (type X1, Start)" in text, text
         assert step("good", [])[:2] == ["ok", "X1 is good. Next: X2."]
     finally:
-        for entry in driver.get_log("browser"):  # type: ignore[attr-defined]
-            print("BROWSER", entry)
-        driver.quit()  # type: ignore[attr-defined]
+        close_page(driver)
 
 
 def test_foxglove_live_server_speaks_its_protocol(session: Session) -> None:
