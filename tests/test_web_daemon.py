@@ -468,7 +468,8 @@ def test_browser_asks_for_the_friction_fit_and_says_what_to_do_next(session: Ses
         assert line.text.startswith("W4 "), line.text
         table = driver.execute_script("return FLAGS")
         again = any(table[f].get("again") for f in flags) or (not flags and not row["ei_n_mm2"])
-        rerun = ("measure it again if the row was disturbed", "measure it again (type W4, Start)")
+        rerun = ("measure it again if the row was disturbed",
+                 "measure it again (type W4, tick measure again, Start)")  # fmt: skip
         assert any(r in line.text for r in rerun) == again, (line.text, flags)
         assert line.get_attribute("data-again") == ("1" if again else "")
         if "friction_unresolved" in flags:
@@ -495,7 +496,7 @@ def test_browser_asks_for_the_friction_fit_and_says_what_to_do_next(session: Ses
         kind, text, again = step("failed", ["geometry_invalid"])
         assert (kind, again) == ("bad", False) and "measure it again" not in text, text
         kind, text, again = step("failed", [], error="no stem slip found")
-        assert again and "measure it again (type X1, Start)" in text, text
+        assert again and "measure it again (type X1, tick measure again, Start)" in text, text
         assert step("good", [])[:2] == ["ok", "X1 is good. Next: X2."]
     finally:
         close_page(driver)

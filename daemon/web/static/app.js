@@ -274,7 +274,7 @@ function resultStep(card, thenNext) {
   const advice = flags.filter((f) => !againHelps(f) && !covered(f)).map((f) => adviceText(f, r));
   const what = failed ? id + " failed (" + (r.error || flags.map(flagText)[0] || "no EI") + ")"
     : id + " is doubtful (" + flags.map(flagText).join("; ") + ")";
-  const todo = again ? [failed ? "measure it again (type " + id + ", Start), or go on" : "measure it again if the row was disturbed"] : [];
+  const todo = again ? [failed ? "measure it again (type " + id + ", tick measure again, Start), or go on" : "measure it again if the row was disturbed"] : [];
   return [failed ? "bad" : "warn", what + ": " + [...todo, ...advice].join("; ") + ". " + thenNext, again];
 }
 
@@ -315,7 +315,10 @@ $("btn-start").onclick = () => {
   for (const [key, el] of START_FIELDS) { const v = num(el); if (v !== null) body[key] = v; }
   const fit = $("in-friction-fit").checked;
   if (fit !== fitDefault) body.bar_friction_fit = fit ? 1 : 0;  // else plots.bar_friction_fit applies
-  control("plot/start", body);
+  // an id with a row is refused unless asked as a re-measure (its row's attempt: 2, 3, ...); the
+  // box asks it for this start only, so a later id typed twice by mistake is refused again
+  if ($("in-remeasure").checked) body.remeasure = true;
+  control("plot/start", body).then((reply) => { if (reply && reply.ok) $("in-remeasure").checked = false; });
 };
 // the friction fit box shows the settings' plots.bar_friction_fit until the operator changes it;
 // a daemon that does not report it: off (a tick asks for the fit, nothing else is sent)

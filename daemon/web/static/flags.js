@@ -54,7 +54,7 @@ const FLAGS = {
   "loads_outside_checked": {"text": "masses or friction beyond the range checked against the exact model",
     "advice": "weigh the heads and check the declared masses and friction (head {head_mass_g} g, stem {stem_mass_g} g, friction {bar_friction})"},
   "loads_pending": {"text": "the masses' or friction's correction was not ready in time: a replay of the log applies it",
-    "advice": "a replay of the log (stemflex replay) gives its EI; a re-measure once the correction's runs are done (they go on in the background) gets it live"},
+    "advice": "a replay of the log (stemflex replay) gives its EI; measuring it again (tick measure again) once the correction's runs are done (they go on in the background) gets it live"},
   "friction_unresolved": {"text": "the trace does not tell the bar's friction apart from EI: the declared friction used",
     "advice": "EI used the declared bar friction {bar_friction}; keep a calibrated value in plots.bar_friction (stemflex calibrate-friction, docs/hifi.md)"}
 };
