@@ -63,6 +63,29 @@ def test_peaks_estimator_curve_sits_on_the_first_peak_and_says_why_not_otherwise
         solved_curve({**result, "model": "auto"}, slip_x.tolist())
 
 
+def test_exact_mode_with_loads_draws_the_loaded_first_peak() -> None:
+    """Masses or friction taken by exact mode's first-m-peaks solve: the loaded model's first peak at
+    the result's EI is the Fx it was solved from, so the curve's first peak is that Fx (the weightless
+    unit curve scaled); where the solve did not take them, the weightless curve as it is."""
+    _, _, slip_x, _ = _reference()
+    bare = {**GEOMETRY, "model": "hifi", "estimator": "peaks", "ei_n_mm2": 2e5, "beams": 8, "flags": []}
+    weightless = solved_curve(bare, slip_x.tolist())
+    fx = 0.9 * float(weightless.peak_fx_n[0])  # a head softens the stem: the same EI, a lower peak
+    for loads in ({"head_mass_g": 2.5}, {"stem_mass_g": 1.0}, {"bar_friction": 0.15},
+                  {"bar_friction_fitted": 0.1}):  # fmt: skip
+        loaded = solved_curve({**bare, "fx_peak_n": fx, **loads}, slip_x.tolist())
+        assert loaded.peak_fx_n[0] == pytest.approx(fx, rel=1e-12), loads
+        np.testing.assert_allclose(loaded.fx_n, 0.9 * weightless.fx_n, rtol=1e-12)
+        np.testing.assert_array_equal(loaded.peak_x_mm, weightless.peak_x_mm)  # placed as before
+        assert any("0.900" in n and "weightless" in n for n in loaded.notes), loaded.notes
+    # not taken: none declared, flagged not modelled (the closed form, the whole-trace fit)
+    for other in ({"head_mass_g": 0.0, "bar_friction_fitted": None},
+                  {"head_mass_g": 2.5, "flags": ["loads_not_modelled"]}):  # fmt: skip
+        drawn = solved_curve({**bare, "fx_peak_n": fx, **other}, slip_x.tolist())
+        np.testing.assert_array_equal(drawn.fx_n, weightless.fx_n)
+        assert not drawn.notes
+
+
 def test_used_label_agrees_with_m() -> None:
     assert used_label(5, 5, "peaks") == "the m = 5 peaks averaged"
     assert used_label(5, 1, "peaks") == "1 peak averaged, standing for the m = 5 stems"

@@ -7,8 +7,10 @@ EI) makes a right result look like a poor fit. So the curve is the solving model
 whole-trace fit (``estimator = "trace"``) at the travel offset that fit finds on the plot's samples
 (the fit of `solver.trace_fit.fit_trace`, run again with the pipeline's arguments); the first m peaks
 (``"peaks"``) with the curve's first stem value (the one the model was fed: the maximum or the
-release) on the first peak found. One copy for the page (live and history) and `stemflex figure`.
-Units: mm, N, N*mm^2.
+release) on the first peak found. With masses or friction, exact mode's unit curve is still the
+weightless one: its height is then scaled by the loads' correction of the first peak (an exact-mode
+EI with loads drawn weightless stood 12 % over its wheat row's trace). One copy for the page (live
+and history) and `stemflex figure`. Units: mm, N, N*mm^2.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ Array = NDArray[np.float64]
 MODEL_NAMES = {"prbm": "closed form (PRBM)", "hifi": "exact mode (hifi)"}
 SLIP_TOLERANCE_MM = 1e-6  # the unit curves step 1e-9 l past a slip to keep x rising (< 1e-6 mm)
 ESTIMATOR_NAMES = {"trace": "fitted to the whole trace", "peaks": "from the first m peaks"}
+# a result's loads: masses per stem (g) and the bar's friction, declared or fitted to the trace
+LOAD_FIELDS = ("head_mass_g", "stem_mass_g", "bar_friction", "bar_friction_fitted")
 
 
 def model_name(model: str | None) -> str:
@@ -129,6 +133,22 @@ def _refit(result: Mapping[str, Any], x: Array, f: Array, solver: Any, radius_mm
     return best
 
 
+def _loads_ratio(result: Mapping[str, Any], model: str, estimator: str, bare_peak_n: float) -> float | None:
+    """Where exact mode solved the first m peaks with masses or friction (declared, or the friction
+    fitted), the loaded model's first peak at the result's EI is the Fx it was solved from (the fixed
+    point EI = EI_0 / C, `solver.loads_exact`), while the unit curve is weightless: the ratio C that
+    makes the curve's first peak the loaded one (None: the curve is the model's as it is)."""
+    loaded = any(float(result.get(k) or 0.0) for k in LOAD_FIELDS)
+    flags = result.get("flags") or []
+    taken = model == "hifi" and estimator == "peaks" and "loads_not_modelled" not in flags
+    if not (loaded and taken):
+        return None
+    fx = result.get("fx_peak_n")
+    if fx is None or not (np.isfinite(float(fx)) and bare_peak_n > 0):
+        return None
+    return float(fx) / bare_peak_n
+
+
 def solved_curve(
     result: Mapping[str, Any],
     peaks_x_mm: Sequence[float] = (),
@@ -173,6 +193,11 @@ def solved_curve(
     scale = float(ei) / length**2
     x_curve, f_curve = np.asarray(y, float) * length, np.asarray(unit_f, float) * scale
     peak_x, peak_f = _stem_values(x_curve, f_curve, np.asarray(slips, float) * length, quantity)
+    ratio = _loads_ratio(result, model, estimator, float(peak_f[0]))
+    if ratio is not None:
+        f_curve, peak_f = f_curve * ratio, peak_f * ratio
+        notes.append(f"the masses and friction declared: the weightless curve times their correction of the "
+                     f"first peak, {ratio:.3f} (the other stems' shape weightless)")  # fmt: skip
     if offset is not None:
         shift, placed = offset, "trace_fit"
     elif len(peaks_x_mm):
