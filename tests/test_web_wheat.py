@@ -188,6 +188,12 @@ def _card_is_the_row(driver: Any, row: dict[str, str], loads: dict[str, float]) 
     friction = driver.find_element(By.ID, "r-friction")
     assert not row["bar_friction_fitted"] and friction.get_attribute("data-fitted") == "", (what, row)
     assert friction.text == f"{row['bar_friction']} declared" == f"{loads['bar_friction']:.3f} declared"
+    # the filled peaks and their mean, also where no EI came of them (pending): the row's m and Fx
+    used = driver.find_element(By.ID, "r-used")
+    filled = used.get_attribute("data-used")
+    assert filled == row["m"] and used.text.startswith(row["m"] + ": "), (what, filled, used.text)
+    measured = float(driver.find_element(By.ID, "r-fx-measured").text.split(" N")[0])
+    assert abs(measured - float(row["fx_peak_n"])) <= 0.0005 + 1e-4, (what, measured, row)  # 3 decimals, 4
     shown = driver.find_element(By.ID, "ei").text
     if row["ei_n_mm2"]:
         # the card rounds /result's EI to whole N*mm^2, the CSV keeps one decimal of it: within 0.55

@@ -158,7 +158,8 @@ function showResult(card, final) {
   const residual = r.estimator === "trace" && r.fit_residual != null ? " (residual " + (100 * r.fit_residual).toFixed(1) + " % of the peak)" : "";
   $("r-estimator").textContent = estimatorName(r.estimator) + residual; $("r-estimator").dataset.estimator = r.estimator || "";
   $("r-mu").textContent = r.m != null ? "m = " + r.m + " equal first peaks, u = " + r.u + " stems in contact" : "–";
-  $("r-used").textContent = r.ei_n_mm2 != null ? used + ": " + usedLabel(r.m, used, r.estimator) : "–"; $("r-used").dataset.used = String(used);
+  // the filled peaks whenever there are some (also where no EI came of them: Fx measured is their mean)
+  $("r-used").textContent = r.ei_n_mm2 != null || used ? used + ": " + usedLabel(r.m, used, r.estimator) : "–"; $("r-used").dataset.used = String(used);
   const fs = (peaks.f || []).slice(0, used);
   $("r-fx-measured").textContent = fs.length ? newton(fs.reduce((a, b) => a + b, 0) / fs.length, 3) + ", mean of the " + fs.length + " filled peak" + (fs.length === 1 ? "" : "s") : "–";
   const mc = card.model_curve;
