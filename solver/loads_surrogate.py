@@ -6,7 +6,7 @@ for them only (`loads_bound`), so a field whose every plot is a new geometry end
 smooth function of the six numbers of a node, so the ratios of many geometries (those the virtual
 wheat field's replays computed, docs/hifi.md, "The correction across geometries") fix it to a
 fraction of a percent where they lie: ln C is a polynomial of the node's numbers (the lone stem's
-in h/l, w, q, mu; the rows' also in ln s/l and 1/t), fitted by least squares
+in h/l, w, q, mu; the rows' also in ln s/l and 1/t, rows of 2-4 stems apart), fitted by least squares
 (`loads_surrogate_fit`). It stands in for a node only where the plot end cannot wait for its runs,
 inside the box of the nodes it was fitted to; the plot is flagged ``loads_approximate`` and a replay
 of the log computes the node itself. Pure: reads its coefficients from the package data once.
@@ -41,11 +41,15 @@ def design(x: np.ndarray, powers: list[tuple[int, ...]]) -> np.ndarray:
     return np.column_stack([np.prod(x ** np.array(p, float), axis=1) for p in powers])
 
 
+SHORT_ROW = 4  # rows of 2 .. SHORT_ROW stems have a fit of their own (the chain is still growing)
+
+
 def node_variables(h: float, s: float, t: int, w: float, q: float, mu: float) -> tuple[str, list[float]]:
-    """The fit a node belongs to ("lone" or "row") and its variables in that fit's order."""
+    """The fit a node belongs to ("lone", "short" rows of 2-4 stems, longer "row"s) and its variables
+    in that fit's order."""
     if t == 1:
         return "lone", [h, w, q, mu]
-    return "row", [h, math.log(s), 1.0 / t, w, q, mu]
+    return "short" if t <= SHORT_ROW else "row", [h, math.log(s), 1.0 / t, w, q, mu]
 
 
 @dataclass(frozen=True)

@@ -7,10 +7,11 @@ ratios are kept or the reference changes (`loads_exact.REFERENCE_VERSION`):
         [--draw N --stems 2,3,4 --seed S]   (first N more nodes, run here, added to the first file)
 
 The ratio files are `loads_store`'s (a daemon's data folder, a replay's output folder). Per kind
-(the lone stem, rows) ln C of fx and of f is a least-squares polynomial of the node's variables
-scaled to [-1, 1] over their box; the degree is the one whose held-out error is least, each fold
-leaving out whole geometries (a new plot's geometry is never among the fitted ones). The held-out
-errors of the chosen degree are printed and kept in the document (docs/hifi.md quotes them).
+(the lone stem, rows of 2-4 stems, longer rows) ln C of fx and of f is a least-squares polynomial
+of the node's variables scaled to [-1, 1] over their box; the degree is the one whose held-out
+error is least, each fold leaving out whole geometries (a new plot's geometry is never among the
+fitted ones). The held-out errors of the chosen degree are printed and kept in the document
+(docs/hifi.md quotes them).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from stemflex.solver.loads_store import document as ratios_document
 from stemflex.solver.loads_store import read_ratios
 from stemflex.solver.loads_surrogate import design, monomials, node_variables
 
-DEGREES = {"lone": (3, 4, 5), "row": (2, 3, 4)}
+DEGREES = {"lone": (3, 4, 5), "short": (2, 3), "row": (2, 3, 4)}
 FOLDS = 10
 
 
@@ -121,7 +122,7 @@ def _figures(err: np.ndarray) -> dict[str, float]:
 
 def document(ratios: dict[RatioKey, LoadedPeak]) -> dict:
     """The coefficients document `loads_surrogate.parse` reads."""
-    fits = {kind: got for kind in ("lone", "row") if (got := fit_kind(ratios, kind)) is not None}
+    fits = {kind: got for kind in DEGREES if (got := fit_kind(ratios, kind)) is not None}
     return {"format": 1, "reference": loads_exact.REFERENCE_VERSION, "segments": loads_exact.RATIO_SEGMENTS,
             "fits": fits}  # fmt: skip
 

@@ -1,7 +1,8 @@
 """The loads' correction across geometries (`solver/loads_surrogate.py`) against fresh reference runs.
 
 Shown: at nodes of geometries it was not fitted to (drawn here; none is in the shipped ratios), the
-shipped fit's Fx ratio is within 1 % of the two direct reference runs of each node (the issue's
+shipped fit's Fx ratio is within 1 % of the two direct reference runs of each node (two lone stems,
+rows of 3 and 5 stems) (the issue's
 target for exact mode with loads against fresh direct runs; its held-out maximum at the checked
 loads is 0.55 %, docs/hifi.md); it answers nothing outside its reach (a stem count it was not
 fitted to, loads beyond its nodes, another mesh); and the shipped coefficients are the least-squares
@@ -27,10 +28,10 @@ TARGET = 0.01
 
 
 def _fresh_nodes() -> list[loads_exact.RatioKey]:
-    """Two lone stems and two rows of wheat-like geometries, drawn inside the checked loads."""
+    """Two lone stems, a short row and a longer one of wheat-like geometries, inside the checked loads."""
     rng = np.random.default_rng(20261225)
     nodes = []
-    for t in (1, 1, 5, 7):
+    for t in (1, 1, 3, 5):
         h = round(float(rng.uniform(0.55, 0.8)), 6)
         s = 1.0 if t == 1 else round(float(rng.uniform(0.015, 0.035)), 6)
         w, q = round(0.2 * int(rng.integers(1, 7)), 6), round(0.2 * int(rng.integers(0, 3)), 6)
@@ -58,7 +59,8 @@ def test_the_fit_answers_nothing_outside_its_reach() -> None:
     row = surrogate.fits["row"]
     inside = (0.7, 0.02, min(row.stems), 0.4, 0.2, 0.15, loads_exact.RATIO_SEGMENTS)
     assert surrogate.ratio(inside) is not None
-    stems = next(t for t in range(2, 40) if t not in row.stems)
+    fitted = set().union(*(f.stems for f in surrogate.fits.values()))
+    stems = next(t for t in range(2, 40) if t not in fitted)
     assert surrogate.ratio((*inside[:2], stems, *inside[3:])) is None  # a stem count it never saw
     assert surrogate.ratio((0.95, *inside[1:])) is None  # h/l beyond its nodes
     assert surrogate.ratio((*inside[:3], 3.0, *inside[4:])) is None  # a head beyond them
