@@ -34,7 +34,6 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -52,35 +51,8 @@ from stemflex.daemon.results.memory_sink import MemorySink
 from stemflex.drivers.chain import SignalChain
 from stemflex.solver import loads_exact, models
 from stemflex.solver.hifi_row import run_row
-from stemflex.solver.loads import StemLoads
 from stemflex.solver.loads_store import RatioStore
-
-
-@dataclass
-class Plot:
-    plot_id: str
-    length_mm: float
-    height_mm: float
-    spacing_mm: float
-    stems: int
-    ei_n_mm2: float
-    loads: StemLoads
-    speed_mm_s: float
-    peak_n: float = math.nan  # the direct run's first-stem Fx peak at ei_nmm2
-
-
-def design(n: int, seed: int) -> list[Plot]:
-    rng = np.random.default_rng(seed)
-    out = []
-    for k in range(n):
-        length = float(rng.uniform(600.0, 1000.0))
-        loads = StemLoads(round(float(rng.uniform(1.0, 4.0)), 2), round(float(rng.uniform(0.5, 1.5)), 2),
-                          round(float(rng.uniform(0.0, 0.3)), 3))  # fmt: skip
-        out.append(Plot(f"P{k + 1}", round(length, 1), round(length * float(rng.uniform(0.5, 0.85)), 1),
-                        round(float(rng.uniform(max(8.0, 0.012 * length), 25.0)), 1), int(rng.integers(3, 9)),
-                        round(40_000.0 * float(np.exp(rng.normal(0.0, 0.25))), 0), loads,
-                        round(float(rng.uniform(150.0, 400.0)), 0)))  # fmt: skip
-    return out
+from wheat_plots import Plot, design, overrides_of
 
 
 def direct_peak(p: Plot, segments: int) -> float:
@@ -105,13 +77,6 @@ def saw_tooth(p: Plot) -> tuple[np.ndarray, np.ndarray]:
         sel = (x > a) & (x <= b)
         f[sel] = p.peak_n * (0.6 + 0.4 * (x[sel] - a) / (b - a))
     return x, f
-
-
-def overrides_of(p: Plot) -> dict[str, float | int]:
-    """The plot start's (and the plan row's) geometry and loads."""
-    return {"length_mm": p.length_mm, "height_mm": p.height_mm, "spacing_mm": p.spacing_mm, "beams": p.stems,
-            "head_mass_g": p.loads.head_mass_g, "stem_mass_g": p.loads.stem_mass_g,
-            "bar_friction": p.loads.bar_friction}  # fmt: skip
 
 
 def session(
