@@ -18,7 +18,8 @@ control socket, which the daemon answers once it has the plot's row. Measured: t
 time (the latency), whether the row is pending (flag loads_pending: the live 2 s bound ran out; a
 replay gives its EI), the row's EI against the EI the trace was drawn with, the worker's runs
 (`stemflex status --json`, pipeline.loads) while the plot was open and across its end, and the
-daemon's start-up (process start -> READY=1).
+daemon's start-up (process start -> READY=1). --replay: then `stemflex replay` of each session's log
+(a process, no time bound): the EI the pending rows did not get live, and the replay's wall time.
 
 Variants, interleaved: with the solve ahead (the default settings) and the baseline
 `solver.loads_solve_ahead = false`, each with the plots started one by one and as a plan (--plan
@@ -30,7 +31,7 @@ unless --keep. The default (6 plots, 20 s, both ways: 4 daemons) takes about 12 
 machine, plus a minute to draw the traces the first time.
 
     nice python benchmarks/bench_live_latency.py [--plots 6] [--seed 7] [--pause 20] [--plan both]
-        [--segments 12] [--step 8] [--work benchmarks/.work/live-latency] [--keep]
+        [--segments 12] [--step 8] [--work benchmarks/.work/live-latency] [--replay] [--keep]
 """
 
 from __future__ import annotations
@@ -40,8 +41,10 @@ import contextlib
 import csv
 import io
 import math
+import os
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -52,7 +55,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from daemon_harness import Daemon
+from daemon_harness import CLI, Daemon
 from gated_drive import HUNG_S, daemon_status, travel, wait_held
 from live_sessions import DEFAULT_WORK
 from stemflex.daemon.cli import main as cli_main
@@ -69,6 +72,7 @@ RATE_HZ, NOISE_N = 1000.0, 0.0005  # the SOCEM's lines/s; its force noise, N
 HELD_S = 0.5  # the bar standing before each plot's start, s
 WITHIN_S = 0.25  # the plot end's target
 STEMS = (3, 5)
+REPLAY_HUNG_S = 3600.0  # a bound for a hung replay (its loads' runs are unbounded), not a measure
 
 
 def start_args(p: Plot) -> list[str]:
@@ -111,6 +115,7 @@ class Measure:
     at_start: dict[str, Any]  # pipeline.loads once the plot was started
     at_end: dict[str, Any]  # ... just before its plot end
     after_end: dict[str, Any]  # ... just after the plot end's answer
+    replayed: dict[str, str] = field(default_factory=dict)  # --replay: the row a replay of the log gives
 
     @property
     def pending(self) -> bool:
@@ -118,9 +123,18 @@ class Measure:
 
     @property
     def ei_error(self) -> float:
-        """The row's EI against the drawn EI, % (nan: no EI in the row)."""
-        text = self.row.get("ei_n_mm2", "")
-        return 100.0 * (float(text) / self.plot.ei_n_mm2 - 1.0) if text else math.nan
+        """The live row's EI against the drawn EI, % (nan: no EI in the row)."""
+        return ei_error(self.row, self.plot)
+
+    @property
+    def replay_error(self) -> float:
+        return ei_error(self.replayed, self.plot)
+
+
+def ei_error(row: dict[str, str], p: Plot) -> float:
+    """A row's EI against the EI the trace was drawn with, % (nan: no EI in the row)."""
+    text = row.get("ei_n_mm2", "")
+    return 100.0 * (float(text) / p.ei_n_mm2 - 1.0) if text else math.nan
 
 
 @dataclass
@@ -128,6 +142,10 @@ class Session:
     ahead: bool
     plan: bool
     startup_s: float = math.nan
+    replay_s: float = math.nan  # --replay: the replay's wall time (a process, unbounded solves)
+    daemon_cpu_s: float = math.nan  # the daemon's process, by its end
+    worker_cpu_s: float = math.nan  # its child processes (the loads' worker), by the daemon's end
+    wall_s: float = math.nan  # READY -> the last plot end's answer
     measures: list[Measure] = field(default_factory=list)
     last: dict[str, Any] = field(default_factory=dict)  # pipeline.loads before the daemon stopped
 
@@ -144,7 +162,13 @@ def loads_status(daemon: Daemon) -> dict[str, Any]:
 
 
 def run_session(
-    plots: list[Plot], traces: list[Path], workdir: Path, ahead: bool, plan: bool, pause_s: float
+    plots: list[Plot],
+    traces: list[Path],
+    workdir: Path,
+    ahead: bool,
+    plan: bool,
+    pause_s: float,
+    replay: bool = False,
 ) -> Session:
     """The plots through a fresh daemon with a fresh data folder."""
     workdir.mkdir()
@@ -182,12 +206,50 @@ def run_session(
                 session.measures.append(Measure(p, latency, row, at_start, at_end, after_end))
                 print(f"  {session.label}: {p.plot_id} {1e3 * latency:.0f} ms", flush=True)
             session.last = loads_status(daemon)
+            session.wall_s = time.monotonic() - t0 - session.startup_s
+            assert daemon.proc is not None
+            session.daemon_cpu_s = cpu_s(daemon.proc.pid)
+            session.worker_cpu_s = sum(cpu_s(child) for child in children(daemon.proc.pid))
             rc, _ = daemon.terminate(timeout_s=HUNG_S)
             if rc != 0:
                 raise RuntimeError(f"the daemon exited {rc}:\n{daemon.output()}")
     finally:
         emulator.stop()
+    if replay:
+        replay_session(session, daemon.data_dir, workdir / "replay.csv")
     return session
+
+
+def replay_session(session: Session, data: Path, out: Path) -> None:
+    """`stemflex replay` of the session's log, no bound: the EI the pending rows lacked live."""
+    logs = map(str, sorted(data.glob("*.mcap")))
+    cmd = [*CLI, "replay", *logs, "-o", str(out), "--jobs", "1", "--no-progress"]
+    t = time.monotonic()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=REPLAY_HUNG_S)
+    session.replay_s = time.monotonic() - t
+    if proc.returncode != 0:
+        raise RuntimeError(f"the replay failed ({proc.returncode}): {proc.stderr}")
+    rows = {r["plot_id"]: r for r in read_rows(out)}
+    for m in session.measures:
+        m.replayed = rows.get(m.plot.plot_id, {})
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU of a process so far, s (/proc/PID/stat; 0 if it has ended)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def children(pid: int) -> list[int]:
+    """The child processes of ``pid`` (every thread's), from /proc."""
+    out = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        with contextlib.suppress(OSError):
+            out += [int(c) for c in (task / "children").read_text().split()]
+    return out
 
 
 def _row(path: Path, plot_id: str) -> dict[str, str]:
@@ -203,9 +265,13 @@ def _row(path: Path, plot_id: str) -> dict[str, str]:
 
 
 def print_session(s: Session) -> None:
-    print(f"\n{s.label}: start-up {s.startup_s:.2f} s")
+    replayed = f", replay {s.replay_s:.0f} s" if math.isfinite(s.replay_s) else ""
+    print(
+        f"\n{s.label}: start-up {s.startup_s:.2f} s, plots {s.wall_s:.0f} s; CPU by then: daemon "
+        f"{s.daemon_cpu_s:.1f} s, loads' worker {s.worker_cpu_s:.1f} s{replayed}"
+    )
     print("plot  l mm   h/l   s mm  t  EI true  head g stem g  mu     mm/s  end ms  EI err %  "
-          "runs open/end  flags")  # fmt: skip
+          "replay %  runs open/end  flags")  # fmt: skip
     for m in s.measures:
         p = m.plot
         during = m.at_end["runs_computed"] - m.at_start["runs_computed"]
@@ -213,12 +279,13 @@ def print_session(s: Session) -> None:
         print(f"{p.plot_id:<5} {p.length_mm:<6g} {p.height_mm / p.length_mm:.3f} {p.spacing_mm:<5g} "
               f"{p.stems}  {p.ei_n_mm2:<8.0f} {p.loads.head_mass_g:<6g} {p.loads.stem_mass_g:<6g} "
               f"{p.loads.bar_friction:<6g} {p.speed_mm_s:<5g} {1e3 * m.latency_s:6.0f}  {m.ei_error:+8.3f}  "
-              f"{during:>4} / {across:<4}    {m.row.get('flags', '')}")  # fmt: skip
+              f"{m.replay_error:+8.3f}  {during:>4} / {across:<4}    {m.row.get('flags', '')}")  # fmt: skip
 
 
 def figures(s: Session) -> dict[str, float]:
     lat = [m.latency_s for m in s.measures]
     errors = [abs(m.ei_error) for m in s.measures if math.isfinite(m.ei_error)]
+    replayed = [abs(m.replay_error) for m in s.measures if math.isfinite(m.replay_error)]
     return {
         "median_ms": 1e3 * statistics.median(lat),
         "p90_ms": 1e3 * float(np.percentile(lat, 90)),
@@ -226,6 +293,8 @@ def figures(s: Session) -> dict[str, float]:
         "pending": sum(m.pending for m in s.measures),
         "err_median": statistics.median(errors) if errors else math.nan,
         "err_max": max(errors) if errors else math.nan,
+        "replay_median": statistics.median(replayed) if replayed else math.nan,
+        "replay_max": max(replayed) if replayed else math.nan,
         "runs": s.last["runs_computed"],
         "waiting": s.last["runs_waiting"],
         "failed": s.last["runs_failed"],
@@ -246,6 +315,9 @@ def print_summary(sessions: list[Session]) -> None:
               f"{f['pending']:>4}     {f['err_median']:6.3f} / {f['err_max']:<6.3f}    "
               f"{f['runs']:>4} ({f['waiting']}, {f['failed']})          {f['solves_ahead']:>5}        "
               f"{f['startup_s']:6.2f}")  # fmt: skip
+        if math.isfinite(s.replay_s):
+            print(f"{'':<26} its log replayed: |EI err| % median {f['replay_median']:.3f}, "
+                  f"max {f['replay_max']:.3f}; {s.replay_s:.0f} s")  # fmt: skip
     for plan in sorted({s.plan for s in sessions}):
         if (plan, True) not in by or (plan, False) not in by:
             continue
@@ -274,6 +346,7 @@ def main() -> None:
     parser.add_argument("--segments", type=int, default=12, help="the reference's segments per stem")
     parser.add_argument("--step", type=float, default=8.0, help="the reference's largest bar step, mm")
     parser.add_argument("--work", type=Path, default=DEFAULT_WORK / "live-latency", help="the traces' cache")
+    parser.add_argument("--replay", action="store_true", help="replay each session's log (no bound): its EI")
     parser.add_argument("--keep", action="store_true", help="keep the sessions' data folders and logs")
     args = parser.parse_args()
     began = time.monotonic()
@@ -290,7 +363,7 @@ def main() -> None:
     for plan in modes:
         for ahead in (False, True):
             folder = tmp / f"{'plan' if plan else 'one'}-{'ahead' if ahead else 'baseline'}"
-            sessions.append(run_session(plots, traces, folder, ahead, plan, args.pause))
+            sessions.append(run_session(plots, traces, folder, ahead, plan, args.pause, args.replay))
     if args.keep:
         print(f"the sessions' folders (data, daemon logs) kept in {tmp}")
     else:
