@@ -14,20 +14,27 @@ second standing, the travel to the slip and 200 mm past it. Its nodes take fract
 
 from __future__ import annotations
 
+import threading
+import time
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from socem_device import Device, feed
 from stemflex.config.processing import ProcessingSettings
 from stemflex.config.sources import CalibrationSettings, socem_settings
 from stemflex.daemon.log.control_events import ControlEvent
+from stemflex.daemon.pipeline import plot_result
 from stemflex.daemon.pipeline.core import Pipeline
 from stemflex.daemon.pipeline.loads_ahead import EiPrior
+from stemflex.daemon.pipeline.loads_prefetch import LoadsPrefetch
 from stemflex.daemon.pipeline.loads_worker import RatioWorker
 from stemflex.daemon.pipeline.plot_result import LOADS_PENDING
 from stemflex.daemon.results.memory_sink import MemorySink
 from stemflex.drivers.chain import SignalChain
 from stemflex.drivers.records import RawRecord
 from stemflex.solver import loads_exact
+from stemflex.solver.loads import StemLoads
 from test_loads_time_bound import _lone_stem_plot, _wait_warm_done
 
 EI = 35_000.0
@@ -107,3 +114,53 @@ def test_the_plot_end_finds_kept_the_nodes_its_solve_ahead_asked_for(records) ->
         print(f"solve ahead {ahead}: {live.prefetch.solves} solves, EI {row['ei_n_mm2'] or 'pending'} "
               f"(replay {replayed['ei_n_mm2']}), worker {worker.counts}")  # fmt: skip
     loads_exact.forget_kept()
+
+
+class _OpenPlot:
+    """What `LoadsPrefetch.poll` reads of an open plot; ``finish`` gives its snapshot (itself)."""
+
+    def __init__(self, plot_id: str, start_mono_ns: int) -> None:
+        self.plot_id, self.start_mono_ns = plot_id, start_mono_ns
+        self.loads = StemLoads(2.0, 1.0, 0.1)
+        self.friction_fit = False
+        self.force_samples = 100
+
+    def finish(self, *_: object) -> _OpenPlot:
+        return self
+
+
+def test_a_plot_ended_while_its_solve_ahead_waits_does_not_hold_back_the_next_plots(monkeypatch) -> None:
+    """The solve ahead of plot A still waits for the worker (its nodes are not done) when A ends and
+    B starts: B's solve ahead starts all the same, and B's next one once B's own has ended; A is
+    solved once at a time."""
+    gates = {"A": threading.Event(), "B": threading.Event()}
+    solving: list[str] = []
+
+    def compute(snapshot: _OpenPlot, settings: object) -> object:  # stands for the solve's wait
+        solving.append(snapshot.plot_id)
+        assert gates[snapshot.plot_id].wait(HUNG_S)
+        return SimpleNamespace(peaks=None, m=1)  # the peaks not all there: no second, fetching solve
+
+    monkeypatch.setattr(plot_result, "compute_plot_result", compute)
+    prefetch, settings = LoadsPrefetch(every_s=0.0), ProcessingSettings()
+    a, b = _OpenPlot("A", 1), _OpenPlot("B", 2)
+    try:
+        prefetch.poll(a, settings, None, 0, 0)  # type: ignore[arg-type]
+        a.force_samples += 1
+        prefetch.poll(a, settings, None, 0, 0)  # type: ignore[arg-type]
+        assert prefetch.solves == 1  # A's solve still runs
+        prefetch.poll(b, settings, None, 0, 0)  # type: ignore[arg-type]
+        assert prefetch.solves == 2
+        gates["B"].set()
+        deadline = time.monotonic() + HUNG_S
+        while ("B", 2) in prefetch._running:
+            assert time.monotonic() < deadline, "B's solve did not end"
+            time.sleep(0.01)
+        b.force_samples += 1
+        prefetch.poll(b, settings, None, 0, 0)  # type: ignore[arg-type]
+        assert prefetch.solves == 3 and not prefetch.wait_idle(0.0)  # A's still waits
+    finally:
+        gates["A"].set()
+        gates["B"].set()
+    assert prefetch.wait_idle(HUNG_S)
+    assert sorted(solving) == ["A", "B", "B"]

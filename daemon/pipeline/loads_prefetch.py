@@ -36,15 +36,18 @@ PREFETCH_EVERY_S = 0.5  # the open plot is solved ahead this often at most (wall
 
 
 class LoadsPrefetch:
-    """One background solve of the open plot at a time; ``solves``: how many were started. Off
-    with ``solver.loads_solve_ahead = false`` (a baseline to measure it against)."""
+    """One background solve of each plot at a time; ``solves``: how many were started. A plot ended
+    while its solve still waits for the worker's nodes does not hold back the next plot's (its nodes
+    queue after the older plot's). Off with ``solver.loads_solve_ahead = false`` (a baseline to
+    measure it against)."""
 
     def __init__(self, every_s: float = PREFETCH_EVERY_S) -> None:
         self.every_s = every_s
         self.solves = 0
-        self._running = threading.Event()
+        self._lock = threading.Lock()
+        self._running: set[tuple[str, int]] = set()  # (plot id, start ns) of the solves running
         self._last_mono = -float("inf")
-        self._last_samples = -1
+        self._last_samples: tuple[tuple[str, int], int] | None = None  # (plot, its samples) last solved
 
     def poll(
         self,
@@ -62,27 +65,31 @@ class LoadsPrefetch:
         if fits_friction(plot.friction_fit, settings.plots.bar_friction_fit):
             return
         now = time.monotonic()
-        if self._running.is_set() or now - self._last_mono < self.every_s:
-            return
-        if plot.force_samples == self._last_samples:
-            return
-        self._last_mono, self._last_samples = now, plot.force_samples
+        key = (plot.plot_id, plot.start_mono_ns)
+        with self._lock:
+            if key in self._running or now - self._last_mono < self.every_s:
+                return
+            if (key, plot.force_samples) == self._last_samples:
+                return
+            self._last_mono, self._last_samples = now, (key, plot.force_samples)
+            self._running.add(key)
         snapshot = plot.finish(end_mono_ns, end_wall_ns, "idle")  # a copy: the plot goes on
-        self._running.set()
         self.solves += 1
-        threading.Thread(target=self._solve, args=(snapshot, settings, worker), daemon=True,
+        threading.Thread(target=self._solve, args=(snapshot, settings, worker, key), daemon=True,
                          name=f"prefetch-{plot.plot_id}").start()  # fmt: skip
 
     def wait_idle(self, timeout_s: float) -> bool:
         """Until no solve runs (for a test or a benchmark); False if one still runs at the timeout."""
         deadline = time.monotonic() + timeout_s
-        while self._running.is_set():
+        while self._running:
             if time.monotonic() >= deadline:
                 return False
             time.sleep(0.01)
         return True
 
-    def _solve(self, snapshot: FinishedPlot, settings: ProcessingSettings, worker: RatioWorker) -> None:
+    def _solve(
+        self, snapshot: FinishedPlot, settings: ProcessingSettings, worker: RatioWorker, key: tuple[str, int]
+    ) -> None:
         from stemflex.daemon.pipeline.plot_result import compute_plot_result
         from stemflex.solver.loads_exact import collecting, fetching
 
@@ -96,4 +103,5 @@ class LoadsPrefetch:
         except Exception as exc:  # looking ahead never takes the daemon down
             log.debug("plot %s: its loads' nodes could not be asked ahead: %s", snapshot.plot_id, exc)
         finally:
-            self._running.clear()
+            with self._lock:
+                self._running.discard(key)
