@@ -271,15 +271,17 @@ def print_session(s: Session) -> None:
         f"{s.daemon_cpu_s:.1f} s, loads' worker {s.worker_cpu_s:.1f} s{replayed}"
     )
     print("plot  l mm   h/l   s mm  t  EI true  head g stem g  mu     mm/s  end ms  EI err %  "
-          "replay %  runs open/end  flags")  # fmt: skip
+          "replay %  runs open/end  solves  flags")  # fmt: skip
     for m in s.measures:
         p = m.plot
         during = m.at_end["runs_computed"] - m.at_start["runs_computed"]
         across = m.after_end["runs_computed"] - m.at_end["runs_computed"]
+        solves = m.at_end["solves_ahead"] - m.at_start["solves_ahead"]
         print(f"{p.plot_id:<5} {p.length_mm:<6g} {p.height_mm / p.length_mm:.3f} {p.spacing_mm:<5g} "
               f"{p.stems}  {p.ei_n_mm2:<8.0f} {p.loads.head_mass_g:<6g} {p.loads.stem_mass_g:<6g} "
               f"{p.loads.bar_friction:<6g} {p.speed_mm_s:<5g} {1e3 * m.latency_s:6.0f}  {m.ei_error:+8.3f}  "
-              f"{m.replay_error:+8.3f}  {during:>4} / {across:<4}    {m.row.get('flags', '')}")  # fmt: skip
+              f"{m.replay_error:+8.3f}  {during:>4} / {across:<4}    {solves:>6}  "
+              f"{m.row.get('flags', '')}")  # fmt: skip
 
 
 def figures(s: Session) -> dict[str, float]:
@@ -333,9 +335,9 @@ def print_summary(sessions: list[Session]) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--plots", type=int, default=6)
-    parser.add_argument("--seed", type=int, default=7)
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
+    parser.add_argument("--plots", type=int, default=6, help="plots of each session")
+    parser.add_argument("--seed", type=int, default=7, help="the plots' draw (wheat_plots.design)")
     parser.add_argument("--pause", type=float, default=20.0, help="s from the bar's stop to the plot end")
     parser.add_argument(
         "--plan",
