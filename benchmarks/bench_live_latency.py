@@ -1,5 +1,5 @@
 """Plot end -> row with heads, stem weight and friction, through the whole live daemon, against its
-baseline without the solve ahead, in the same run.
+baseline without the solve ahead and the stand-in across geometries, in the same run.
 
 What: N wheat-like plots (benchmarks/wheat_plots.py, drawn by --seed: l 600-1000 mm, h/l 0.5-0.85,
 3-5 stems, s 8-25 mm with s/l >= 0.012, heads 1-4 g, stems 0.5-1.5 g, mu 0-0.3, EI lognormal around
@@ -21,17 +21,21 @@ replay gives its EI), the row's EI against the EI the trace was drawn with, the 
 daemon's start-up (process start -> READY=1). --replay: then `stemflex replay` of each session's log
 (a process, no time bound): the EI the pending rows did not get live, and the replay's wall time.
 
-Variants, interleaved: with the solve ahead (the default settings) and the baseline
-`solver.loads_solve_ahead = false`, each with the plots started one by one and as a plan (--plan
-both, the default; one, plan). Both have `plots.idle_end_s = 0`: the plot ends when the operator
-says so, after the pause. Printed per plot and per variant, then the ratios ahead / baseline
-(of the medians, the p90s, the start-ups, and plot by plot). The sessions' folders (data, the
-daemons' logs) are made in the temporary folder (the sockets' paths must stay short) and removed
-unless --keep. The default (6 plots, 20 s, both ways: 4 daemons) takes about 12 min on a 2-core
-machine, plus a minute to draw the traces the first time.
+Variants (--variants), each with the plots started one by one and as a plan (--plan both, the
+default; one, plan): baseline (`solver.loads_solve_ahead = false`, `solver.loads_approximate_live =
+false`: the plot end asks for its nodes and waits 2 s at most), ahead (the open plot solved ahead
+while the bar travels) and default (the settings' defaults: also the correction across geometries
+standing in for a node not done by the bound, flag loads_approximate). All have
+`plots.idle_end_s = 0`: the plot ends when the operator says so, after the pause. Printed per plot
+and per variant, then the ratios variant / baseline (of the medians, the p90s, the start-ups, and
+plot by plot). The sessions' folders (data, the daemons' logs) are made in the temporary folder
+(the sockets' paths must stay short) and removed unless --keep. The default (6 plots, 20 s, both
+ways, 3 variants: 6 daemons) takes about 18 min on a 2-core machine, plus a minute to draw the
+traces the first time.
 
     nice python benchmarks/bench_live_latency.py [--plots 6] [--seed 7] [--pause 20] [--plan both]
         [--segments 12] [--step 8] [--work benchmarks/.work/live-latency] [--replay] [--keep]
+        [--variants baseline,ahead,default]
 """
 
 from __future__ import annotations
@@ -73,6 +77,8 @@ HELD_S = 0.5  # the bar standing before each plot's start, s
 WITHIN_S = 0.25  # the plot end's target
 STEMS = (3, 5)
 REPLAY_HUNG_S = 3600.0  # a bound for a hung replay (its loads' runs are unbounded), not a measure
+# the variants: (solver.loads_solve_ahead, solver.loads_approximate_live); "default" is the settings'
+VARIANTS = {"baseline": (False, False), "ahead": (True, False), "default": (True, True)}
 
 
 def start_args(p: Plot) -> list[str]:
@@ -122,6 +128,10 @@ class Measure:
         return "loads_pending" in self.row.get("flags", "")
 
     @property
+    def approximate(self) -> bool:
+        return "loads_approximate" in self.row.get("flags", "")
+
+    @property
     def ei_error(self) -> float:
         """The live row's EI against the drawn EI, % (nan: no EI in the row)."""
         return ei_error(self.row, self.plot)
@@ -139,7 +149,7 @@ def ei_error(row: dict[str, str], p: Plot) -> float:
 
 @dataclass
 class Session:
-    ahead: bool
+    variant: str  # a key of VARIANTS
     plan: bool
     startup_s: float = math.nan
     replay_s: float = math.nan  # --replay: the replay's wall time (a process, unbounded solves)
@@ -151,7 +161,7 @@ class Session:
 
     @property
     def label(self) -> str:
-        return f"{'plan' if self.plan else 'one by one'}, {'solve ahead' if self.ahead else 'baseline'}"
+        return f"{'plan' if self.plan else 'one by one'}, {self.variant}"
 
 
 def loads_status(daemon: Daemon) -> dict[str, Any]:
@@ -165,7 +175,7 @@ def run_session(
     plots: list[Plot],
     traces: list[Path],
     workdir: Path,
-    ahead: bool,
+    variant: str,
     plan: bool,
     pause_s: float,
     replay: bool = False,
@@ -173,15 +183,17 @@ def run_session(
     """The plots through a fresh daemon with a fresh data folder."""
     workdir.mkdir()
     config = workdir / "stemflex.toml"
-    baseline = "" if ahead else "[solver]\nloads_solve_ahead = false\n"
-    config.write_text("[plots]\nidle_end_s = 0\n" + baseline)
+    ahead, stand_in = VARIANTS[variant]
+    solver = (f"[solver]\nloads_solve_ahead = {str(ahead).lower()}\n"
+              f"loads_approximate_live = {str(stand_in).lower()}\n")  # fmt: skip
+    config.write_text("[plots]\nidle_end_s = 0\n" + solver)
     run_args = ["--config", str(config), "--profile", "socem"]
     if plan:
         write_plan(plots, workdir / "plan.csv")
         run_args += ["--plan", str(workdir / "plan.csv")]
     runs = [PlotRun(Trace.from_csv(t), HELD_S, p.speed_mm_s) for p, t in zip(plots, traces, strict=True)]
     emulator = SocemEmulator(runs, PlayerConfig(rate_hz=RATE_HZ, noise_n=NOISE_N, seed=3, gated=True))
-    session = Session(ahead, plan)
+    session = Session(variant, plan)
     port = emulator.start()
     try:
         with Daemon(workdir, [*run_args, "--port", port]) as daemon:
@@ -293,6 +305,7 @@ def figures(s: Session) -> dict[str, float]:
         "p90_ms": 1e3 * float(np.percentile(lat, 90)),
         "within": sum(x <= WITHIN_S for x in lat),
         "pending": sum(m.pending for m in s.measures),
+        "approximate": sum(m.approximate for m in s.measures),
         "err_median": statistics.median(errors) if errors else math.nan,
         "err_max": max(errors) if errors else math.nan,
         "replay_median": statistics.median(replayed) if replayed else math.nan,
@@ -307,29 +320,30 @@ def figures(s: Session) -> dict[str, float]:
 
 def print_summary(sessions: list[Session]) -> None:
     n = len(sessions[0].measures)
-    print(f"\nvariant                    median ms  p90 ms  <= {1e3 * WITHIN_S:.0f} ms  pending  "
+    print(f"\nvariant                    median ms  p90 ms  <= {1e3 * WITHIN_S:.0f} ms  pending  stood in  "
           "|EI err| % med/max  runs (waiting, failed)  solves ahead  start-up s")  # fmt: skip
-    by = {(s.plan, s.ahead): s for s in sessions}
+    by = {(s.plan, s.variant): s for s in sessions}
     table = {key: figures(s) for key, s in by.items()}
     for s in sessions:
-        f = table[(s.plan, s.ahead)]
+        f = table[(s.plan, s.variant)]
         print(f"{s.label:<26} {f['median_ms']:9.0f}  {f['p90_ms']:6.0f}  {f['within']:>4} of {n:<3} "
-              f"{f['pending']:>4}     {f['err_median']:6.3f} / {f['err_max']:<6.3f}    "
+              f"{f['pending']:>4}     {f['approximate']:>4}      "
+              f"{f['err_median']:6.3f} / {f['err_max']:<6.3f}    "
               f"{f['runs']:>4} ({f['waiting']}, {f['failed']})          {f['solves_ahead']:>5}        "
               f"{f['startup_s']:6.2f}")  # fmt: skip
         if math.isfinite(s.replay_s):
             print(f"{'':<26} its log replayed: |EI err| % median {f['replay_median']:.3f}, "
                   f"max {f['replay_max']:.3f}; {s.replay_s:.0f} s")  # fmt: skip
-    for plan in sorted({s.plan for s in sessions}):
-        if (plan, True) not in by or (plan, False) not in by:
+    for plan, variant in sorted(by):
+        if variant == "baseline" or (plan, "baseline") not in by:
             continue
-        a, b = table[(plan, True)], table[(plan, False)]
-        print(f"{'plan' if plan else 'one by one'}: solve ahead / baseline: "
+        a, b = table[(plan, variant)], table[(plan, "baseline")]
+        print(f"{'plan' if plan else 'one by one'}: {variant} / baseline: "
               f"median x{a['median_ms'] / b['median_ms']:.3f}, "
               f"p90 x{a['p90_ms'] / b['p90_ms']:.3f}, start-up x{a['startup_s'] / b['startup_s']:.3f}; "
               f"within {WITHIN_S * 1e3:.0f} ms {a['within']} against {b['within']}, "
               f"pending {a['pending']} against {b['pending']}")  # fmt: skip
-        pairs = zip(by[(plan, True)].measures, by[(plan, False)].measures, strict=True)
+        pairs = zip(by[(plan, variant)].measures, by[(plan, "baseline")].measures, strict=True)
         ratios = [f"{x.plot.plot_id} x{x.latency_s / y.latency_s:.3f}" for x, y in pairs]
         print(f"  plot by plot: {', '.join(ratios)}")
 
@@ -350,6 +364,8 @@ def main() -> None:
     parser.add_argument("--work", type=Path, default=DEFAULT_WORK / "live-latency", help="the traces' cache")
     parser.add_argument("--replay", action="store_true", help="replay each session's log (no bound): its EI")
     parser.add_argument("--keep", action="store_true", help="keep the sessions' data folders and logs")
+    parser.add_argument("--variants", default=",".join(VARIANTS),
+                        help=f"comma-separated, of (solve ahead, stand-in): {VARIANTS}")  # fmt: skip
     args = parser.parse_args()
     began = time.monotonic()
     plots = design(args.plots, args.seed, STEMS)
@@ -363,9 +379,9 @@ def main() -> None:
     sessions = []
     tmp = Path(tempfile.mkdtemp(prefix="live-latency."))  # short: the sockets' paths (108 bytes) are in it
     for plan in modes:
-        for ahead in (False, True):
-            folder = tmp / f"{'plan' if plan else 'one'}-{'ahead' if ahead else 'baseline'}"
-            sessions.append(run_session(plots, traces, folder, ahead, plan, args.pause, args.replay))
+        for variant in args.variants.split(","):
+            folder = tmp / f"{'plan' if plan else 'one'}-{variant}"
+            sessions.append(run_session(plots, traces, folder, variant, plan, args.pause, args.replay))
     if args.keep:
         print(f"the sessions' folders (data, daemon logs) kept in {tmp}")
     else:
