@@ -247,7 +247,7 @@ def _both_rows_twice(session: Session, folder: Path) -> None:
             row = _measure(driver, session, plot_id, loads, again=False)
             _card_is_the_row(driver, row, loads)
             first[plot_id] = _pending_or_loaded(driver, row)
-            if first[plot_id] and plot_id == "W-1":  # no EI: not the layout check's (its table's EI)
+            if "loads_pending" in row["flags"] and plot_id == "W-1":  # no EI: not the layout check's
                 driver.execute_script("window.scrollTo(0, 0)")
                 driver.save_screenshot(str(folder / "web-desktop-wheat-pending.png"))
         errors: dict[str, float] = {}
@@ -288,6 +288,6 @@ def _both_rows_twice(session: Session, folder: Path) -> None:
                 for name in VIEWS:
                     shot(driver, folder, name, "near-buckling")
         print(f"EI error: wheat {errors['W-1']:+.2%}, heavy heads {errors['W-2']:+.2%}; first attempts "
-              f"pending: {first}")  # fmt: skip
+              f"pending or stood in for: {first}")  # fmt: skip
     finally:
         close_page(driver)
