@@ -20,7 +20,7 @@ direct runs are made first (their CPU counted apart). --cold-twice replays the s
 the ratios kept on disk (a restart): the cost once a season's geometries are known.
 
     nice python benchmarks/bench_loads_latency.py [--plots N] [--seed S] [--direct-segments 24]
-        [--ratio-segments 12] [--cold-twice] [--no-prefetch] [--baseline]
+        [--ratio-segments 12] [--cold-twice] [--no-prefetch] [--no-stand-in] [--baseline]
 """
 
 from __future__ import annotations
@@ -80,14 +80,17 @@ def saw_tooth(p: Plot) -> tuple[np.ndarray, np.ndarray]:
 
 
 def session(
-    plots: list[Plot], data: Path, pause_s: float, plan: bool, settle: bool = True, prefetch: bool = True
+    plots: list[Plot], data: Path, pause_s: float, plan: bool, settle: bool = True, prefetch: bool = True,
+    stand_in: bool = True,
 ) -> list[tuple[Plot, float, dict[str, str]]]:
     """The plots through a live-like pipeline; (plot, plot end wall s, row) each. plan: the plots
     are a plan's rows, the next PLAN_AHEAD's nodes asked at each start (as the daemon does);
-    prefetch: the open plot solved ahead while the bar travels (`loads_prefetch`, as the daemon does)."""
+    prefetch: the open plot solved ahead while the bar travels (`loads_prefetch`, as the daemon does);
+    stand_in: a node not done by the bound stood in for across geometries (`loads_surrogate`)."""
     sink = MemorySink(keep_samples=False)
     chain = SignalChain([socem_settings("/dev/null")], CalibrationSettings())
-    processing = ProcessingSettings.model_validate({"solver": {"loads_solve_ahead": prefetch}})
+    solver = {"loads_solve_ahead": prefetch, "loads_approximate_live": stand_in}
+    processing = ProcessingSettings.model_validate({"solver": solver})
     pipeline = Pipeline(processing, sink, chain=chain)
     pipeline.loads_bound_s = LIVE_LOADS_BOUND_S
     store = RatioStore(data)
@@ -140,7 +143,8 @@ def report(rows: list[tuple[Plot, float, dict[str, str]]], label: str) -> float:
     p90 = float(np.percentile(lat, 90))
     print(f"plot end -> row: median {1e3 * statistics.median(lat):.0f} ms, p90 {1e3 * p90:.0f} ms, "
           f"max {1e3 * max(lat):.0f} ms over {len(lat)} plots; {sum(x <= 0.25 for x in lat)} within 250 ms; "
-          f"pending {sum('loads_pending' in r['flags'] for *_, r in rows)}")  # fmt: skip
+          f"pending {sum('loads_pending' in r['flags'] for *_, r in rows)}, "
+          f"stood in for {sum('loads_approximate' in r['flags'] for *_, r in rows)}")  # fmt: skip
     if errors:
         print(f"|EI error| against direct runs: max {max(errors):.3f} %, "
               f"mean {statistics.mean(errors):.3f} % over {len(errors)} plots with an EI")  # fmt: skip
@@ -188,9 +192,12 @@ def main() -> None:
         "--no-prefetch", action="store_true", help="no solve of the open plot ahead (loads_prefetch)"
     )
     parser.add_argument(
+        "--no-stand-in", action="store_true", help="no correction across geometries past the bound"
+    )
+    parser.add_argument(
         "--baseline",
         action="store_true",
-        help="first the same cold session without the solve ahead, in the same run",
+        help="first the same cold session without the solve ahead and the stand-in, in the same run",
     )
     parser.add_argument("--cold-twice", action="store_true", help="run the session again from the disk cache")
     args = parser.parse_args()
@@ -204,14 +211,16 @@ def main() -> None:
     if args.baseline:
         with tempfile.TemporaryDirectory() as tmp:
             loads_exact.forget_kept()
-            rows = session(plots, Path(tmp), args.pause, not args.no_plan, not args.no_settle, prefetch=False)
-            base = report(rows, "baseline, cold, no solve ahead of the plot end")
+            rows = session(plots, Path(tmp), args.pause, not args.no_plan, not args.no_settle, prefetch=False,
+                           stand_in=False)  # fmt: skip
+            base = report(rows, "baseline, cold, no solve ahead of the plot end, no stand-in")
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data if args.data is not None else Path(tmp)
         loads_exact.forget_kept()
         c0, p0 = children_cpu_s(), time.process_time()
         label = "cold (a new season: no ratio kept)" if args.data is None else f"the ratios kept in {data}"
-        rows = session(plots, data, args.pause, not args.no_plan, not args.no_settle, not args.no_prefetch)
+        rows = session(plots, data, args.pause, not args.no_plan, not args.no_settle, not args.no_prefetch,
+                       not args.no_stand_in)  # fmt: skip
         median = report(rows, label)
         print(f"  CPU: worker {children_cpu_s() - c0:.1f} s, daemon process {time.process_time() - p0:.1f} s")
         if args.baseline:

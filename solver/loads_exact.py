@@ -110,16 +110,23 @@ def compute_ratio(key: RatioKey) -> LoadedPeak:
 
 
 @contextlib.contextmanager
+def _keys_in(var: contextvars.ContextVar[list[RatioKey] | None]) -> Iterator[list[RatioKey]]:
+    """A fresh list of keys set in ``var`` for the block (the block's own: threads and contexts apart)."""
+    keys: list[RatioKey] = []
+    token = var.set(keys)
+    try:
+        yield keys
+    finally:
+        var.reset(token)
+
+
+@contextlib.contextmanager
 def collecting() -> Iterator[list[RatioKey]]:
     """Within the block no run starts: a missing ratio is appended to the yielded list (once) and
     answered 1.0 (a stand-in: the block's results mean nothing). What a plan of a plot's nodes uses:
     the same solve as the plot end, so the same keys."""
-    keys: list[RatioKey] = []
-    token = _COLLECT.set(keys)
-    try:
+    with _keys_in(_COLLECT) as keys:
         yield keys
-    finally:
-        _COLLECT.reset(token)
 
 
 @contextlib.contextmanager
@@ -228,12 +235,8 @@ def approximating() -> Iterator[list[RatioKey]]:
     """Within the block a node past the deadline is stood in for by the correction across geometries
     (`loads_surrogate`) where it reaches (inside its fitted nodes and the checked loads), never kept;
     the yielded list holds the nodes stood in for (empty: the result is exact mode's own)."""
-    keys: list[RatioKey] = []
-    token = _STOOD_IN.set(keys)
-    try:
+    with _keys_in(_STOOD_IN) as keys:
         yield keys
-    finally:
-        _STOOD_IN.reset(token)
 
 
 def _stand_in(key: RatioKey) -> LoadedPeak | None:

@@ -22,9 +22,11 @@ machine makes it slower, never different.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -74,8 +76,10 @@ def _idle(daemon: Daemon, solves_after: int | None = None) -> dict:
         time.sleep(0.2)
 
 
-def _session(workdir: Path, trace: Trace, ahead: bool) -> tuple[dict[str, str], dict, dict, Path]:
-    """One plot of ``trace`` into a daemon; (its row, loads' status before and after its end, data)."""
+@contextlib.contextmanager
+def _travelled(workdir: Path, trace: Trace, ahead: bool, start: tuple[str, ...]) -> Iterator[Daemon]:
+    """A daemon reading the SOCEM emulator's ``trace``: plot A1 started (``start``: its options) and
+    the bar through the row, standing at its end; the daemon stopped (exit 0) after the block."""
     workdir.mkdir()
     config = workdir / "stemflex.toml"
     config.write_text(f"[plots]\nidle_end_s = 0\n[solver]\nloads_solve_ahead = {str(ahead).lower()}\n")
@@ -86,16 +90,22 @@ def _session(workdir: Path, trace: Trace, ahead: bool) -> tuple[dict[str, str], 
         with Daemon(workdir, ["--config", str(config), "--profile", "socem", "--port", port]) as daemon:
             daemon.start()
             wait_held(daemon.socket, emulator, 0, RESOLUTION_MM)
-            daemon.cli("plot", "start", "A1", *ROW, *LOADS)
+            daemon.cli("plot", "start", "A1", *start)
             travel(daemon.socket, emulator, 0, RESOLUTION_MM)
-            before = _idle(daemon, solves_after=_loads(daemon)["solves_ahead"] if ahead else None)
-            daemon.cli("plot", "end")
-            (row,) = read_rows(daemon.data_dir / "plots.csv")
-            after = _idle(daemon)
+            yield daemon
             rc, _ = daemon.terminate(timeout_s=HUNG_S)
             assert rc == 0, daemon.output()
     finally:
         emulator.stop()
+
+
+def _session(workdir: Path, trace: Trace, ahead: bool) -> tuple[dict[str, str], dict, dict, Path]:
+    """One plot of ``trace`` into a daemon; (its row, loads' status before and after its end, data)."""
+    with _travelled(workdir, trace, ahead, (*ROW, *LOADS)) as daemon:
+        before = _idle(daemon, solves_after=_loads(daemon)["solves_ahead"] if ahead else None)
+        daemon.cli("plot", "end")
+        (row,) = read_rows(daemon.data_dir / "plots.csv")
+        after = _idle(daemon)
     return row, before, after, daemon.data_dir
 
 
@@ -152,29 +162,13 @@ def test_a_new_geometry_past_the_bound_reads_the_fit_across_geometries_live(
     row = ("--length", "600", "--height", "450", "--spacing", "12", "--beams", "5")
     sim = tmp_path / "sim5.csv"
     _simulate(sim, capsys, row)
-    workdir = tmp_path / "new"
-    workdir.mkdir()
-    config = workdir / "stemflex.toml"
-    config.write_text("[plots]\nidle_end_s = 0\n[solver]\nloads_solve_ahead = false\n")
-    player = PlayerConfig(rate_hz=1000.0, speed_mm_s=200.0, noise_n=0.0005, seed=3, gated=True)
-    emulator = SocemEmulator([PlotRun(Trace.from_csv(sim), 0.5)], player)
-    port = emulator.start()
-    try:
-        with Daemon(workdir, ["--config", str(config), "--profile", "socem", "--port", port]) as daemon:
-            daemon.start()
-            wait_held(daemon.socket, emulator, 0, RESOLUTION_MM)
-            daemon.cli("plot", "start", "A1", *row, *LOADS)
-            travel(daemon.socket, emulator, 0, RESOLUTION_MM)
-            daemon.cli("plot", "end")
-            (live,) = read_rows(daemon.data_dir / "plots.csv")
-            deadline = time.monotonic() + RUNS_S
-            while "loads' correction of plot A1 computed" not in daemon.output():  # its nodes' own runs
-                assert time.monotonic() < deadline, f"not computed within {RUNS_S} s\n{daemon.output()}"
-                time.sleep(0.5)
-            rc, _ = daemon.terminate(timeout_s=HUNG_S)
-            assert rc == 0, daemon.output()
-    finally:
-        emulator.stop()
+    with _travelled(tmp_path / "new", Trace.from_csv(sim), False, (*row, *LOADS)) as daemon:
+        daemon.cli("plot", "end")
+        (live,) = read_rows(daemon.data_dir / "plots.csv")
+        deadline = time.monotonic() + RUNS_S
+        while "loads' correction of plot A1 computed" not in daemon.output():  # its nodes' own runs
+            assert time.monotonic() < deadline, f"not computed within {RUNS_S} s\n{daemon.output()}"
+            time.sleep(0.5)
     flags = set(live["flags"].split(";"))
     assert "loads_pending" not in flags and live["ei_n_mm2"], live
     assert "loads_approximate" in flags, live  # the row's nodes were not kept by the end
