@@ -66,11 +66,23 @@ def _held_out(x: np.ndarray, y: np.ndarray, groups: list, degree: int) -> np.nda
     return err
 
 
+Table = tuple[np.ndarray, np.ndarray, np.ndarray, list]  # `_table`'s variables, ln fx, ln f, geometries
+
+
+def _box(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The variables' box (low, high) and its centre and half widths (the scaling to [-1, 1])."""
+    low, high = x.min(axis=0), x.max(axis=0)
+    return low, high, (low + high) / 2.0, np.maximum((high - low) / 2.0, 1e-12)
+
+
 def coefficients(ratios: dict[RatioKey, LoadedPeak], kind: str, degree: int) -> dict:
     """The least-squares polynomial of one kind at one degree over all its nodes: what is shipped."""
-    x, fx, f, groups = _table(ratios, kind)
-    low, high = x.min(axis=0), x.max(axis=0)
-    centre, half = (low + high) / 2.0, np.maximum((high - low) / 2.0, 1e-12)
+    return _coefficients(_table(ratios, kind), degree)
+
+
+def _coefficients(table: Table, degree: int) -> dict:
+    x, fx, f, groups = table
+    low, high, centre, half = _box(x)
     powers = monomials(x.shape[1], degree)
     a = design((x - centre) / half, powers)
     ln_fx = np.linalg.lstsq(a, fx, rcond=None)[0]
@@ -83,11 +95,11 @@ def coefficients(ratios: dict[RatioKey, LoadedPeak], kind: str, degree: int) -> 
 
 def fit_kind(ratios: dict[RatioKey, LoadedPeak], kind: str) -> dict | None:
     """One kind's coefficients, box and held-out figures; None without enough nodes."""
-    x, fx, f, groups = _table(ratios, kind)
+    table = _table(ratios, kind)
+    x, fx, f, groups = table
     if x.shape[0] < 50:
         return None
-    low, high = x.min(axis=0), x.max(axis=0)
-    centre, half = (low + high) / 2.0, np.maximum((high - low) / 2.0, 1e-12)
+    _low, _high, centre, half = _box(x)
     xs = (x - centre) / half
     best = None
     for degree in DEGREES[kind]:
@@ -101,7 +113,7 @@ def fit_kind(ratios: dict[RatioKey, LoadedPeak], kind: str) -> dict | None:
     err_f = np.abs(np.expm1(_held_out(xs, f, groups, degree)))
     checked = _checked(x, kind)  # where the daemon stands in for a node (`loads_exact._stand_in`)
     return {
-        **coefficients(ratios, kind, degree),
+        **_coefficients(table, degree),
         "nodes": int(x.shape[0]), "geometries": len(set(groups)),
         "held_out": _figures(err), "held_out_f": _figures(err_f),
         "held_out_checked": _figures(err[checked]), "held_out_f_checked": _figures(err_f[checked]),

@@ -69,7 +69,7 @@ def compute_bounded(
     fetch = None if worker is None else worker.fetch
     quick = _stood_in_quickly(plot, settings, bound_s, worker)
     if quick is not None:
-        return quick
+        return _logged(quick, plot)
     with time_bound(bound_s if worker is not None else 0.0), fetching(fetch):
         result = compute_plot_result(plot, settings)
     if not pending(result):
@@ -80,7 +80,7 @@ def compute_bounded(
         return done.result
     approximate = _approximate(plot, settings, fetch)
     if approximate is not None:
-        return _stood_in(approximate, plot) if LOADS_APPROXIMATE in approximate.flags else approximate
+        return _logged(approximate, plot)
     result.flag(LOADS_PENDING)  # the row says why it has no EI (the error is in /result only)
     log.warning("plot %s: no loaded EI live (%s); its reference runs go on in the background",
                 plot.plot_id, result.error)  # fmt: skip
@@ -105,8 +105,6 @@ def _stood_in_quickly(
     from stemflex.daemon.pipeline.plot_result import compute_plot_result
     from stemflex.solver.loads_exact import fetching, time_bound
 
-    if not settings.solver.loads_approximate_live:
-        return None
     probe = _approximate(plot, settings, None if worker is None else worker.fetch)
     if probe is None or LOADS_APPROXIMATE not in probe.flags:
         return probe  # beyond its reach (None), or every node kept: the exact result
@@ -117,7 +115,7 @@ def _stood_in_quickly(
         if not pending(exact):
             return exact
     _warm(plot, settings, worker)
-    return _stood_in(probe, plot)
+    return probe
 
 
 def _approximate(plot: FinishedPlot, settings: ProcessingSettings, fetch: Any) -> PlotResult | None:
@@ -141,9 +139,11 @@ def _approximate(plot: FinishedPlot, settings: ProcessingSettings, fetch: Any) -
     return result
 
 
-def _stood_in(result: PlotResult, plot: FinishedPlot) -> PlotResult:
-    log.info("plot %s: EI live with nodes of the loads' correction stood in for across geometries (a "
-             "replay computes them)", plot.plot_id)  # fmt: skip
+def _logged(result: PlotResult, plot: FinishedPlot) -> PlotResult:
+    """``result``, its stand-in logged where it has one."""
+    if LOADS_APPROXIMATE in result.flags:
+        log.info("plot %s: EI live with nodes of the loads' correction stood in for across geometries "
+                 "(a replay computes them)", plot.plot_id)  # fmt: skip
     return result
 
 
