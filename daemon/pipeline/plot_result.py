@@ -213,12 +213,11 @@ def expected_pattern(
     frontmost with stems - k + 1 stems ahead of the bar, so m ones, then the decreasing end of the row.
     Exact mode: each stem's largest force over its own cycle (`trace_fit.cycle_maxima`), which in a
     dense row is below the first-cycle peak of the stems from it on (its force falls before its slip)."""
-    ahead = np.arange(stems, 0, -1)
-    solved = _solve(settings, plot, ahead, model, ei_n_mm2=1.0)
     if (model or settings.solver.model) == "hifi":
         visible = _visible_maxima(settings, plot, stems)
         if visible is not None:
             return visible
+    solved = _solve(settings, plot, np.arange(stems, 0, -1), model, ei_n_mm2=1.0)
     return solved.fx_peak_n / solved.fx_peak_n[0]
 
 
