@@ -257,7 +257,7 @@ def read_stems(x_mm: np.ndarray, plot: FinishedPlot, settings: ProcessingSetting
     """The stems of the plot's trace with the configured reader (``peaks.reader``)."""
     g = plot.geometry
     if settings.peaks.reader == "cycles":
-        return find_stem_cycles(x_mm, plot.force_n, plot.force_t_s, g.spacing_mm, settings.peaks)
+        return find_stem_cycles(x_mm, plot.force_n, plot.force_t_s, g.spacing_mm, settings.peaks, g.stems)
     p = find_stem_peaks(x_mm, plot.force_n, plot.force_t_s, g.spacing_mm, settings.peaks)
     # the saw-tooth reader knows one value per stem: its maximum is its release
     return StemCycles(
@@ -372,7 +372,7 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
     if choice.geometry_only.error[0]:
         return _solver_failed(result, choice.geometry_only)
     u_row = int(choice.geometry_only.u[0])
-    _flag_count(result, plot, len(peaks), u_row, settings)
+    _flag_count(result, plot, len(peaks) + peaks.beyond_t, u_row, settings)
     first = _first_m(result, plot, peaks, x, u_row, settings)
     if first is None:
         return result

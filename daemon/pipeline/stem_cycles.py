@@ -78,6 +78,7 @@ SMOOTH_HALF = 2  # the largest sample of a cycle is located on a moving mean of 
 CAP_FRACTION = 0.02  # the maximum is fitted to the samples within this fraction of the largest force
 CAP_NOISE = 4.0  # or this many noise levels, whichever is more
 CAP_SAMPLES = 7  # and to at least this many samples
+RELEASE_SCATTER = 2.0  # with noise the release floors the maximum only beyond this many noise levels
 FALLING_FLANK = 0.2  # a flank falling into the slip is fitted over this part of flank_fraction * s
 FALLING_SAMPLES = 10  # and over at least this many samples
 JUMP_NOISE = 4.5  # a slip jumps from one sample to the next by this many noise levels of the jump
@@ -153,6 +154,7 @@ class StemCycles:
     noise_n: float  # noise level of the trace (sigma estimate)
     threshold_n: float  # the |step| a slip had to reach
     min_distance_mm: float
+    beyond_t: int = 0  # slips found beyond the row's declared t, the least significant, left out
 
     def __len__(self) -> int:
         return int(self.release_index.size)
@@ -224,18 +226,59 @@ def _kink_gain(w: int) -> float:
     return float(np.sqrt(2.0 / np.sum(k * k)))
 
 
-def _fill_gaps(pairs: np.ndarray, x_pair: np.ndarray, score: np.ndarray, spacing_mm: float) -> np.ndarray:
+def _shared_out(wanted: np.ndarray, budget: int) -> np.ndarray:
+    """``budget`` whole slips shared out in proportion to ``wanted`` (largest remainders first)."""
+    share = wanted * (budget / float(np.sum(wanted)))
+    whole = np.floor(share).astype(int)
+    left = budget - int(np.sum(whole))
+    whole[np.argsort(-(share - whole), kind="stable")[:left]] += 1
+    return whole
+
+
+def _at_most(release: np.ndarray, score: np.ndarray, stems: int | None) -> tuple[np.ndarray, int]:
+    """The ``stems`` most significant slips (``score``: the step-or-kink score of their pair) where
+    more are found than the row's declared t, and how many were left out. With noise a long rise
+    makes a slip of the noise now and then (2 % of the draws of a wheat row at 8 % noise): one within
+    the first stem's rise cut its cycle, and the plot's maximum, short. The count still differs from
+    t: the plot is flagged peak_count_mismatch (a t typed wrong is not hidden)."""
+    if stems is None or stems < 1 or release.size <= stems:
+        return release, 0
+    kept = np.sort(release[np.argsort(-score[release], kind="stable")[:stems]])
+    return kept, int(release.size - stems)
+
+
+def _loaded(
+    release: np.ndarray, fx: np.ndarray, top_mm: np.ndarray, window_mm: float, floor_n: float
+) -> np.ndarray:
+    """The slips whose stem carried a load: a release force (the flank fit before it) of at least the
+    slips' own threshold ``floor_n`` (N). A stem lets go of no more than it carried, so a "slip" at
+    about zero force is the noise of a bar standing still before the row (measured: one such, in the
+    first of 900 standstill samples at 0.03 N of noise, had the gaps between it and the first stem's
+    slip 540 mm later filled with 36 stems)."""
+    if release.size == 0:
+        return release
+    values = np.array([flank_value(fx, top_mm, int(j), window_mm) for j in release], dtype=float)
+    return release[values >= floor_n]
+
+
+def _fill_gaps(
+    pairs: np.ndarray, x_pair: np.ndarray, score: np.ndarray, spacing_mm: float, budget: int | None = None
+) -> np.ndarray:
     """Slips the step missed, placed by the row's spacing: between two slips found about k spacings
     apart (k >= 2) lie k - 1 more (a stem that takes over at the force the last one let go of: the
     trace only bends there). Each is the pair of the largest step-or-kink score within GAP_REACH
     spacings of its place on the even subdivision. Not before the first slip (the first stem bends
-    farther than one spacing before it slips) nor after the last."""
+    farther than one spacing before it slips) nor after the last. ``budget``: at most that many in
+    all where the row's t is declared (t less the slips found; the nominal spacing of a row with
+    missing plants is shorter than its gaps), shared out in proportion to the gaps' k - 1."""
     if pairs.size < 2 or not spacing_mm > 0:
         return pairs
+    gaps = np.diff(x_pair[pairs])
+    ks = np.maximum(np.round(gaps / spacing_mm).astype(int), 1)
+    if budget is not None and int(np.sum(ks - 1)) > max(budget, 0):
+        ks = 1 + _shared_out(ks - 1, max(budget, 0))
     out: list[int] = [int(pairs[0])]
-    for a, b in itertools.pairwise(pairs):
-        gap = float(x_pair[b] - x_pair[a])
-        k = round(gap / spacing_mm)
+    for (a, b), gap, k in zip(itertools.pairwise(pairs), gaps.tolist(), ks.tolist(), strict=True):
         for j in range(1, k):
             centre = x_pair[a] + gap * j / k
             lo = int(np.searchsorted(x_pair, centre - GAP_REACH * spacing_mm, side="left"))
@@ -357,19 +400,31 @@ def _quadratic_window(fx: np.ndarray, lo: int, hi: int, ext_lo: float, ext_hi: f
     return float(np.max(np.polyval(coef, np.array(points))))
 
 
+def _cap_reach_mm(window_mm: float, cycle_mm: float, noisy: float) -> float:
+    """How far (travel, mm) each side of its largest sample a cycle's cap may reach: ``window_mm`` on a
+    clean trace, the whole cycle from NOISY on, log-linear between. Near a fold the force falls ever
+    faster toward the slip, so on a clean trace a wider window would bend the fit; with noise a
+    narrow cap is the few samples around the largest noisy one and reads high by about a noise level
+    (a wheat row's rounded maximum at 2-15 % noise: +2.3 % median, up to +18 %), while the whole cap
+    within ``drop_n`` of a rounded maximum is a parabola's to a fraction of a percent."""
+    if noisy <= 0.0 or not cycle_mm > window_mm > 0.0:
+        return window_mm
+    return float(window_mm * (cycle_mm / window_mm) ** noisy)
+
+
 def _cycle_max(
-    fx: np.ndarray, top_mm: np.ndarray, a: int, b: int, window_mm: float, drop_n: float
+    fx: np.ndarray, top_mm: np.ndarray, a: int, b: int, window_mm: float, drop_n: float, noisy: float = 0.0
 ) -> tuple[int, float]:
     """(index of the largest smoothed sample, fitted maximum) of the cycle fx[a .. b].
 
     The quadratic is fitted to the cap of the maximum: the samples next to it whose smoothed force is
-    within ``drop_n`` of it, at most ``window_mm`` of travel each side, never beyond the cycle. Near a
-    fold the force falls ever faster toward the slip, so a wider window would bend the fit."""
+    within ``drop_n`` of it, at most ``_cap_reach_mm`` of travel each side, never beyond the cycle."""
     smooth = np.full(fx.size, -np.inf)
     smooth[a : b + 1] = _smoothed(fx[a : b + 1], SMOOTH_HALF)  # not across the slips
     i = a + int(np.argmax(smooth[a : b + 1]))
-    lo = max(int(np.searchsorted(top_mm, top_mm[i] - window_mm, side="left")), a)
-    hi = min(int(np.searchsorted(top_mm, top_mm[i] + window_mm, side="right")) - 1, b)
+    reach_mm = _cap_reach_mm(window_mm, float(top_mm[b] - top_mm[a]), noisy)
+    lo = max(int(np.searchsorted(top_mm, top_mm[i] - reach_mm, side="left")), a)
+    hi = min(int(np.searchsorted(top_mm, top_mm[i] + reach_mm, side="right")) - 1, b)
     low = smooth < smooth[i] - drop_n
     before = np.nonzero(low[lo:i])[0]
     after = np.nonzero(low[i + 1 : hi + 1])[0]
@@ -393,7 +448,8 @@ def trace_maximum(x_mm: np.ndarray, fx_n: np.ndarray, spacing_mm: float, setting
     largest = float(np.max(fx))
     drop_n = max(CAP_FRACTION * largest, CAP_NOISE * noise)
     top_mm = np.maximum.accumulate(x)
-    _, value = _cycle_max(fx, top_mm, 0, fx.size - 1, settings.flank_fraction * spacing_mm, drop_n)
+    noisy = noise_weight(noise, largest)
+    _, value = _cycle_max(fx, top_mm, 0, fx.size - 1, settings.flank_fraction * spacing_mm, drop_n, noisy)
     return value if value > settings.prominence_noise_factor * noise else float("nan")
 
 
@@ -471,9 +527,15 @@ def _slips_at_scale(
 
 
 def find_stem_cycles(
-    x_mm: np.ndarray, fx_n: np.ndarray, t_s: np.ndarray, spacing_mm: float, settings: PeakSettings
+    x_mm: np.ndarray,
+    fx_n: np.ndarray,
+    t_s: np.ndarray,
+    spacing_mm: float,
+    settings: PeakSettings,
+    stems: int | None = None,
 ) -> StemCycles:
-    """Every stem of one plot's trace (samples in time order, x interpolated at force times)."""
+    """Every stem of one plot's trace (samples in time order, x interpolated at force times);
+    ``stems``, the row's t where it is declared, bounds the slips placed by the spacing."""
     x, fx, t, noise, min_mm = reader_inputs(x_mm, fx_n, t_s, spacing_mm, settings)
     e_i, e_f = np.empty(0, np.intp), np.empty(0)
     noisy = noise_weight(noise, float(np.max(fx))) if fx.size else 0.0
@@ -499,23 +561,32 @@ def find_stem_cycles(
     step_sigma = _step_sigma(noise, w)
     with np.errstate(divide="ignore", invalid="ignore"):  # a noiseless trace: any step is a slip
         score = np.nan_to_num(np.abs(step) / step_sigma + np.abs(stats.kink) / (noise * _kink_gain(w)))
-    release = _with_large_falls(release, x, fx, t, spacing_mm, settings, w)
-    release = _fill_gaps(release, x_pair, score, spacing_mm)
-    release = np.unique(release)  # two slips on one pair cannot be
+    # with noise the long lines confirm a slip: one whose step they see below slip_noise_factor of
+    # its sigmas is the noise's (a single one in a wheat stem's long rise had 30 stems filled behind it)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        steps_seen = np.nan_to_num(np.abs(step[release]) / step_sigma, nan=np.inf)
+    release = release[steps_seen >= noisy * settings.slip_noise_factor]
     window_mm = settings.flank_fraction * spacing_mm
+    release = _with_large_falls(release, x, fx, t, spacing_mm, settings, w)
+    release = _loaded(release, fx, top_mm, window_mm, threshold)
+    release, beyond_t = _at_most(release, score, stems)
+    release = _fill_gaps(release, x_pair, score, spacing_mm, None if stems is None else stems - release.size)
+    release = np.unique(release)  # two slips on one pair cannot be
     drop_n = max(CAP_FRACTION * largest, CAP_NOISE * noise)
     rel_fx, max_i, max_fx, steps = [], [], [], []
     start = 0
     for j in release:
         j = int(j)
         release_n = flank_value(fx, top_mm, j, window_mm, start=start)
-        i, value = _cycle_max(fx, top_mm, start, j, window_mm, drop_n)
+        i, value = _cycle_max(fx, top_mm, start, j, window_mm, drop_n, noisy)
         if release_n < value - drop_n:  # falling into the slip, ever faster: a shorter flank
             short = FALLING_FLANK * window_mm
             release_n = flank_value(fx, top_mm, j, short, start=start, min_samples=FALLING_SAMPLES)
         rel_fx.append(release_n)
         max_i.append(i)
-        max_fx.append(max(value, rel_fx[-1]))
+        # the release is a floor of the maximum (a saw-tooth's is at its slip); with noise only beyond
+        # its own scatter (a short flank read at its end), or the larger of two noisy reads is kept
+        max_fx.append(max(value, rel_fx[-1] - noisy * RELEASE_SCATTER * noise))
         steps.append(float(step[j]))
         start = j + 1
     mi = np.array(max_i, dtype=np.intp)
@@ -532,4 +603,5 @@ def find_stem_cycles(
         noise_n=noise,
         threshold_n=threshold,
         min_distance_mm=min_mm,
+        beyond_t=beyond_t,
     )

@@ -15,12 +15,26 @@ from stemflex.config.bounds import ATTEMPT_KEY, FIT_KEY, LOAD_KEYS
 from stemflex.config.processing import PlotSettings
 from stemflex.solver.loads import StemLoads
 
-# the free-bar force of a plot (its zero) is the median of the last ZERO_WINDOW force samples of
-# the bar's stand before it first moves in the plot, those before the plot's start included (the
-# pipeline hands them over): a sample count anchored at the motion, so a start a few records later
-# (a real-time replay at any rate) reads the same samples; at least ZERO_MIN_SAMPLES, else None
-ZERO_WINDOW = 100
+# the free-bar force of a plot (its zero) is a robust mean (`robust_zero`) of the last ZERO_WINDOW
+# force samples of the bar's stand before it first moves in the plot, those before the plot's start
+# included (the pipeline hands them over): a sample count anchored at the motion, so a start a few
+# records later (a real-time replay at any rate) reads the same samples; at least ZERO_MIN_SAMPLES,
+# else None. 400 samples: at a wheat row's 0.02 N of noise the zero of 100 (a median) was 0.0025 N
+# off (1 % of a 0.25 N peak, as much as the rest of the reading); 400 lag a drift of 0.01 N/s by
+# 0.2-0.4 s (0.002-0.004 N) at 500-1000 samples/s.
+ZERO_WINDOW = 400
 ZERO_MIN_SAMPLES = 10
+ZERO_BAND = 4.0  # samples this many robust sigmas off the median are not the free bar's (a touch)
+
+
+def robust_zero(force_n: np.ndarray) -> float:
+    """The mean of the samples within ZERO_BAND robust sigmas (MAD) of their median, N: the mean's
+    standard error (sigma / sqrt(n)), not the median's (1.25 times that), and a touch of the bar
+    against a stem does not move it."""
+    median = float(np.median(force_n))
+    sigma = 1.482602218505602 * float(np.median(np.abs(force_n - median)))
+    kept = force_n[np.abs(force_n - median) <= ZERO_BAND * sigma]
+    return float(np.mean(kept)) if kept.size else median
 
 
 @dataclass(frozen=True)
@@ -254,8 +268,8 @@ class OpenPlot:
         return found
 
     def zero_offset_n(self) -> float | None:
-        """The force while the bar stood before its first motion in this plot (median of the stand's
-        last ZERO_WINDOW samples, N); None without such a stand (the plot started on the move)."""
+        """The force while the bar stood before its first motion in this plot (`robust_zero` of the
+        stand's last ZERO_WINDOW samples, N); None without such a stand (the plot started on the move)."""
         bft, bfv, bpt, bpv = self._before
         pft = np.frombuffer(self._force_t, dtype=float)
         pfv = np.frombuffer(self._force, dtype=float)
@@ -271,7 +285,7 @@ class OpenPlot:
         fv = np.concatenate((bfv[before], pfv))[-ZERO_WINDOW:]
         if fv.size < ZERO_MIN_SAMPLES:
             return None
-        return float(np.median(fv))
+        return robust_zero(fv)
 
     def finish(
         self, end_mono_ns: int, end_wall_ns: int, reason: str, until_t_s: float | None = None
