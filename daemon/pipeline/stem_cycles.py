@@ -40,17 +40,23 @@ each cycle between two slips on its own:
 - **Stems that take over at the same force**: in dense rows the next stem can take over at the
   force the slipped one let go of, so the trace only bends there. Between two slips found about k
   spacings apart, k - 1 more are placed by the row's spacing: each at the largest step-or-kink
-  score within 0.3 s of its place on the even subdivision (the stems' bases are s apart).
+  score within 0.3 s of its place on the even subdivision (the stems' bases are s apart); where t
+  is declared, no more than t less the slips found.
+- **Noise's slips**: with noise the long lines confirm each slip (its step there above
+  slip_noise_factor of its sigmas, asked with the noise weight), a slip releases a force above the
+  slips' threshold (not the noise of a bar standing before the row), and of more slips than a
+  declared t the t most significant are kept (the count is still flagged against t).
 - **Release force**: the quadratic fit of the flank over ``flank_fraction * s`` of travel before the
   slip (not before the cycle's start), read half a sample past the last sample before it (what
   the closed form models: Fx when the stem goes under the bar; the closed-form reader's value).
   Where the flank falls into the slip (a maximum well before it: deep bars), ever faster as the
   tip slides to the bar, over a fifth of that.
 - **Maximum**: a quadratic least-squares fit to the cap of the cycle's largest (5-sample mean)
-  sample: the samples next to it within 2 % of the largest force (or 4 noise levels) of it, at most
-  ``flank_fraction * s`` each side, never across a slip; at a cycle's end it is read up to half a
-  sample beyond (a maximum at the slip, as in the saw-tooth, then equals the release force). The
-  fit removes the upward bias of the largest noisy sample.
+  sample: the samples next to it within 2 % of the largest force (or 4 noise levels) of it, never
+  across a slip, at most ``flank_fraction * s`` each side on a clean trace and up to the whole
+  cycle with noise (`_cap_reach_mm`: a narrow cap of a noisy rounded maximum reads high); at a
+  cycle's end it is read up to half a sample beyond (a maximum at the slip, as in the saw-tooth,
+  then equals the release force, which floors it, with noise only beyond its own scatter).
 - **Large falls spread over several samples** (a load cell's filter smears a drop into a steep
   flank): the closed-form reader's stems (a fall of 15 % within half a spacing) that no slip found
   here is near are added where that fall is steep, within w samples (the smooth decline after a
