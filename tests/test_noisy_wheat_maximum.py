@@ -12,7 +12,11 @@ noise level's worth (+4 % here; +2.3 % median, up to +18 %, over the 200 recorde
 wheat field, docs/field.md). Through the live daemon (the SOCEM emulator on a pty into `stemflex
 run`, masses and friction declared at the plot start, exact mode) two noise draws of the row read
 their first maximum within 2 % of the reference's and EI within 2 % of the drawn EI (the issue's
-target with masses and friction declared).
+target with masses and friction declared). The row's later slips are steps of 0.06-0.07 N, about
+2.5 times the reader's threshold at this noise: some are found, some not, and a plot short of them
+is flagged slips_hidden (exact mode's steps say which the noise hides), not too_few_peaks; the same
+trace started as 6 stems is flagged (at this noise the count cannot be checked: slips_hidden asks
+for t to be checked; a wrong t reads EI 42 % low).
 """
 
 from __future__ import annotations
@@ -98,8 +102,13 @@ def test_the_live_daemon_reads_a_noisy_wheat_row_within_two_percent(
     trace, truth = wheat_row
     settings = "[plots]\nidle_end_s = 0\n[solver]\nmodel = \"hifi\"\nestimator = \"peaks\"\n"
     plots = [TracePlot(f"N{k}", trace, {**ROW, **LOADS}) for k in (1, 2, 3)]
-    session = play(tmp_path, plots, settings, noise_n=NOISE_N, seed=11)
+    typo = TracePlot("T6", trace, {**ROW, **LOADS, "beams": 6})  # 6 typed for the row's 3 stems
+    session = play(tmp_path, [*plots, typo], settings, noise_n=NOISE_N, seed=11)
     read = [session.rows[p.plot_id] for p in plots]
+    # a stem count typed wrong is not passed as a good plot: at this noise the count cannot be
+    # checked against the trace, and the flag says so (slips_hidden: check t), or the count differs
+    wrong = set(session.rows["T6"]["flags"].split(";"))
+    assert wrong & {"slips_hidden", "peak_count_mismatch", "too_few_peaks", "peak_pattern_mismatch"}, wrong
     plain = [r for r in read if "peak_pattern_mismatch" not in r["flags"].split(";")]
     assert len(plain) >= 2, read
     for row in plain:

@@ -20,6 +20,9 @@ from stemflex.solver.loads import StemLoads
 # the plot's own flags (the solver's names are added as they come: deflection_over_50deg, ...)
 TOO_FEW_PEAKS = "too_few_peaks"
 PEAK_COUNT_MISMATCH = "peak_count_mismatch"  # t given and a different number of peaks found
+# t given, fewer peaks found, as many as exact mode's steps at the slips let the reader see: the
+# missing ones are below the noise (the count is not checked against t)
+SLIPS_HIDDEN = "slips_hidden"
 PEAK_PATTERN_MISMATCH = "peak_pattern_mismatch"  # not m equal peaks then decreasing
 PEAK_SPREAD_HIGH = "peak_spread_high"
 SPACING_MISMATCH = "spacing_mismatch"
@@ -50,6 +53,7 @@ FRICTION_UNRESOLVED = "friction_unresolved"
 PLOT_FLAGS = (
     TOO_FEW_PEAKS,
     PEAK_COUNT_MISMATCH,
+    SLIPS_HIDDEN,
     PEAK_PATTERN_MISMATCH,
     PEAK_SPREAD_HIGH,
     SPACING_MISMATCH,

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from stemflex.config.processing import ProcessingSettings
+from stemflex.daemon.pipeline.hidden_slips import hidden_count, row_curve
 from stemflex.daemon.pipeline.peaks import find_stem_peaks
 from stemflex.daemon.pipeline.plot_record import (
     DROPOUT,
@@ -35,6 +36,7 @@ from stemflex.daemon.pipeline.plot_record import (
     PLOT_TOO_LONG,
     REJECTED_RECORDS,
     SENSOR_SATURATION,
+    SLIPS_HIDDEN,
     SOLVER_ERROR,
     SPACING_MISMATCH,
     TARE_IN_PLOT,
@@ -80,6 +82,7 @@ __all__ = [  # the record's names stay importable from here, where they always w
     "PLOT_TOO_LONG",
     "REJECTED_RECORDS",
     "SENSOR_SATURATION",
+    "SLIPS_HIDDEN",
     "SOLVER_ERROR",
     "SPACING_MISMATCH",
     "TARE_IN_PLOT",
@@ -224,16 +227,16 @@ def expected_pattern(
 def _visible_maxima(settings: ProcessingSettings, plot: FinishedPlot, stems: int) -> np.ndarray | None:
     """Exact mode's stems' maxima relative to the first, from the table's whole-row curve (weightless:
     heads and friction move them by a few hundredths, inside the pattern's tolerance); None outside."""
-    from stemflex.solver.trace_fit import cycle_maxima, hifi_unit_curve
+    from stemflex.solver.trace_fit import cycle_maxima
 
-    g = plot.geometry
-    length = g.length_mm
-    curve = hifi_unit_curve(g.height_mm * settings.solver.height_factor / length, g.spacing_mm / length,
-                            stems, settings.plots.bar_radius_mm / length)  # fmt: skip
-    if isinstance(curve, str):
+    curve = row_curve(settings, plot, stems)
+    if curve is None:
         return None
     peaks = cycle_maxima(curve)
     return peaks / peaks[0] if np.all(np.isfinite(peaks)) and peaks[0] > 0 else None
+
+
+PATTERN_NOISE = 3.0  # a stem's value read within this many noise levels (a short cycle's cap fit)
 
 
 def _fits_pattern(
@@ -243,14 +246,20 @@ def _fits_pattern(
     mean: float,
     stems: int,
     model: str | None = None,
+    noise_n: float = 0.0,
 ) -> bool:
-    """Each found peak within pattern_tolerance (relative to the mean) of the model's pattern."""
+    """Each found peak within pattern_tolerance (relative to the mean) of the model's pattern, and
+    within PATTERN_NOISE noise levels of it beyond that: at a wheat row's 0.02 N (8 % of its first
+    peak) the later stems' maxima, 0.07-0.15 N, scatter by more than the tolerance, and good rows read
+    as doubtful (34 of 100 recorded plots)."""
     if peaks_n.size < 2 or not mean > 0:
         return True
     expected = expected_pattern(settings, plot, stems, model)[: peaks_n.size]
     if not np.all(np.isfinite(expected)):
         return True  # the solver flags what it cannot solve
-    return bool(np.all(np.abs(peaks_n / mean - expected) <= settings.quality.pattern_tolerance))
+    noise = noise_n if np.isfinite(noise_n) else 0.0
+    allowed = settings.quality.pattern_tolerance + PATTERN_NOISE * noise / mean
+    return bool(np.all(np.abs(peaks_n / mean - expected) <= allowed))
 
 
 def read_stems(x_mm: np.ndarray, plot: FinishedPlot, settings: ProcessingSettings) -> StemCycles:
@@ -372,8 +381,9 @@ def compute_plot_result(plot: FinishedPlot, settings: ProcessingSettings) -> Plo
     if choice.geometry_only.error[0]:
         return _solver_failed(result, choice.geometry_only)
     u_row = int(choice.geometry_only.u[0])
-    _flag_count(result, plot, len(peaks) + peaks.beyond_t, u_row, settings)
     first = _first_m(result, plot, peaks, x, u_row, settings)
+    hidden = 0 if first is None else _hidden_slips(result, plot, peaks, first, settings)
+    _flag_count(result, plot, len(peaks) + peaks.beyond_t, u_row, settings, hidden)
     if first is None:
         return result
     _flag_stems(result, plot, peaks, first, choice.model, settings)
@@ -439,12 +449,35 @@ def _choose_model(result: PlotResult, plot: FinishedPlot, settings: ProcessingSe
     return choice
 
 
+def _hidden_slips(
+    result: PlotResult, plot: FinishedPlot, peaks: StemCycles, first: _FirstM, settings: ProcessingSettings
+) -> int:
+    """How many of the declared t stems' slips exact mode says the reader cannot see (`hidden_slips`);
+    0 where that is not known: t not given, as many found, not exact mode's maxima, outside its table."""
+    stems = plot.geometry.stems
+    if stems is None or len(peaks) >= stems or result.quantity != "max" or result.model != "hifi":
+        return 0
+    if settings.peaks.reader != "cycles" or not first.mean > 0:
+        return 0
+    curve = row_curve(settings, plot, stems)
+    return 0 if curve is None else hidden_count(curve, first.mean, peaks.threshold_n)
+
+
 def _flag_count(
-    result: PlotResult, plot: FinishedPlot, found: int, u_row: int, settings: ProcessingSettings
+    result: PlotResult,
+    plot: FinishedPlot,
+    found: int,
+    u_row: int,
+    settings: ProcessingSettings,
+    hidden: int = 0,
 ) -> None:
     """Flag too few stems found (fewer than quality.min_peaks or than the u a row needs) or, t given,
-    a count other than t."""
+    a count other than t; where t is given and the stems not found are those whose slips exact mode
+    puts below the reader's threshold (``hidden``), slips_hidden instead (docs/processing.md)."""
     stems_given = plot.geometry.stems
+    if stems_given is not None and hidden > 0 and stems_given - hidden <= found < stems_given:
+        result.flag(SLIPS_HIDDEN)
+        return
     stems = stems_given if stems_given is not None else found
     if (
         found < settings.quality.min_peaks
@@ -506,7 +539,7 @@ def _flag_stems(
         result.spread = float(np.std(values[:used], ddof=1) / mean) if mean > 0 else math.inf
         if result.spread > q.peak_spread_max:
             result.flag(PEAK_SPREAD_HIGH)
-    if used and not _fits_pattern(settings, plot, values[:stems], mean, stems, model):
+    if used and not _fits_pattern(settings, plot, values[:stems], mean, stems, model, peaks.noise_n):
         result.flag(PEAK_PATTERN_MISMATCH)
     if len(peaks) >= 2:  # the slips are s apart; a maximum before its slip (a head's) is not
         steps = np.diff(peaks.release_x_mm)
