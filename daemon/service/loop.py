@@ -204,7 +204,7 @@ class Service:
         if self._start_screens is not None:
             self.screens = self._start_screens(self)
         self.state = "running"
-        self._last_record_mono = time.monotonic()
+        self._last_record_mono = self.stats.ready_mono = time.monotonic()  # both stale clocks start here
         path = self.writer.current_path
         waiting = self.reopening()
         note = f"; waiting for {', '.join(waiting)}" if waiting else ""
@@ -425,8 +425,11 @@ class Service:
             src.name: str(getattr(src, "port", None) or getattr(src, "channel", None) or "")
             for src in (self._given_sources or self.settings.sources)
         }
-        return device_check(time.monotonic(), sources, self.settings.service.stale_after_s,
-                            self.stats.started_mono, where)  # fmt: skip
+        # a device that has sent nothing is stale from READY, as the watchdog's verdict counts it (not
+        # from the service's start: its devices' opening would make the status line say UNHEALTHY
+        # while the watchdog still pings)
+        since = self.stats.ready_mono if self.stats.ready_mono is not None else self.stats.started_mono
+        return device_check(time.monotonic(), sources, self.settings.service.stale_after_s, since, where)
 
     # -- status -------------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:

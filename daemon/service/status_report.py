@@ -29,6 +29,7 @@ class LoopStats:
     healthy: bool = True
     health_reason: str = ""
     last_watchdog_mono: float = 0.0  # 0: no ping yet
+    ready_mono: float | None = None  # when the service said READY: a silent device is stale from there
 
 
 def service_status(service: Service) -> dict[str, Any]:
