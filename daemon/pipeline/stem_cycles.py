@@ -67,7 +67,7 @@ each cycle between two slips on its own:
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from stemflex.config.processing import PeakSettings
@@ -532,6 +532,61 @@ def _slips_at_scale(
     return _Slips(release, gain, threshold, stats)
 
 
+def _slips_both_scales(
+    fx: np.ndarray,
+    x: np.ndarray,
+    x_pair: np.ndarray,
+    w: int,
+    spacing_mm: float,
+    noise: float,
+    largest: float,
+    min_mm: float,
+    settings: PeakSettings,
+    noisy: float,
+) -> _Slips:
+    """The slips of two scales: the clean trace's lines, which keep a fold's or a dense row's short
+    features apart, and the lines grown with the noise (w), which average it (the same one on a clean
+    trace). Of a slip both find, the one a jump explains better (the long lines of a rounded maximum
+    step with its curvature, next to the slip). Threshold and statistics: the longest scale's."""
+    scales = sorted({min(step_samples(x, spacing_mm), w), w})
+    found = [_slips_at_scale(fx, x_pair, v, noise, largest, min_mm, settings, noisy) for v in scales]
+    if len(found) == 1:
+        return found[0]
+    release = np.concatenate([f.release for f in found])
+    gain = np.concatenate([f.gain for f in found])
+    kept = thin_by_travel(np.arange(release.size), x_pair[release], gain, min_mm)
+    order = np.argsort(release[kept], kind="stable")
+    return replace(found[-1], release=release[kept][order], gain=gain[kept][order])
+
+
+def _cycle_values(
+    fx: np.ndarray,
+    top_mm: np.ndarray,
+    release: np.ndarray,
+    window_mm: float,
+    drop_n: float,
+    noisy: float,
+    noise: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per cycle (each ends at a release sample): its release force, the index of its largest
+    smoothed sample and its maximum (N), each cycle read on its own (never across a slip)."""
+    rel_fx, max_i, max_fx = [], [], []
+    start = 0
+    for j in release.tolist():
+        release_n = flank_value(fx, top_mm, j, window_mm, start=start)
+        i, value = _cycle_max(fx, top_mm, start, j, window_mm, drop_n, noisy)
+        if release_n < value - drop_n:  # falling into the slip, ever faster: a shorter flank
+            short = FALLING_FLANK * window_mm
+            release_n = flank_value(fx, top_mm, j, short, start=start, min_samples=FALLING_SAMPLES)
+        rel_fx.append(release_n)
+        max_i.append(i)
+        # the release is a floor of the maximum (a saw-tooth's is at its slip); with noise only beyond
+        # its own scatter (a short flank read at its end), or the larger of two noisy reads is kept
+        max_fx.append(max(value, release_n - noisy * RELEASE_SCATTER * noise))
+        start = j + 1
+    return np.array(rel_fx, dtype=float), np.array(max_i, dtype=np.intp), np.array(max_fx, dtype=float)
+
+
 def find_stem_cycles(
     x_mm: np.ndarray,
     fx_n: np.ndarray,
@@ -552,17 +607,9 @@ def find_stem_cycles(
     top_mm = np.maximum.accumulate(x)
     largest = float(np.max(fx))
     x_pair = 0.5 * (x[:-1] + x[1:])  # the travel itself: after an encoder reset stems are still apart
-    # two scales: the clean trace's lines, which keep a fold's or a dense row's short features apart,
-    # and the lines grown with the noise, which average it; the same one on a clean trace
-    scales = sorted({min(step_samples(x, spacing_mm), w), w})
-    found = [_slips_at_scale(fx, x_pair, v, noise, largest, min_mm, settings, noisy) for v in scales]
-    release = found[0].release
-    if len(found) > 1:  # a slip both find: where a jump explains the samples better (the long lines
-        # of a rounded maximum step with its curvature, next to the slip)
-        release = np.concatenate([f.release for f in found])
-        gain = np.concatenate([f.gain for f in found])
-        release = np.sort(release[thin_by_travel(np.arange(release.size), x_pair[release], gain, min_mm)])
-    threshold, stats = found[-1].threshold_n, found[-1].stats  # the longest scale: w
+    found = _slips_both_scales(fx, x, x_pair, w, spacing_mm, noise, largest, min_mm, settings, noisy)
+    release = found.release
+    threshold, stats = found.threshold_n, found.stats  # the longest scale: w
     step = stats.step
     step_sigma = _step_sigma(noise, w)
     with np.errstate(divide="ignore", invalid="ignore"):  # a noiseless trace: any step is a slip
@@ -579,33 +626,18 @@ def find_stem_cycles(
     release = _fill_gaps(release, x_pair, score, spacing_mm, None if stems is None else stems - release.size)
     release = np.unique(release)  # two slips on one pair cannot be
     drop_n = max(CAP_FRACTION * largest, CAP_NOISE * noise)
-    rel_fx, max_i, max_fx, steps = [], [], [], []
-    start = 0
-    for j in release:
-        j = int(j)
-        release_n = flank_value(fx, top_mm, j, window_mm, start=start)
-        i, value = _cycle_max(fx, top_mm, start, j, window_mm, drop_n, noisy)
-        if release_n < value - drop_n:  # falling into the slip, ever faster: a shorter flank
-            short = FALLING_FLANK * window_mm
-            release_n = flank_value(fx, top_mm, j, short, start=start, min_samples=FALLING_SAMPLES)
-        rel_fx.append(release_n)
-        max_i.append(i)
-        # the release is a floor of the maximum (a saw-tooth's is at its slip); with noise only beyond
-        # its own scatter (a short flank read at its end), or the larger of two noisy reads is kept
-        max_fx.append(max(value, rel_fx[-1] - noisy * RELEASE_SCATTER * noise))
-        steps.append(float(step[j]))
-        start = j + 1
-    mi = np.array(max_i, dtype=np.intp)
+    rel_fx, max_i, max_fx = _cycle_values(fx, top_mm, release, window_mm, drop_n, noisy, noise)
+    mi = max_i
     return StemCycles(
         release_index=release,
         release_x_mm=x[release],
         release_t_s=t[release],
-        release_fx_n=np.array(rel_fx, dtype=float),
+        release_fx_n=rel_fx,
         max_index=mi,
         max_x_mm=x[mi],
         max_t_s=t[mi],
-        max_fx_n=np.array(max_fx, dtype=float),
-        step_n=np.array(steps, dtype=float),
+        max_fx_n=max_fx,
+        step_n=step[release].astype(float),
         noise_n=noise,
         threshold_n=threshold,
         min_distance_mm=min_mm,
