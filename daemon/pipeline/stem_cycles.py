@@ -532,24 +532,12 @@ def _slips_at_scale(
     return _Slips(release, gain, threshold, stats)
 
 
-def _slips_both_scales(
-    fx: np.ndarray,
-    x: np.ndarray,
-    x_pair: np.ndarray,
-    w: int,
-    spacing_mm: float,
-    noise: float,
-    largest: float,
-    min_mm: float,
-    settings: PeakSettings,
-    noisy: float,
-) -> _Slips:
-    """The slips of two scales: the clean trace's lines, which keep a fold's or a dense row's short
-    features apart, and the lines grown with the noise (w), which average it (the same one on a clean
-    trace). Of a slip both find, the one a jump explains better (the long lines of a rounded maximum
-    step with its curvature, next to the slip). Threshold and statistics: the longest scale's."""
-    scales = sorted({min(step_samples(x, spacing_mm), w), w})
-    found = [_slips_at_scale(fx, x_pair, v, noise, largest, min_mm, settings, noisy) for v in scales]
+def _slips_both_scales(found: list[_Slips], x_pair: np.ndarray, min_mm: float) -> _Slips:
+    """The slips of the two scales (``found``, shortest first): the clean trace's lines, which keep a
+    fold's or a dense row's short features apart, and the lines grown with the noise, which average
+    it (one scale on a clean trace). Of a slip both find, the one a jump explains better (the long
+    lines of a rounded maximum step with its curvature, next to the slip). Threshold and
+    statistics: the longest scale's."""
     if len(found) == 1:
         return found[0]
     release = np.concatenate([f.release for f in found])
@@ -607,7 +595,9 @@ def find_stem_cycles(
     top_mm = np.maximum.accumulate(x)
     largest = float(np.max(fx))
     x_pair = 0.5 * (x[:-1] + x[1:])  # the travel itself: after an encoder reset stems are still apart
-    found = _slips_both_scales(fx, x, x_pair, w, spacing_mm, noise, largest, min_mm, settings, noisy)
+    scales = sorted({min(step_samples(x, spacing_mm), w), w})
+    each = [_slips_at_scale(fx, x_pair, v, noise, largest, min_mm, settings, noisy) for v in scales]
+    found = _slips_both_scales(each, x_pair, min_mm)
     release = found.release
     threshold, stats = found.threshold_n, found.stats  # the longest scale: w
     step = stats.step
