@@ -13,6 +13,8 @@ expected to find. Units: N.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from stemflex.config.processing import ProcessingSettings
 from stemflex.daemon.pipeline.tracker import FinishedPlot
@@ -23,13 +25,20 @@ HIDDEN_FACTOR = 2.0  # a slip's step below this many thresholds: not expected to
 
 def row_curve(settings: ProcessingSettings, plot: FinishedPlot, stems: int) -> UnitCurve | None:
     """Exact mode's whole-row curve of the plot's geometry with ``stems`` stems (Fx l^2 / EI against
-    travel / l); None outside its table."""
-    from stemflex.solver.trace_fit import hifi_unit_curve
-
+    travel / l); None outside its table. A plot end reads it twice (the expected pattern, the hidden
+    slips): built once per geometry."""
     g = plot.geometry
     length = g.length_mm
-    curve = hifi_unit_curve(g.height_mm * settings.solver.height_factor / length, g.spacing_mm / length,
-                            stems, settings.plots.bar_radius_mm / length)  # fmt: skip
+    return _curve(g.height_mm * settings.solver.height_factor / length, g.spacing_mm / length, stems,
+                  settings.plots.bar_radius_mm / length)  # fmt: skip
+
+
+@functools.lru_cache(maxsize=64)
+def _curve(h: float, s: float, stems: int, r: float) -> UnitCurve | None:
+    """`hifi_unit_curve` kept per geometry (only read: its arrays are never written)."""
+    from stemflex.solver.trace_fit import hifi_unit_curve
+
+    curve = hifi_unit_curve(h, s, stems, r)
     return None if isinstance(curve, str) else curve
 
 
