@@ -10,7 +10,7 @@ const FLAGS = {
   "too_few_peaks": {"text": "fewer stem peaks than the model needs", "again": true},
   "peak_count_mismatch": {"text": "not as many peaks as stems declared", "again": true},
   "slips_hidden": {"text": "the load cell's noise hides the later stems' slips (the model's steps there are below it): EI needs only the first stems, the stem count is not checked",
-    "advice": "check the declared stem count t; measuring again gives the same (a quieter load cell or a slower bar shows the slips)"},
+    "advice": "check the declared stem count t: the trace cannot, its later slips are below the noise (a quieter load cell or a slower bar shows them)"},
   "peak_pattern_mismatch": {"text": "the peaks are not m equal ones, then decreasing", "again": true},
   "peak_spread_high": {"text": "the m peaks used differ a lot from each other", "again": true},
   "spacing_mismatch": {"text": "the stem spacing from the peaks differs from the one declared", "again": true},
