@@ -15,6 +15,13 @@ trace from its start to the first slip the reader found: travel offset (the cont
 force scale by linear least squares, the travel scale tied to the slip. The sum of squared residuals
 against mu is a parabola near its minimum: its vertex is mu, its curvature with the residual's
 variance the standard error. Units: mm, N, N*mm^2.
+
+A bar that also measures its vertical force (a two-axis load cell; the cart of today has one axis)
+gives a second channel: the force on the bar is normal to the stem turned by the friction angle,
+Fy / Fx = tan(theta - atan mu) at the stem's tilt theta, so Fy tells mu nearly apart from the stem's
+length, which moves Fx's shape and the slip the same way as mu (docs/hifi.md, "The vertical force").
+Given ``fy_n``, the cycles' Fy is fitted with the same force scale beside Fx, each channel weighted
+by its bins' own noise.
 """
 
 from __future__ import annotations
@@ -66,12 +73,28 @@ class DeclaredRow:
 
 @dataclass(frozen=True)
 class Cycle:
-    """The first stem's cycle, dimensionless: Fx l^2 / EI against y = travel / l from the contact,
-    up to the slip at y_slip."""
+    """The first stem's cycle, dimensionless: Fx l^2 / EI (f) and the stems' vertical force on the
+    bar Fy l^2 / EI (g, + up) against y = travel / l from the contact, up to the slip at y_slip."""
 
     y: Array
     f: Array
     y_slip: float
+    g: Array
+
+
+@dataclass(frozen=True)
+class _Bins:
+    """The trace binned in travel (mm) up to the first slip: Fx (N) and, where measured, Fy (N) with
+    its weight against Fx (the ratio of the channels' noise variances)."""
+
+    x: Array
+    f: Array
+    g: Array | None = None
+    g_weight: float = 1.0
+
+    @property
+    def values(self) -> int:
+        return self.x.size * (1 if self.g is None else 2)
 
 
 @dataclass(frozen=True)
@@ -119,9 +142,10 @@ def _cycle(h: float, s: float, t: int, w: float, q: float, mu: float, rest: floa
                  head=w, stem_weight=q_per, bar_friction=mu)  # fmt: skip
     y = np.asarray(tr.xb, dtype=float)
     f = np.asarray(tr.fx, dtype=float)
+    g = np.asarray(tr.fy, dtype=float)
     y_slip = float(tr.slip_xb[0])
     keep = y <= y_slip
-    return Cycle(y[keep], f[keep], y_slip)
+    return Cycle(y[keep], f[keep], y_slip, g[keep])
 
 
 def first_cycle(h: float, s: float, t: int, w: float, q: float, mu: float, rest: float = 1.0) -> Cycle:
@@ -147,29 +171,37 @@ def _bins(x: Array, f: Array, width: float) -> tuple[Array, Array]:
     return np.bincount(idx, weights=x)[has] / cnt[has], np.bincount(idx, weights=f)[has] / cnt[has]
 
 
-def _sse(cycle: Cycle, xb: Array, fb: Array, x_slip: float, x0: float) -> tuple[float, float]:
-    """(force scale, SSE) of the cycle with its contact at x0 and its slip at x_slip."""
+def _sse(cycle: Cycle, b: _Bins, x_slip: float, x0: float) -> tuple[float, float]:
+    """(force scale, SSE) of the cycle with its contact at x0 and its slip at x_slip; with Fy, both
+    channels share the scale (EI) and Fy's squares count g_weight times."""
     span = x_slip - x0
     if not span > 0:
         return 0.0, math.inf
-    y = (xb - x0) / span * cycle.y_slip
+    y = (b.x - x0) / span * cycle.y_slip
     m = np.interp(y, cycle.y, cycle.f, left=0.0, right=float(cycle.f[-1]))
-    mm = float(m @ m)
+    mm, mf = float(m @ m), float(m @ b.f)
+    n = None
+    if b.g is not None:
+        n = np.interp(y, cycle.y, cycle.g, left=0.0, right=float(cycle.g[-1]))
+        mm, mf = mm + b.g_weight * float(n @ n), mf + b.g_weight * float(n @ b.g)
     if mm <= 0:
         return 0.0, math.inf
-    a = float(m @ fb) / mm
-    return a, float(np.sum((fb - a * m) ** 2))
+    a = mf / mm
+    sse = float(np.sum((b.f - a * m) ** 2))
+    if n is not None and b.g is not None:
+        sse += b.g_weight * float(np.sum((b.g - a * n) ** 2))
+    return a, sse
 
 
-def _fit_one(cycle: Cycle, xb: Array, fb: Array, x_slip: float, x_rise: float) -> tuple[float, float]:
+def _fit_one(cycle: Cycle, b: _Bins, x_slip: float, x_rise: float) -> tuple[float, float]:
     """(SSE, contact x) at the best contact, searched around the trace's rise."""
     span = x_slip - x_rise
     lo, hi = x_rise - CONTACT_WINDOW * span, x_rise + 0.5 * CONTACT_WINDOW * span
     grid = np.linspace(lo, hi, 41)
-    sse = np.array([_sse(cycle, xb, fb, x_slip, g)[1] for g in grid])
+    sse = np.array([_sse(cycle, b, x_slip, g)[1] for g in grid])
     i = int(np.argmin(sse))
-    a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
-    res = minimize_scalar(lambda g: _sse(cycle, xb, fb, x_slip, g)[1], bounds=(a, b), method="bounded",
+    a, c = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    res = minimize_scalar(lambda g: _sse(cycle, b, x_slip, g)[1], bounds=(a, c), method="bounded",
                           options={"xatol": 1e-5 * span})  # fmt: skip
     if res.fun <= sse[i]:
         return float(res.fun), float(res.x)
@@ -190,6 +222,33 @@ def _vertex(grid: Array, sse: Array, sigma2: float) -> tuple[float, float, bool]
     return mu, math.sqrt(sigma2 / c2), edge and abs(mu - grid[i]) < 1e-12
 
 
+def _binned(x_mm: ArrayLike, fx_n: ArrayLike, fy_n: ArrayLike | None, slip_x_mm: float,
+            width_mm: float) -> _Bins | str:  # fmt: skip
+    """The trace's bins of ``width_mm`` up to the first slip (the last one left out: the reader's
+    slip may sit a sample off), or why there are too few. A sample counts where every channel given
+    is finite; Fy's weight is the ratio of the channels' noise variances."""
+    x = np.asarray(x_mm, dtype=float)
+    f = np.asarray(fx_n, dtype=float)
+    fy = None if fy_n is None else np.asarray(fy_n, dtype=float)
+    if fy is not None and fy.shape != f.shape:
+        return f"fy_n needs one value per sample of fx_n ({fy.shape} against {f.shape})"
+    ok = np.isfinite(x) & np.isfinite(f) & (x <= slip_x_mm)
+    if fy is not None:
+        ok &= np.isfinite(fy)
+    if not (math.isfinite(slip_x_mm) and ok.sum() >= MIN_BINS):
+        return "too few samples before the first slip"
+    xb, fb = _bins(x[ok], f[ok], width_mm)
+    gb = None if fy is None else _bins(x[ok], fy[ok], width_mm)[1][:-1]
+    xb, fb = xb[:-1], fb[:-1]
+    if xb.size < MIN_BINS:
+        return f"{xb.size} bins of travel before the first slip (at least {MIN_BINS})"
+    weight = 1.0
+    if gb is not None:
+        nf, ng = _bin_noise(fb), _bin_noise(gb)
+        weight = (nf / ng) ** 2 if nf > 0 and ng > 0 else 1.0
+    return _Bins(xb, fb, gb, weight)
+
+
 def fit_friction(
     x_mm: ArrayLike,
     fx_n: ArrayLike,
@@ -201,6 +260,7 @@ def fit_friction(
     grid: tuple[float, ...] = MU_GRID,
     fit_length: bool = True,
     ahead_at_mean: bool = True,
+    fy_n: ArrayLike | None = None,
 ) -> FrictionFit:
     """mu of the bar on the stems from the trace (x: travel, mm; Fx: N) up to its first slip
     (``slip_x_mm``, the reader's), for the declared ``row`` carrying
@@ -208,27 +268,23 @@ def fit_friction(
     relative to EI). fit_length: the front stem's own length from its travel to the slip (else the
     declared mean). The stems ahead: at the rest of the declared mean
     (t l - l_front) / (t - 1); ahead_at_mean=False: at the front stem's length (an even row).
-    A best fit whose residual is far above the bins' noise is an error (not the first stem's slip or
-    not the declared row). Never raises for bad data: the result carries an error text."""
+    fy_n: the stems' vertical force on the bar (N, + up) at the same samples, where the bar measures
+    it, fitted beside Fx. A best fit whose residual is far above the bins' noise is an error (not
+    the first stem's slip or not the declared row). Never raises for bad data: the result carries an
+    error text."""
     nan = float("nan")
     g = np.asarray(grid, dtype=float)
 
     def failed(why: str, bins: int = 0) -> FrictionFit:
         return FrictionFit(nan, nan, (), tuple(g), bins, False, why)
 
-    x = np.asarray(x_mm, dtype=float)
-    f = np.asarray(fx_n, dtype=float)
     length_mm = row.length_mm
-    ok = np.isfinite(x) & np.isfinite(f) & (x <= slip_x_mm)
-    if not (math.isfinite(slip_x_mm) and ok.sum() >= MIN_BINS):
-        return failed("too few samples before the first slip")
     if not (ei_guess_n_mm2 > 0 and math.isfinite(ei_guess_n_mm2)):
         return failed(f"the EI guess must be finite and > 0, got {ei_guess_n_mm2!r}")
-    xb, fb = _bins(x[ok], f[ok], BIN_FRACTION * length_mm)
-    # the last bin before the slip is left out: the reader's slip may sit a sample off
-    xb, fb = xb[:-1], fb[:-1]
-    if xb.size < MIN_BINS:
-        return failed(f"{xb.size} bins of travel before the first slip (at least {MIN_BINS})", xb.size)
+    b = _binned(x_mm, fx_n, fy_n, slip_x_mm, BIN_FRACTION * length_mm)
+    if isinstance(b, str):
+        return failed(b)
+    xb, fb = b.x, b.f
     top = float(np.max(fb))
     if not top > 0:
         return failed("no force before the first slip", xb.size)
@@ -252,7 +308,7 @@ def fit_friction(
         # the trace's rise (10 % of its top) less the cycle's own travel to 10 %, stretched to the slip
         frac = y_rise / cyc.y_slip
         x_rise = (x_rise_trace - frac * slip_x_mm) / (1.0 - frac) if frac < 1 else float(xb[0])
-        return _fit_one(cyc, xb, fb, slip_x_mm, x_rise)
+        return _fit_one(cyc, b, slip_x_mm, x_rise)
 
     length = _front_length(cycle_at, fit_at, length_mm, slip_x_mm) if fit_length else length_mm
     if abs(length / length_mm - 1.0) >= LENGTH_BOUND - 1e-9:
@@ -262,8 +318,8 @@ def fit_friction(
                f"{length / length_mm:.2f} x the declared length: not the first stem's slip")  # fmt: skip
         return failed(why, xb.size)
     sse = np.array([fit_at(cycle_at(length, float(mu)))[0] for mu in g])
-    sigma2 = float(np.min(sse)) / max(xb.size - 3, 1)
-    rms, noise = math.sqrt(float(np.min(sse)) / xb.size), _bin_noise(fb)
+    sigma2 = float(np.min(sse)) / max(b.values - 3, 1)
+    rms, noise = math.sqrt(float(np.min(sse)) / b.values), _bin_noise(fb)
     if rms > MISFIT_FACTOR * max(noise, MISFIT_FLOOR * top):
         # the cycle explains the trace no better than this: the reader's first slip is not the
         # first stem's, or the row is not one the declared geometry makes
@@ -348,19 +404,21 @@ def estimate(
     loads: StemLoads,
     ei_at: Callable[[float], float],
     se_max: float = UNRESOLVED_SE,
+    fy_n: ArrayLike | None = None,
 ) -> FrictionEstimate:
     """(EI, mu) of one plot of the declared ``row``: EI at the declared (fallback) friction,
     ``bar_friction`` of ``loads``, first (``ei_at(mu)``: EI from the plot's peaks in exact mode with
     the plot's masses and friction mu, e.g. `loads_exact` through `exact_table.solve`), mu fitted to
     the first cycle at that EI, then EI at the fitted mu (rounded to MU_ROUND) where the fit resolves
-    it (standard error <= se_max, the minimum inside the grid), else the fallback's EI."""
+    it (standard error <= se_max, the minimum inside the grid), else the fallback's EI. fy_n: the
+    bar's vertical force at the same samples, where measured (`fit_friction`)."""
     fallback = loads.bar_friction
     ei0 = ei_at(fallback)
     if not (math.isfinite(ei0) and ei0 > 0):
         nan = float("nan")
         fit = FrictionFit(nan, nan, (), MU_GRID, 0, False, "no EI at the declared friction")
         return FrictionEstimate(ei0, fallback, False, fit, fit.error)
-    fit = fit_friction(x_mm, fx_n, row, slip_x_mm=slip_x_mm, ei_guess_n_mm2=ei0, loads=loads)
+    fit = fit_friction(x_mm, fx_n, row, slip_x_mm=slip_x_mm, ei_guess_n_mm2=ei0, loads=loads, fy_n=fy_n)
     if fit.error:
         why = fit.error
     elif fit.edge:

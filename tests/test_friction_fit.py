@@ -31,6 +31,10 @@ from stemflex.solver.loads import StemLoads
 L_MM, H_MM, S_MM, EI = 800.0, 640.0, 30.0, 40_000.0
 HEAD_G, STEM_G = 2.5, 1.0
 MU_TOL, EI_TOL = 0.03, 0.025
+# with the bar's vertical force: the mesh 8 -> 16 segments turns the force on the bar by at most
+# 0.17 deg over a cycle (a lone wheat stem, mu 0.1 and 0.25), 0.003 in mu (d atan(mu) / d mu ~ 1);
+# the fit's standard error at 1 % noise is about 0.002: 0.003 + 3 x 0.002 ~ 0.01
+MU_TOL_VERTICAL = 0.01
 LONE_ROW = DeclaredRow(L_MM, H_MM, S_MM, 1)  # the declared row of the lone stem's trace
 
 
@@ -97,23 +101,27 @@ def test_too_short_a_trace_is_an_error_not_a_fit() -> None:
 
 
 def _uneven_first_cycle(
-    lengths_mm: tuple[float, ...], mu: float, noise: float = 0.01
+    lengths_mm: tuple[float, ...], mu: float, noise: float = 0.01, ei: tuple[float, ...] | None = None
 ) -> tuple[np.ndarray, ...]:
     """The reference's first cycle (16 segments) of an even row of stems of these lengths (the front one
-    first), from 20 mm before it, every 0.5 mm, noisy: (x mm, Fx N, first slip x mm)."""
+    first; EI relative to the front stem's, default all equal), from 20 mm before it, every 0.5 mm,
+    noisy: (x mm, Fx N, first slip x mm, the stems' vertical force on the bar Fy N, noisy alike)."""
     from stemflex.solver.hifi_row import UnevenRow, run_row
     from stemflex.solver.hifi_row.simulate import stem_weights_hat
 
     length = np.asarray(lengths_mm)
     l0, t = float(length[0]), length.size
-    row = UnevenRow(np.arange(t) * S_MM / l0, length / l0, np.ones(t))
+    row = UnevenRow(np.arange(t) * S_MM / l0, length / l0, np.ones(t) if ei is None else np.asarray(ei))
     w, q = stem_weights_hat(HEAD_G, STEM_G, length, l0, EI)
     tr = run_row(H_MM / l0, S_MM / l0, t, segments=16, max_step=4.0 / l0, first_only=True, row=row,
                  head=w, stem_weight=q, bar_friction=mu)  # fmt: skip
     xs, fs, slip = np.asarray(tr.xb) * l0, np.asarray(tr.fx) * EI / l0**2, float(tr.slip_xb[0]) * l0
+    gs = np.asarray(tr.fy) * EI / l0**2
     x = np.arange(-20.0, slip, 0.5)
     f = np.interp(x, np.concatenate([[-20.0], xs]), np.concatenate([[0.0], fs]))
-    return x, f + noise * float(fs.max()) * np.random.default_rng(3).standard_normal(x.size), np.array(slip)
+    g = np.interp(x, np.concatenate([[-20.0], xs]), np.concatenate([[0.0], gs]))
+    rng, sd = np.random.default_rng(3), noise * float(fs.max())
+    return x, f + sd * rng.standard_normal(x.size), np.array(slip), g + sd * rng.standard_normal(x.size)
 
 
 def test_a_front_stem_longer_than_the_stems_it_pushes_is_fitted_with_them_at_the_rest_of_the_mean() -> None:
@@ -122,7 +130,7 @@ def test_a_front_stem_longer_than_the_stems_it_pushes_is_fitted_with_them_at_the
     # through (ahead_at_mean=False) the fit reads mu 0.07 low, with the stems ahead at the declared
     # mean's rest it is within the lone stem's tolerance (MU_TOL, the module's docstring)
     lengths = (856.0, 800.0, 800.0)
-    x, f, slip = _uneven_first_cycle(lengths, 0.25)
+    x, f, slip, _ = _uneven_first_cycle(lengths, 0.25)
     row = DeclaredRow(float(np.mean(lengths)), H_MM, S_MM, 3)
     kw = dict(slip_x_mm=float(slip), ei_guess_n_mm2=EI, loads=StemLoads(HEAD_G, STEM_G))
     fit = fit_friction(x, f, row, **kw)  # type: ignore[arg-type]
@@ -131,6 +139,39 @@ def test_a_front_stem_longer_than_the_stems_it_pushes_is_fitted_with_them_at_the
     assert abs(fit.front_length_mm / lengths[0] - 1.0) <= 0.01  # read from its travel to the slip
     even = fit_friction(x, f, row, ahead_at_mean=False, **kw)  # type: ignore[arg-type]
     assert abs(even.mu - 0.25) > 2 * MU_TOL
+
+
+def test_the_bars_vertical_force_tells_the_friction_where_the_stems_ahead_are_not_the_declared_ones() -> None:
+    # the two stems ahead 40 % stiffer than the front stem, which no declared row says (the field's
+    # per-stem EI CV is 10-35 %): Fx's shape alone reads mu high, as the stiffer chain makes the
+    # cycle's maximum late; the vertical force on the bar is the force normal to the stem turned by
+    # the friction angle (Fy / Fx = tan(theta - atan mu)), which the stems ahead hardly move
+    x, f, slip, g = _uneven_first_cycle((800.0, 800.0, 800.0), 0.15, ei=(1.0, 1.4, 1.4))
+    row = DeclaredRow(L_MM, H_MM, S_MM, 3)
+    kw = dict(slip_x_mm=float(slip), ei_guess_n_mm2=EI, loads=StemLoads(HEAD_G, STEM_G))
+    alone = fit_friction(x, f, row, **kw)  # type: ignore[arg-type]
+    both = fit_friction(x, f, row, fy_n=g, **kw)  # type: ignore[arg-type]
+    assert not both.error and not both.edge
+    assert abs(both.mu - 0.15) <= MU_TOL_VERTICAL
+    assert abs(both.mu - 0.15) < abs(alone.mu - 0.15)
+    assert both.mu_se < alone.mu_se  # twice the samples, and Fy's shape steeper in mu
+    # a vertical force that is not the trace's: refused with both lengths, no fit
+    short = fit_friction(x, f, row, fy_n=g[:-1], **kw)  # type: ignore[arg-type]
+    assert "fy_n" in short.error and str(g.size - 1) in short.error and math.isnan(short.mu)
+
+
+def test_a_lone_stems_friction_from_both_forces_is_the_references() -> None:
+    x, f, slip, g = _uneven_first_cycle((L_MM,), 0.25)
+    kw = dict(slip_x_mm=float(slip), ei_guess_n_mm2=EI, loads=StemLoads(HEAD_G, STEM_G))
+    both = fit_friction(x, f, LONE_ROW, fy_n=g, **kw)  # type: ignore[arg-type]
+    assert not both.error and not both.edge
+    assert abs(both.mu - 0.25) <= MU_TOL_VERTICAL
+    assert abs(both.front_length_mm / L_MM - 1.0) <= 0.01
+    # samples where the vertical axis gave nothing (NaN) are left out of both channels, not fitted as 0
+    holes = g.copy()
+    holes[::7] = np.nan
+    with_holes = fit_friction(x, f, LONE_ROW, fy_n=holes, **kw)  # type: ignore[arg-type]
+    assert not with_holes.error and abs(with_holes.mu - 0.25) <= MU_TOL_VERTICAL
 
 
 def _plot(x: np.ndarray, f: np.ndarray, t: np.ndarray, stems: int, loads: StemLoads) -> FinishedPlot:
