@@ -36,6 +36,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 from stemflex.daemon.field.design import WHEAT, FieldPlot, make_field
 from stemflex.solver.friction_fit import DeclaredRow, fit_friction
 from stemflex.solver.hifi_row import run_row
@@ -114,18 +115,20 @@ def report(rows: list[dict], scores_path: Path | None) -> None:
     data = json.loads(scores_path.read_text())
     scores, truth = data["ei"], data["truth"]
     print("\nEI at each fitted mu (the field's replays interpolated per plot), against the true mean EI:")
-    print("| friction | plots | median abs. EI error % | p90 % | bias % |")
-    print("|---|---|---|---|---|")
+    print("| friction | plots | median abs. EI error % | p90 % | bias % | Spearman |")
+    print("|---|---|---|---|---|---|")
     cases = {"true": lambda r: r["mu"], "calibrated 0.15": lambda r: 0.15}
-    for name in FITS:  # an unresolved fit keeps the calibrated value, as the daemon does
+    for name in FITS:  # a fit at the grid's end or failed keeps the calibrated value, as the daemon does
         cases[f"fitted, {name}"] = lambda r, n=name: (r[n]["mu"] if not r[n]["error"] and not r[n]["edge"]
-                                                      and r[n]["se"] <= 0.05 else 0.15)  # fmt: skip
+                                                      else 0.15)  # fmt: skip
     for name, mu_of in cases.items():
-        e = np.array([ei_at(scores, r["plot"], r["mu"], mu_of(r)) / truth[r["plot"]] - 1.0 for r in ok
-                      if r["plot"] in truth])  # fmt: skip
-        e = 100.0 * e[np.isfinite(e)]
+        pairs = np.array([(ei_at(scores, r["plot"], r["mu"], mu_of(r)), truth[r["plot"]]) for r in ok
+                          if r["plot"] in truth])  # fmt: skip
+        pairs = pairs[np.isfinite(pairs[:, 0])]
+        e = 100.0 * (pairs[:, 0] / pairs[:, 1] - 1.0)
+        rho = float(spearmanr(pairs[:, 0], pairs[:, 1])[0])
         print(f"| {name} | {e.size} | {np.median(np.abs(e)):.2f} | {np.percentile(np.abs(e), 90):.2f} "
-              f"| {e.mean():+.2f} |")  # fmt: skip
+              f"| {e.mean():+.2f} | {rho:.3f} |")  # fmt: skip
 
 
 def main() -> None:
@@ -151,7 +154,7 @@ def main() -> None:
                 print(f"| {r['plot']} | {r['error']} |", flush=True)
                 continue
             cell = {n: f"{r[n]['mu']:.3f}{' (edge)' if r[n]['edge'] else ''} {r[n]['error']}".strip()
-                    for n in FITS}  # fmt: skip
+                    + f" (se {r[n]['se']:.3f})" for n in FITS}  # fmt: skip
             print(f"| {r['plot']} | {r['t']} | {r['l1']:.3f} | {r['noise_of_peak']:.3f} | {r['mu']:.3f} "
                   f"| {cell['Fx']} | {cell['Fx+Fy']} | {r['cpu_s']:.0f} |", flush=True)  # fmt: skip
     report(rows, args.scores)
