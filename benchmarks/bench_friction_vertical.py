@@ -3,7 +3,7 @@
 The plots and sessions are the virtual wheat field's (`field.design.make_field` with `WHEAT` and the
 seed: the plots of `stemflex field make --crop wheat --stems 5 8 --seed S`, with their sessions'
 noise). Per plot the reference's first cycle of the plot's own row (each stem's base, length, EI
-and masses, the plot's friction; `hifi_row.run_row`, first stem only, 10 segments as the field)
+and masses, the plot's friction; `simulate_uneven_row`, first stem only, 10 segments as the field)
 gives Fx and the stems' vertical force on the bar Fy. Both are sampled as the emulator plays a plot
 (400 samples a second at the plot's bar speed), each with the session's gaussian noise (a second
 load-cell axis of the same quality), up to the reference's own first slip. The fit knows what the
@@ -39,8 +39,7 @@ import numpy as np
 from scipy.stats import spearmanr
 from stemflex.daemon.field.design import WHEAT, FieldPlot, make_field
 from stemflex.solver.friction_fit import DeclaredRow, fit_friction
-from stemflex.solver.hifi_row import run_row
-from stemflex.solver.hifi_row.simulate import stem_weights_hat, uneven_row_mm
+from stemflex.solver.hifi_row import simulate_uneven_row
 from stemflex.solver.loads import StemLoads
 
 RATE_HZ = 400.0  # the field's recording rate (`field.live.RATE_HZ`)
@@ -51,14 +50,10 @@ FITS = ("Fx", "Fx+Fy")
 def first_cycle_mm(plot: FieldPlot) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """The reference's first cycle of the plot's own row: (travel from stem 0's base mm, Fx N, Fy N,
     first slip mm)."""
-    row, l0, ei0 = uneven_row_mm(plot.x_mm, plot.length_mm, plot.ei_n_mm2)
-    head, q = stem_weights_hat(plot.head_mass_g, plot.stem_mass_g, l0 * row.lengths, l0, ei0)
-    tr = run_row(plot.height_mm / l0, row.mean_spacing, row.stems, segments=SEGMENTS,
-                 max_step=STEP_MM / l0, first_only=True, row=row, head=head, stem_weight=q,
-                 bar_friction=plot.bar_friction)  # fmt: skip
-    scale = ei0 / l0**2
-    return (np.asarray(tr.xb) * l0, np.asarray(tr.fx) * scale, np.asarray(tr.fy) * scale,
-            float(tr.slip_xb[0]) * l0)  # fmt: skip
+    sim = simulate_uneven_row(plot.x_mm, plot.length_mm, plot.ei_n_mm2, plot.height_mm, segments=SEGMENTS,
+                              max_step_mm=STEP_MM, head_mass_g=plot.head_mass_g, stem_mass_g=plot.stem_mass_g,
+                              bar_friction=plot.bar_friction, first_only=True)  # fmt: skip
+    return sim.x_mm, sim.fx_n, sim.fy_n, float(sim.slip_x_mm[0])
 
 
 def one_plot(plot: FieldPlot, noise_n: float, seed: int) -> dict[str, object]:

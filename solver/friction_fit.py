@@ -19,13 +19,15 @@ variance the standard error. Units: mm, N, N*mm^2.
 A bar that also measures its vertical force (a two-axis load cell; the cart of today has one axis)
 gives a second channel: the force on the bar is normal to the stem turned by the friction angle,
 Fy / Fx = tan(theta - atan mu) at the stem's tilt theta, so Fy tells mu nearly apart from the stem's
-length, which moves Fx's shape and the slip the same way as mu (docs/hifi.md, "The vertical force").
+length, which moves Fx's shape and the slip the same way as mu (docs/hifi.md, "The bar's vertical
+force tells it apart").
 Given ``fy_n``, the cycles' Fy is fitted with the same force scale beside Fx, each channel weighted
 by its bins' own noise.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -92,9 +94,10 @@ class _Bins:
     g: Array | None = None
     g_weight: float = 1.0
 
-    @property
-    def values(self) -> int:
-        return self.x.size * (1 if self.g is None else 2)
+    @functools.cached_property
+    def data(self) -> Array:
+        """What the cycle's model is fitted to: Fx, then Fy scaled by the square root of its weight."""
+        return self.f if self.g is None else np.concatenate([self.f, math.sqrt(self.g_weight) * self.g])
 
 
 @dataclass(frozen=True)
@@ -164,11 +167,13 @@ def first_cycle(h: float, s: float, t: int, w: float, q: float, mu: float, rest:
     return _KEPT[key]
 
 
-def _bins(x: Array, f: Array, width: float) -> tuple[Array, Array]:
+def _bins(x: Array, width: float, *channels: Array) -> tuple[Array, list[Array]]:
+    """The travel's bins of ``width`` (their mean x) and each channel's mean in them."""
     idx = np.floor((x - x.min()) / width).astype(np.int64)
     cnt = np.bincount(idx)
     has = cnt > 0
-    return np.bincount(idx, weights=x)[has] / cnt[has], np.bincount(idx, weights=f)[has] / cnt[has]
+    return (np.bincount(idx, weights=x)[has] / cnt[has],
+            [np.bincount(idx, weights=c)[has] / cnt[has] for c in channels])  # fmt: skip
 
 
 def _sse(cycle: Cycle, b: _Bins, x_slip: float, x0: float) -> tuple[float, float]:
@@ -179,18 +184,14 @@ def _sse(cycle: Cycle, b: _Bins, x_slip: float, x0: float) -> tuple[float, float
         return 0.0, math.inf
     y = (b.x - x0) / span * cycle.y_slip
     m = np.interp(y, cycle.y, cycle.f, left=0.0, right=float(cycle.f[-1]))
-    mm, mf = float(m @ m), float(m @ b.f)
-    n = None
     if b.g is not None:
         n = np.interp(y, cycle.y, cycle.g, left=0.0, right=float(cycle.g[-1]))
-        mm, mf = mm + b.g_weight * float(n @ n), mf + b.g_weight * float(n @ b.g)
+        m = np.concatenate([m, math.sqrt(b.g_weight) * n])
+    mm = float(m @ m)
     if mm <= 0:
         return 0.0, math.inf
-    a = mf / mm
-    sse = float(np.sum((b.f - a * m) ** 2))
-    if n is not None and b.g is not None:
-        sse += b.g_weight * float(np.sum((b.g - a * n) ** 2))
-    return a, sse
+    a = float(m @ b.data) / mm
+    return a, float(np.sum((b.data - a * m) ** 2))
 
 
 def _fit_one(cycle: Cycle, b: _Bins, x_slip: float, x_rise: float) -> tuple[float, float]:
@@ -237,9 +238,8 @@ def _binned(x_mm: ArrayLike, fx_n: ArrayLike, fy_n: ArrayLike | None, slip_x_mm:
         ok &= np.isfinite(fy)
     if not (math.isfinite(slip_x_mm) and ok.sum() >= MIN_BINS):
         return "too few samples before the first slip"
-    xb, fb = _bins(x[ok], f[ok], width_mm)
-    gb = None if fy is None else _bins(x[ok], fy[ok], width_mm)[1][:-1]
-    xb, fb = xb[:-1], fb[:-1]
+    xb, means = _bins(x[ok], width_mm, f[ok], *(() if fy is None else (fy[ok],)))
+    xb, fb, gb = xb[:-1], means[0][:-1], (means[1][:-1] if fy is not None else None)
     if xb.size < MIN_BINS:
         return f"{xb.size} bins of travel before the first slip (at least {MIN_BINS})"
     weight = 1.0
@@ -318,8 +318,8 @@ def fit_friction(
                f"{length / length_mm:.2f} x the declared length: not the first stem's slip")  # fmt: skip
         return failed(why, xb.size)
     sse = np.array([fit_at(cycle_at(length, float(mu)))[0] for mu in g])
-    sigma2 = float(np.min(sse)) / max(b.values - 3, 1)
-    rms, noise = math.sqrt(float(np.min(sse)) / b.values), _bin_noise(fb)
+    sigma2 = float(np.min(sse)) / max(b.data.size - 3, 1)
+    rms, noise = math.sqrt(float(np.min(sse)) / b.data.size), _bin_noise(fb)
     if rms > MISFIT_FACTOR * max(noise, MISFIT_FLOOR * top):
         # the cycle explains the trace no better than this: the reader's first slip is not the
         # first stem's, or the row is not one the declared geometry makes

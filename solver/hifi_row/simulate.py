@@ -72,7 +72,7 @@ def simulate_row(
 def _run_in_mm(
     l0_mm: float, height_mm: float, spacing: float, stems: int, segments: int, max_step_mm: float | None,
     keep_shapes: bool, bar_radius_mm: float, row: UnevenRow | None,
-    loads_hat: tuple[ArrayLike, ArrayLike, float],
+    loads_hat: tuple[ArrayLike, ArrayLike, float], first_only: bool = False,
 ) -> RowTrace:  # fmt: skip
     """`run_row` with the bar's height, step and radius in mm made units of l0_mm (the reference stem's
     length; default step l0 / 200); loads_hat: (head, own weight, bar friction) as `run_row` takes them."""
@@ -80,7 +80,7 @@ def _run_in_mm(
     head, stem_weight, bar_friction = loads_hat
     return run_row(height_mm / l0_mm, spacing, stems, segments=segments, max_step=step,
                    keep_shapes=keep_shapes, bar_radius=bar_radius_mm / l0_mm, row=row, head=head,
-                   stem_weight=stem_weight, bar_friction=bar_friction)  # fmt: skip
+                   stem_weight=stem_weight, bar_friction=bar_friction, first_only=first_only)  # fmt: skip
 
 
 def _to_mm(tr: RowTrace, length_mm: float, f_scale: float, x0_mm: float, keep_shapes: bool) -> RowSimulation:
@@ -134,12 +134,13 @@ def simulate_uneven_row(
     head_mass_g: ArrayLike = 0.0,
     stem_mass_g: ArrayLike = 0.0,
     bar_friction: float = 0.0,
+    first_only: bool = False,
 ) -> RowSimulation:
     """The bar's pass through a row of stems that differ: stem i based at x_mm[i], length_mm[i],
     ei_n_mm2[i] (N*mm^2); forces in N, bar positions in mm in the frame of x_mm (the bar meets stem 0
     at x_mm[0]). The bar height must be below the shortest stem's tip. head_mass_g, stem_mass_g: each
     stem's head and own mass, g (one value or one per stem); bar_friction: the bar's Coulomb
-    coefficient."""
+    coefficient; first_only: until the first stem has slipped (its cycle alone)."""
     row, l0, ei0 = uneven_row_mm(x_mm, length_mm, ei_n_mm2)
     head_hat, q_hat = stem_weights_hat(head_mass_g, stem_mass_g, l0 * row.lengths, l0, ei0)
     if not 0 < height_mm < l0 * float(np.min(row.lengths)):
@@ -149,7 +150,7 @@ def simulate_uneven_row(
         )
     spacing = row.mean_spacing if row.stems > 1 else 1.0
     tr = _run_in_mm(l0, height_mm, spacing, row.stems, segments, max_step_mm, keep_shapes, bar_radius_mm, row,
-                    (head_hat, q_hat, bar_friction))  # fmt: skip
+                    (head_hat, q_hat, bar_friction), first_only)  # fmt: skip
     return _to_mm(tr, l0, ei0 / l0**2, float(np.asarray(x_mm, dtype=float).ravel()[0]), keep_shapes)
 
 
